@@ -1,0 +1,1 @@
+//! jointfree-calib: under construction.

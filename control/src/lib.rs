@@ -1,0 +1,1 @@
+//! jointfree-control: under construction.

@@ -1,0 +1,422 @@
+//! A simulated Gough-Stewart rig with imperfect actuators. It exposes what a
+//! real rig exposes: six leg-velocity commands in, the platform pose out (to
+//! be rendered into camera images). The true geometry is for ground truth.
+
+use nalgebra::{Isometry3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+
+use crate::{GoughStewart, KinematicsError, LegLimits, LEGS};
+
+/// Per-leg actuator model: velocity command → leg length.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActuatorModel {
+    /// First-order lag of the motor velocity, seconds (0: none).
+    pub time_constant: f64,
+    /// Coulomb friction as a velocity dead band, m/s: commands below it do
+    /// not move the leg and larger ones lose that much speed.
+    pub friction_speed: f64,
+    /// Total backlash between motor and leg, metres.
+    pub backlash: f64,
+    /// Speed saturation of the motor, m/s.
+    pub max_speed: f64,
+    /// 1σ scatter of the length reached each time a leg is driven into one
+    /// of its hard stops, metres.
+    pub limit_repeatability: f64,
+}
+
+impl Default for ActuatorModel {
+    fn default() -> Self {
+        Self::ideal()
+    }
+}
+
+impl ActuatorModel {
+    /// No lag, no friction, no backlash, exact stops.
+    pub fn ideal() -> Self {
+        Self {
+            time_constant: 0.0,
+            friction_speed: 0.0,
+            backlash: 0.0,
+            max_speed: f64::INFINITY,
+            limit_repeatability: 0.0,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), KinematicsError> {
+        let fields = [
+            ("time_constant", self.time_constant),
+            ("friction_speed", self.friction_speed),
+            ("backlash", self.backlash),
+            ("limit_repeatability", self.limit_repeatability),
+        ];
+        for (name, v) in fields {
+            if !v.is_finite() || v < 0.0 {
+                return Err(KinematicsError::InvalidParameter {
+                    name,
+                    reason: format!("must be finite and >= 0, got {v}"),
+                });
+            }
+        }
+        if self.max_speed.is_nan() || self.max_speed <= 0.0 {
+            return Err(KinematicsError::InvalidParameter {
+                name: "max_speed",
+                reason: format!("must be > 0, got {}", self.max_speed),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// State of one leg's actuator.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Actuator {
+    /// Motor velocity, m/s.
+    speed: f64,
+    /// Motor position in leg-length units, metres.
+    motor: f64,
+    /// Leg length, metres (what the kinematics sees).
+    length: f64,
+    /// Where the hard stops are reached this time (redrawn on each arrival).
+    stop_min: f64,
+    stop_max: f64,
+    at_min: bool,
+    at_max: bool,
+}
+
+/// The simulated robot.
+#[derive(Debug, Clone)]
+pub struct SimulatedRobot {
+    truth: GoughStewart,
+    limits: LegLimits,
+    model: ActuatorModel,
+    legs: [Actuator; LEGS],
+    pose: Isometry3<f64>,
+    dt: f64,
+    time: f64,
+    rng: ChaCha8Rng,
+}
+
+impl SimulatedRobot {
+    /// A robot of true geometry `truth` and true limits `limits`, standing at
+    /// `pose` (which must be inside the limits), integrated at step `dt`.
+    pub fn new(
+        truth: GoughStewart,
+        limits: LegLimits,
+        model: ActuatorModel,
+        pose: Isometry3<f64>,
+        dt: f64,
+        seed: u64,
+    ) -> Result<Self, KinematicsError> {
+        model.validate()?;
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(KinematicsError::InvalidParameter { name: "dt", reason: format!("must be > 0, got {dt}") });
+        }
+        let q = truth.leg_lengths(&pose);
+        limits.check(&q)?;
+        let legs = std::array::from_fn(|i| Actuator {
+            speed: 0.0,
+            motor: q[i],
+            length: q[i],
+            stop_min: limits.min[i],
+            stop_max: limits.max[i],
+            at_min: false,
+            at_max: false,
+        });
+        let mut robot = Self { truth, limits, model, legs, pose, dt, time: 0.0, rng: ChaCha8Rng::seed_from_u64(seed) };
+        for i in 0..LEGS {
+            robot.legs[i].stop_min = robot.draw_stop(robot.limits.min[i]);
+            robot.legs[i].stop_max = robot.draw_stop(robot.limits.max[i]);
+        }
+        Ok(robot)
+    }
+
+    fn draw_stop(&mut self, nominal: f64) -> f64 {
+        let s = self.model.limit_repeatability;
+        if s > 0.0 {
+            // Normal::new only fails for a negative or NaN σ, excluded by validate().
+            let n = Normal::new(0.0, s).unwrap_or_else(|_| unreachable_normal());
+            nominal + n.sample(&mut self.rng)
+        } else {
+            nominal
+        }
+    }
+
+    /// Applies the six leg-velocity commands (m/s) for `duration` seconds,
+    /// integrating the actuators at the fixed step and the pose by forward
+    /// kinematics warm-started from the previous pose.
+    pub fn apply(&mut self, commands: &[f64; LEGS], duration: f64) -> Result<(), KinematicsError> {
+        if commands.iter().any(|c| !c.is_finite()) {
+            return Err(KinematicsError::NonFinite { what: "leg-velocity command" });
+        }
+        let steps = (duration / self.dt).round().max(1.0) as usize;
+        let h = duration / steps as f64;
+        for _ in 0..steps {
+            for i in 0..LEGS {
+                self.step_leg(i, commands[i], h);
+            }
+            let q = self.leg_lengths();
+            let sol = self.truth.forward(&q, &self.pose)?;
+            self.pose = sol.fixed_from_mobile;
+            self.time += h;
+        }
+        Ok(())
+    }
+
+    fn step_leg(&mut self, i: usize, command: f64, h: f64) {
+        let m = self.model;
+        // Coulomb friction as a dead band, then saturation.
+        let mag = (command.abs() - m.friction_speed).max(0.0).min(m.max_speed);
+        let target = mag.copysign(command);
+        let leg = &mut self.legs[i];
+        if m.time_constant > 0.0 {
+            // Exact solution of the first-order lag over one step, for the
+            // speed and for the distance travelled.
+            let a = (-h / m.time_constant).exp();
+            leg.motor += target * h + (leg.speed - target) * m.time_constant * (1.0 - a);
+            leg.speed = target + (leg.speed - target) * a;
+        } else {
+            leg.speed = target;
+            leg.motor += target * h;
+        }
+        // Backlash: the leg follows the motor only once the play is taken up.
+        let half = 0.5 * m.backlash;
+        if leg.motor - leg.length > half {
+            leg.length = leg.motor - half;
+        } else if leg.length - leg.motor > half {
+            leg.length = leg.motor + half;
+        }
+        // Hard stops on the leg; the motor cannot push past them either.
+        let (stop_min, stop_max) = (leg.stop_min, leg.stop_max);
+        let mut arrived_min = false;
+        let mut arrived_max = false;
+        if leg.length <= stop_min {
+            leg.length = stop_min;
+            leg.motor = leg.motor.max(stop_min - half);
+            leg.speed = leg.speed.max(0.0);
+            arrived_min = !leg.at_min;
+            leg.at_min = true;
+        } else if leg.length >= stop_max {
+            leg.length = stop_max;
+            leg.motor = leg.motor.min(stop_max + half);
+            leg.speed = leg.speed.min(0.0);
+            arrived_max = !leg.at_max;
+            leg.at_max = true;
+        }
+        // Leaving a stop redraws where it will be met next time.
+        let leave_min = leg.at_min && leg.length > stop_min;
+        let leave_max = leg.at_max && leg.length < stop_max;
+        let _ = (arrived_min, arrived_max);
+        if leave_min {
+            self.legs[i].at_min = false;
+            let nominal = self.limits.min[i];
+            self.legs[i].stop_min = self.draw_stop(nominal);
+        }
+        if leave_max {
+            self.legs[i].at_max = false;
+            let nominal = self.limits.max[i];
+            self.legs[i].stop_max = self.draw_stop(nominal);
+        }
+    }
+
+    /// Drives every leg to the stop named in `at_max` (true: max, false: min)
+    /// at `speed` m/s, as an operator would to record a joint-limit image,
+    /// and holds it there. Returns the pose reached.
+    pub fn drive_to_limits(&mut self, at_max: [bool; LEGS], speed: f64) -> Result<Isometry3<f64>, KinematicsError> {
+        let speed = speed.abs().max(1e-4);
+        // First back off every leg a little so that each stop is a new arrival
+        // (and so redrawn: the repeatability of a stop is per approach).
+        let away: [f64; LEGS] = std::array::from_fn(|i| if at_max[i] { -speed } else { speed });
+        let stroke = (0..LEGS).map(|i| self.limits.max[i] - self.limits.min[i]).fold(0.0, f64::max);
+        let backoff = (0.05 * stroke / speed).max(self.dt);
+        let cmd_to: [f64; LEGS] = std::array::from_fn(|i| if at_max[i] { speed } else { -speed });
+        let travel = 1.2 * stroke / speed;
+        // Large joint-space moves go in short slices so FK warm starts stay close.
+        let slices = 200usize;
+        for cmd in [(away, backoff), (cmd_to, travel)] {
+            for _ in 0..slices {
+                self.apply(&cmd.0, cmd.1 / slices as f64)?;
+            }
+        }
+        Ok(self.pose)
+    }
+
+    /// The platform pose `fixed_from_mobile` a camera would see.
+    pub fn pose(&self) -> Isometry3<f64> {
+        self.pose
+    }
+
+    /// True leg lengths (ground truth, and what encoders would read).
+    pub fn leg_lengths(&self) -> [f64; LEGS] {
+        std::array::from_fn(|i| self.legs[i].length)
+    }
+
+    /// Which legs are pressed against a stop.
+    pub fn at_stop(&self) -> [Option<bool>; LEGS] {
+        std::array::from_fn(|i| {
+            if self.legs[i].at_max {
+                Some(true)
+            } else if self.legs[i].at_min {
+                Some(false)
+            } else {
+                None
+            }
+        })
+    }
+
+    /// Simulated time, seconds.
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    pub fn truth(&self) -> &GoughStewart {
+        &self.truth
+    }
+
+    pub fn limits(&self) -> &LegLimits {
+        &self.limits
+    }
+
+    pub fn model(&self) -> &ActuatorModel {
+        &self.model
+    }
+
+    /// A random number generator seeded from this robot's, for callers that
+    /// need reproducible noise tied to it.
+    pub fn fork_rng(&mut self) -> ChaCha8Rng {
+        ChaCha8Rng::seed_from_u64(self.rng.random())
+    }
+}
+
+fn unreachable_normal() -> Normal<f64> {
+    // A unit normal always constructs.
+    Normal::new(0.0, 1.0).unwrap_or_else(|_| unreachable!())
+}
+
+/// Nominal geometry plus seeded manufacturing errors: each A_i and B_i moved
+/// by an isotropic Gaussian of σ `sigma` per axis.
+pub fn perturbed_geometry(nominal: &GoughStewart, sigma: f64, seed: u64) -> GoughStewart {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut jitter = |p: &Vector3<f64>| {
+        let e: Vector3<f64> = Vector3::from_fn(|_, _| rng.sample::<f64, _>(rand_distr::StandardNormal));
+        p + e * sigma
+    };
+    GoughStewart { a: nominal.a.map(|p| jitter(&p)), b: nominal.b.map(|p| jitter(&p)) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::se3::{exp_twist, pose_distance};
+    use nalgebra::Vector6;
+
+    fn robot(model: ActuatorModel, dt: f64) -> SimulatedRobot {
+        let (gs, home) = crate::test_support::sample_robot();
+        let q = gs.leg_lengths(&home);
+        let limits = LegLimits::uniform(q[0] - 0.05, q[0] + 0.05);
+        SimulatedRobot::new(gs, limits, model, home, dt, 7).expect("valid robot")
+    }
+
+    /// Moves at constant body twist τ for `t` seconds with commands
+    /// refreshed every `period`, returns the pose error to the exact screw.
+    fn screw_error(dt: f64, period: f64) -> (f64, f64) {
+        let mut r = robot(ActuatorModel::ideal(), dt);
+        let tau = Vector6::new(0.01, -0.02, 0.015, 0.05, -0.03, 0.08);
+        let start = r.pose();
+        let t_end = 0.5;
+        let n = (t_end / period).round() as usize;
+        for _ in 0..n {
+            let pose = r.pose();
+            let qd = r.truth().d_inv(&pose) * tau;
+            let cmd: [f64; 6] = std::array::from_fn(|i| qd[i]);
+            r.apply(&cmd, period).expect("inside workspace");
+        }
+        let expected = start * exp_twist(&(tau * t_end));
+        pose_distance(&r.pose(), &expected)
+    }
+
+    #[test]
+    fn ideal_actuators_follow_the_screw() {
+        let (t1, r1) = screw_error(1e-3, 1e-3);
+        let (t2, _) = screw_error(5e-4, 5e-4);
+        // First-order in the command period, so halving it halves the error.
+        assert!(t1 < 2e-5 && r1 < 2e-4, "screw error {t1:e} m, {r1:e} rad");
+        let ratio = t1 / t2;
+        assert!((1.6..2.4).contains(&ratio), "error ratio {ratio} (expected ≈ 2)");
+    }
+
+    #[test]
+    fn dead_band_blocks_slow_commands() {
+        let model = ActuatorModel { friction_speed: 1e-3, ..ActuatorModel::ideal() };
+        let mut r = robot(model, 1e-3);
+        let q0 = r.leg_lengths();
+        r.apply(&[5e-4; 6], 0.5).expect("motion");
+        assert_eq!(r.leg_lengths(), q0);
+        r.apply(&[3e-3, 0.0, 0.0, 0.0, 0.0, 0.0], 1.0).expect("motion");
+        // Loses the friction speed: 2 mm/s for 1 s.
+        assert!((r.leg_lengths()[0] - q0[0] - 2e-3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn backlash_delays_reversal() {
+        let model = ActuatorModel { backlash: 1e-3, ..ActuatorModel::ideal() };
+        let mut r = robot(model, 1e-3);
+        let mut cmd = [0.0; 6];
+        cmd[1] = 0.01;
+        r.apply(&cmd, 0.5).expect("motion");
+        let q_up = r.leg_lengths()[1];
+        cmd[1] = -0.01;
+        r.apply(&cmd, 0.1).expect("motion");
+        // 1 mm of the 1 mm play taken up on reversal: no motion yet.
+        assert!((r.leg_lengths()[1] - q_up).abs() < 1e-12);
+        r.apply(&cmd, 0.1).expect("motion");
+        assert!((q_up - r.leg_lengths()[1] - 1e-3).abs() < 1e-9);
+    }
+
+    #[test]
+    fn first_order_lag_reaches_63_percent_at_tau() {
+        let model = ActuatorModel { time_constant: 0.1, ..ActuatorModel::ideal() };
+        let mut r = robot(model, 1e-4);
+        let q0 = r.leg_lengths()[0];
+        let v = 0.01;
+        r.apply(&[v, 0.0, 0.0, 0.0, 0.0, 0.0], 0.1).expect("motion");
+        // Position of a first-order lag under a step: v (t − T (1 − e^{−t/T})).
+        let expected = v * (0.1 - 0.1 * (1.0 - (-1.0f64).exp()));
+        assert!((r.leg_lengths()[0] - q0 - expected).abs() < 1e-9);
+    }
+
+    #[test]
+    fn stops_hold_the_leg_and_scatter_by_the_repeatability() {
+        let sigma = 1e-5;
+        let model = ActuatorModel { limit_repeatability: sigma, ..ActuatorModel::ideal() };
+        let mut r = robot(model, 1e-3);
+        let lim = *r.limits();
+        let mut reached = Vec::new();
+        for k in 0..40 {
+            let at_max = [k % 2 == 0; 6];
+            r.drive_to_limits(at_max, 0.05).expect("limits reachable");
+            let q = r.leg_lengths();
+            let nominal = if at_max[0] { lim.max[0] } else { lim.min[0] };
+            reached.push(q[0] - nominal);
+            assert_eq!(r.at_stop()[0], Some(at_max[0]));
+        }
+        let mean = reached.iter().sum::<f64>() / reached.len() as f64;
+        let sd = (reached.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (reached.len() - 1) as f64).sqrt();
+        assert!(sd > 0.5 * sigma && sd < 1.6 * sigma, "scatter {sd:e} vs σ {sigma:e}");
+    }
+
+    #[test]
+    fn perturbation_has_the_requested_size() {
+        let r = robot(ActuatorModel::ideal(), 1e-3);
+        let p = perturbed_geometry(r.truth(), 1e-3, 3);
+        let mut sq = 0.0;
+        for i in 0..6 {
+            sq += (p.a[i] - r.truth().a[i]).norm_squared() + (p.b[i] - r.truth().b[i]).norm_squared();
+        }
+        let rms_per_axis = (sq / 36.0).sqrt();
+        assert!((0.5e-3..1.6e-3).contains(&rms_per_axis), "{rms_per_axis:e}");
+    }
+}

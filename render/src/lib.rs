@@ -1,0 +1,1 @@
+//! jointfree-render: under construction.

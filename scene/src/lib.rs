@@ -1,0 +1,58 @@
+//! What the system knows about its world: the scenario (robot, camera,
+//! pattern, actuators, noise), the camera model shared by the renderer and
+//! the estimator, the dot pattern, and the files of the data-set contract
+//! (`dataset.toml`, `truth.toml`, `calib.toml`, see `shared/formats.md`).
+//!
+//! # Conventions
+//! - Frames: `base` and `platform` are the robot's CAD frames (z up from the
+//!   base joints); `camera` is OpenCV's (x right, y down, z forward);
+//!   `pattern` has the dots in its z = 0 plane. The sensor frames of the paper
+//!   are `fixed` and `mobile`: eye-to-hand, fixed = camera and mobile =
+//!   pattern; eye-in-hand, fixed = pattern (on the base) and mobile = camera.
+//! - Poses are `Isometry3<f64>` named `a_from_b`. Units are SI; rotations
+//!   are rotation vectors u·θ.
+//! - Pixels follow OpenCV: (0, 0) is the centre of the top-left pixel.
+//!
+//! # What it takes and gives
+//! [`Scenario::from_toml_str`] / [`Scenario::load`] read a scenario and name
+//! any bad key; [`Scenario::default_scenario`] is the built-in desktop
+//! hexapod. [`Scenario::nominal_model`] and [`Scenario::true_model`] give
+//! the kinematic parameters in the sensor frames. [`dataset`] reads and writes
+//! the contract's files, atomically.
+
+pub mod camera;
+pub mod dataset;
+pub mod image;
+mod error;
+pub mod pattern;
+pub mod scenario;
+
+pub use camera::Camera;
+pub use image::GrayImage;
+pub use error::SceneError;
+pub use pattern::{Dot, Face, Pattern, Polarity};
+pub use scenario::{Configuration, Scenario};
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same folder,
+/// synced, then renamed over the target, so a reader never sees half a file.
+pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), SceneError> {
+    use std::io::Write;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    let io_err = |source| SceneError::Io { path: path.to_path_buf(), source };
+    std::fs::create_dir_all(&dir).map_err(io_err)?;
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.map_err(io_err)
+}

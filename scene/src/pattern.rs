@@ -1,0 +1,122 @@
+//! The planar dot pattern carried by the mobile platform (eye-to-hand).
+
+use serde::{Deserialize, Serialize};
+
+/// Dark dots on a light plate, or bright dots on a dark one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Polarity {
+    Dark,
+    Bright,
+}
+
+/// Which side of the pattern plane the camera sees the printed face from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Face {
+    #[serde(rename = "+z")]
+    PlusZ,
+    #[serde(rename = "-z")]
+    MinusZ,
+}
+
+impl Face {
+    /// +1 for `+z`, −1 for `-z`.
+    pub fn sign(self) -> f64 {
+        match self {
+            Face::PlusZ => 1.0,
+            Face::MinusZ => -1.0,
+        }
+    }
+}
+
+/// One dot: centre (x, y) in the pattern plane z = 0, radius r; metres.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Dot {
+    pub x: f64,
+    pub y: f64,
+    pub r: f64,
+}
+
+/// A coplanar dot pattern without rotational symmetry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Pattern {
+    pub polarity: Polarity,
+    #[serde(default = "default_face")]
+    pub viewed_from: Face,
+    pub dots: Vec<Dot>,
+}
+
+fn default_face() -> Face {
+    Face::PlusZ
+}
+
+impl Pattern {
+    /// An `n` x `n` grid of dots of radius `r`, `spacing` apart, centred on
+    /// the origin, with the dot at (−x, −y) corner enlarged to `marker_r` so
+    /// that the pattern has no rotational symmetry. Dots listed row by row.
+    pub fn grid(n: usize, spacing: f64, r: f64, marker_r: f64, polarity: Polarity) -> Self {
+        let half = (n as f64 - 1.0) / 2.0;
+        let mut dots = Vec::with_capacity(n * n);
+        for row in 0..n {
+            for col in 0..n {
+                let is_marker = row == 0 && col == 0;
+                dots.push(Dot {
+                    x: (col as f64 - half) * spacing,
+                    y: (row as f64 - half) * spacing,
+                    r: if is_marker { marker_r } else { r },
+                });
+            }
+        }
+        Self { polarity, viewed_from: Face::PlusZ, dots }
+    }
+
+    /// Checks radii, finiteness, overlaps and that the pattern has enough
+    /// dots; `Err((key, reason))`.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        if self.dots.len() < 4 {
+            return Err(("dots".into(), format!("a pose needs at least 4 dots, the pattern has {}", self.dots.len())));
+        }
+        for (i, d) in self.dots.iter().enumerate() {
+            if !(d.x.is_finite() && d.y.is_finite()) {
+                return Err((format!("dots[{i}]"), "centre must be finite".into()));
+            }
+            if !(d.r.is_finite() && d.r > 0.0) {
+                return Err((format!("dots[{i}].r"), format!("radius must be > 0, got {}", d.r)));
+            }
+        }
+        for i in 0..self.dots.len() {
+            for j in i + 1..self.dots.len() {
+                let (a, b) = (self.dots[i], self.dots[j]);
+                if (a.x - b.x).hypot(a.y - b.y) <= a.r + b.r {
+                    return Err((format!("dots[{j}]"), format!("overlaps dots[{i}]")));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grid_has_one_marker_and_is_centred() {
+        let p = Pattern::grid(3, 0.06, 0.008, 0.012, Polarity::Dark);
+        assert_eq!(p.dots.len(), 9);
+        assert_eq!(p.dots.iter().filter(|d| d.r == 0.012).count(), 1);
+        let cx: f64 = p.dots.iter().map(|d| d.x).sum();
+        let cy: f64 = p.dots.iter().map(|d| d.y).sum();
+        assert!(cx.abs() < 1e-15 && cy.abs() < 1e-15);
+        assert!(p.validate().is_ok());
+    }
+
+    #[test]
+    fn overlapping_dots_are_rejected() {
+        let mut p = Pattern::grid(3, 0.06, 0.008, 0.012, Polarity::Dark);
+        p.dots[1].x = p.dots[0].x + 0.01;
+        assert_eq!(p.validate().unwrap_err().0, "dots[1]");
+    }
+}

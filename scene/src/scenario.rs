@@ -1,0 +1,574 @@
+//! The scenario: robot, camera, pattern, actuators, image noise, encoders
+//! and the servo task, read from TOML with every key checked.
+
+use std::path::Path;
+
+use jointfree_kinematics::robot::{perturbed_geometry, ActuatorModel};
+use jointfree_kinematics::se3::pose_from_vectors;
+use jointfree_kinematics::{GoughStewart, Isometry3, LegLimits, Vector3, LEGS};
+use serde::{Deserialize, Serialize};
+
+use crate::{Camera, Pattern, Polarity, SceneError};
+
+/// The built-in default scenario, embedded in the binary.
+pub const DEFAULT_SCENARIO: &str = include_str!("../scenarios/default.toml");
+/// The same rig with a dense 7x7 pattern.
+pub const DENSE_SCENARIO: &str = include_str!("../scenarios/dense.toml");
+
+/// Where the sensor sits (section 2, Figs. 2-4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Configuration {
+    /// Camera fixed to the base, pattern on the platform: fixed = camera.
+    #[serde(rename = "eye-to-hand")]
+    EyeToHand,
+    /// Camera on the platform, pattern on the base: fixed = pattern.
+    #[serde(rename = "eye-in-hand")]
+    EyeInHand,
+}
+
+impl Configuration {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Configuration::EyeToHand => "eye-to-hand",
+            Configuration::EyeInHand => "eye-in-hand",
+        }
+    }
+}
+
+/// A rigid pose as written in TOML: translation (m) and rotation vector (rad).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseSpec {
+    pub translation: [f64; 3],
+    #[serde(default)]
+    pub rotation: [f64; 3],
+}
+
+impl PoseSpec {
+    pub fn isometry(&self) -> Isometry3<f64> {
+        pose_from_vectors(self.translation.into(), self.rotation.into())
+    }
+}
+
+/// Nominal (CAD) geometry of the hexapod, in the base and platform frames.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSpec {
+    /// Radius of the circle of base joints A_i, metres.
+    pub base_radius: f64,
+    /// Radius of the circle of platform joints B_i, metres.
+    pub platform_radius: f64,
+    /// Half the angle between the two base joints of a pair, radians.
+    pub base_half_angle: f64,
+    /// Half the angle between the two platform joints of a pair, radians.
+    pub platform_half_angle: f64,
+    /// Explicit base joints (base frame), overriding the circle when given.
+    #[serde(default)]
+    pub base_points: Option<[[f64; 3]; LEGS]>,
+    /// Explicit platform joints (platform frame), overriding the circle.
+    #[serde(default)]
+    pub platform_points: Option<[[f64; 3]; LEGS]>,
+    /// Nominal leg-length limits, metres.
+    pub leg_min: f64,
+    pub leg_max: f64,
+    /// 1σ per axis of the manufacturing error on every A_i and B_i, metres.
+    pub error_sigma: f64,
+    pub error_seed: u64,
+    /// 1σ of the error on each true joint limit, metres.
+    #[serde(default)]
+    pub limit_error_sigma: f64,
+    /// Home pose of the platform in the base frame (base_from_platform).
+    pub home: PoseSpec,
+}
+
+/// The camera: intrinsics, configuration and where it is mounted.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraSpec {
+    pub configuration: Configuration,
+    pub width: u32,
+    pub height: u32,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    #[serde(default)]
+    pub distortion: [f64; 5],
+    /// base_from_camera (eye-to-hand) or platform_from_camera (eye-in-hand).
+    pub mount: PoseSpec,
+}
+
+/// The dot pattern and where it is mounted.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PatternSpec {
+    /// `grid` (n x n with one marker) or `explicit` (the `dots` list).
+    #[serde(default = "default_layout")]
+    pub layout: String,
+    #[serde(default)]
+    pub grid_size: Option<usize>,
+    #[serde(default)]
+    pub spacing: Option<f64>,
+    #[serde(default)]
+    pub radius: Option<f64>,
+    #[serde(default)]
+    pub marker_radius: Option<f64>,
+    #[serde(default)]
+    pub dots: Option<Vec<crate::Dot>>,
+    pub polarity: Polarity,
+    #[serde(default = "default_face")]
+    pub viewed_from: crate::Face,
+    /// Grey level of the plate and of the dots, as fractions of full scale.
+    pub plate_level: f64,
+    pub dot_level: f64,
+    /// platform_from_pattern (eye-to-hand) or base_from_pattern (eye-in-hand).
+    pub mount: PoseSpec,
+}
+
+fn default_layout() -> String {
+    "grid".into()
+}
+fn default_face() -> crate::Face {
+    crate::Face::PlusZ
+}
+
+/// Image formation beyond the ideal pinhole: all optional, all seeded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ImageSpec {
+    /// Gaussian defocus blur, σ in pixels (0: none).
+    pub blur_sigma: f64,
+    /// Vignetting: relative intensity loss at the image corners (0..1).
+    pub vignetting: f64,
+    /// Read noise, σ in grey levels of an 8-bit scale.
+    pub read_noise: f64,
+    /// Full-well capacity in electrons at full scale, for shot noise (0: none).
+    pub full_well: f64,
+    /// Exposure multiplier; values above full scale saturate.
+    pub exposure: f64,
+    /// 8 or 16.
+    pub bit_depth: u32,
+    pub seed: u64,
+}
+
+impl Default for ImageSpec {
+    fn default() -> Self {
+        Self { blur_sigma: 0.0, vignetting: 0.0, read_noise: 0.0, full_well: 0.0, exposure: 1.0, bit_depth: 8, seed: 1 }
+    }
+}
+
+/// Encoder readings for the joint-reading calibration methods: each leg
+/// reads its length plus an unknown constant offset plus noise.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EncoderSpec {
+    pub offset_sigma: f64,
+    pub noise_sigma: f64,
+    pub seed: u64,
+}
+
+impl Default for EncoderSpec {
+    fn default() -> Self {
+        Self { offset_sigma: 0.01, noise_sigma: 2e-6, seed: 5 }
+    }
+}
+
+/// The servo task of the paper's Table 1 and the loop's timing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServoSpec {
+    /// Goal pose of the platform, base_from_platform.
+    pub goal: PoseSpec,
+    /// Initial servo error s = (ᵐt_m*, u·θ) of eq. 10: the goal's pose in
+    /// the initial mobile frame (m_from_m*), as translation and rotation.
+    pub initial_error: PoseSpec,
+    /// Camera frame rate, Hz; the control period is its inverse.
+    pub frame_rate: f64,
+    /// Simulation step of the actuators, seconds.
+    pub sim_step: f64,
+    /// Leg-velocity saturation, m/s.
+    pub max_leg_speed: f64,
+    /// Give up after this much simulated time, seconds.
+    pub timeout: f64,
+}
+
+/// A complete scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    pub robot: RobotSpec,
+    pub camera: CameraSpec,
+    pub pattern: PatternSpec,
+    #[serde(default)]
+    pub actuators: ActuatorModel,
+    #[serde(default)]
+    pub image: ImageSpec,
+    #[serde(default)]
+    pub encoders: EncoderSpec,
+    pub servo: ServoSpec,
+    /// Number of images at free poses that `jointfree dataset` adds.
+    #[serde(default)]
+    pub free_images: usize,
+}
+
+impl Scenario {
+    /// The built-in desktop hexapod with the paper's 9-dot pattern.
+    pub fn default_scenario() -> Self {
+        // The embedded file is tested; a failure here is a build defect.
+        Self::from_toml_str(DEFAULT_SCENARIO, Path::new("<built-in default>"))
+            .unwrap_or_else(|e| panic!("built-in scenario is invalid: {e}"))
+    }
+
+    /// The built-in scenario with a dense 7x7 pattern.
+    pub fn dense_scenario() -> Self {
+        Self::from_toml_str(DENSE_SCENARIO, Path::new("<built-in dense>"))
+            .unwrap_or_else(|e| panic!("built-in scenario is invalid: {e}"))
+    }
+
+    /// A built-in scenario by name (`default`, `dense`).
+    pub fn builtin(name: &str) -> Option<Self> {
+        match name {
+            "default" => Some(Self::default_scenario()),
+            "dense" => Some(Self::dense_scenario()),
+            _ => None,
+        }
+    }
+
+    pub fn load(path: &Path) -> Result<Self, SceneError> {
+        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io { path: path.to_path_buf(), source })?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// Parses and validates; `path` only names the source in errors.
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, SceneError> {
+        let s: Scenario = toml::from_str(text)
+            .map_err(|e| SceneError::Parse { path: path.to_path_buf(), message: e.to_string() })?;
+        s.validate(path)?;
+        Ok(s)
+    }
+
+    pub fn to_toml_string(&self) -> String {
+        // Serialising plain data to TOML cannot fail for these types.
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+
+    fn validate(&self, path: &Path) -> Result<(), SceneError> {
+        let bad = |key: &str, reason: String| Err(SceneError::invalid(path, key, reason));
+        let r = &self.robot;
+        let positive = [
+            ("robot.base_radius", r.base_radius),
+            ("robot.platform_radius", r.platform_radius),
+            ("robot.leg_min", r.leg_min),
+            ("robot.leg_max", r.leg_max),
+            ("servo.frame_rate", self.servo.frame_rate),
+            ("servo.sim_step", self.servo.sim_step),
+            ("servo.max_leg_speed", self.servo.max_leg_speed),
+            ("servo.timeout", self.servo.timeout),
+            ("pattern.plate_level", self.pattern.plate_level + 1e-300),
+            ("image.exposure", self.image.exposure),
+        ];
+        for (key, v) in positive {
+            if !v.is_finite() || v <= 0.0 {
+                return bad(key, format!("must be finite and > 0, got {v}"));
+            }
+        }
+        let non_negative = [
+            ("robot.error_sigma", r.error_sigma),
+            ("robot.limit_error_sigma", r.limit_error_sigma),
+            ("image.blur_sigma", self.image.blur_sigma),
+            ("image.read_noise", self.image.read_noise),
+            ("image.full_well", self.image.full_well),
+            ("encoders.offset_sigma", self.encoders.offset_sigma),
+            ("encoders.noise_sigma", self.encoders.noise_sigma),
+        ];
+        for (key, v) in non_negative {
+            if !v.is_finite() || v < 0.0 {
+                return bad(key, format!("must be finite and >= 0, got {v}"));
+            }
+        }
+        if r.leg_max <= r.leg_min {
+            return bad("robot.leg_max", format!("must exceed robot.leg_min ({} <= {})", r.leg_max, r.leg_min));
+        }
+        if !(0.0..1.0).contains(&self.image.vignetting) {
+            return bad("image.vignetting", format!("must be in [0, 1), got {}", self.image.vignetting));
+        }
+        if self.image.bit_depth != 8 && self.image.bit_depth != 16 {
+            return bad("image.bit_depth", format!("must be 8 or 16, got {}", self.image.bit_depth));
+        }
+        for (key, v) in [("pattern.plate_level", self.pattern.plate_level), ("pattern.dot_level", self.pattern.dot_level)] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(key, format!("must be in [0, 1], got {v}"));
+            }
+        }
+        if let Err((key, reason)) = self.camera_model().validate() {
+            return bad(&format!("camera.{key}"), reason);
+        }
+        if let Err(e) = self.actuators.validate() {
+            return bad("actuators", e.to_string());
+        }
+        let pattern = self.pattern_model().map_err(|(k, reason)| SceneError::invalid(path, format!("pattern.{k}"), reason))?;
+        if let Err((key, reason)) = pattern.validate() {
+            return bad(&format!("pattern.{key}"), reason);
+        }
+        Ok(())
+    }
+
+    /// The camera model.
+    pub fn camera_model(&self) -> Camera {
+        let c = &self.camera;
+        Camera { width: c.width, height: c.height, fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy, distortion: c.distortion }
+    }
+
+    /// The dot pattern; `Err((key, reason))` when the layout is incomplete.
+    pub fn pattern_model(&self) -> Result<Pattern, (String, String)> {
+        let p = &self.pattern;
+        let mut pattern = match p.layout.as_str() {
+            "grid" => {
+                let need = |name: &str, v: Option<f64>| v.ok_or((name.to_string(), "required by layout = \"grid\"".to_string()));
+                let n = p.grid_size.ok_or(("grid_size".to_string(), "required by layout = \"grid\"".to_string()))?;
+                if n < 2 {
+                    return Err(("grid_size".into(), format!("must be >= 2, got {n}")));
+                }
+                Pattern::grid(n, need("spacing", p.spacing)?, need("radius", p.radius)?, need("marker_radius", p.marker_radius)?, p.polarity)
+            }
+            "explicit" => {
+                let dots = p.dots.clone().ok_or(("dots".to_string(), "required by layout = \"explicit\"".to_string()))?;
+                Pattern { polarity: p.polarity, viewed_from: p.viewed_from, dots }
+            }
+            other => return Err(("layout".into(), format!("unknown layout {other:?}: expected \"grid\" or \"explicit\""))),
+        };
+        pattern.viewed_from = p.viewed_from;
+        Ok(pattern)
+    }
+
+    /// The pattern, for callers after validation (which checked it).
+    pub fn pattern(&self) -> Pattern {
+        self.pattern_model().unwrap_or_else(|(k, r)| panic!("scenario validated but pattern.{k}: {r}"))
+    }
+
+    /// Nominal joint centres in the base and platform frames.
+    pub fn cad_points(&self) -> ([Vector3<f64>; LEGS], [Vector3<f64>; LEGS]) {
+        let r = &self.robot;
+        let side = |i: usize| if i % 2 == 0 { -1.0 } else { 1.0 };
+        let third = 2.0 * std::f64::consts::PI / 3.0;
+        let a = match r.base_points {
+            Some(p) => p.map(Vector3::from),
+            None => std::array::from_fn(|i| {
+                let ang = (i / 2) as f64 * third + side(i) * r.base_half_angle;
+                Vector3::new(r.base_radius * ang.cos(), r.base_radius * ang.sin(), 0.0)
+            }),
+        };
+        let b = match r.platform_points {
+            Some(p) => p.map(Vector3::from),
+            None => std::array::from_fn(|i| {
+                // Leg i joins the base pair at 120°·k to the platform joints
+                // on either side of it: the classic 6-6 layout.
+                let ang = (i / 2) as f64 * third + side(i) * (third / 2.0 - r.platform_half_angle);
+                Vector3::new(r.platform_radius * ang.cos(), r.platform_radius * ang.sin(), 0.0)
+            }),
+        };
+        (a, b)
+    }
+
+    /// fixed_from_base: where the sensor's fixed frame sits on the base.
+    pub fn fixed_from_base(&self) -> Isometry3<f64> {
+        match self.camera.configuration {
+            Configuration::EyeToHand => self.camera.mount.isometry().inverse(),
+            Configuration::EyeInHand => self.pattern.mount.isometry().inverse(),
+        }
+    }
+
+    /// platform_from_mobile: where the sensor's mobile frame sits on the platform.
+    pub fn platform_from_mobile(&self) -> Isometry3<f64> {
+        match self.camera.configuration {
+            Configuration::EyeToHand => self.pattern.mount.isometry(),
+            Configuration::EyeInHand => self.camera.mount.isometry(),
+        }
+    }
+
+    /// fixed_from_mobile for a platform pose base_from_platform.
+    pub fn fixed_from_mobile(&self, base_from_platform: &Isometry3<f64>) -> Isometry3<f64> {
+        self.fixed_from_base() * base_from_platform * self.platform_from_mobile()
+    }
+
+    /// base_from_platform for a sensor pose fixed_from_mobile.
+    pub fn base_from_platform(&self, fixed_from_mobile: &Isometry3<f64>) -> Isometry3<f64> {
+        self.fixed_from_base().inverse() * fixed_from_mobile * self.platform_from_mobile().inverse()
+    }
+
+    /// camera_from_pattern for a sensor pose (the pose vision measures).
+    pub fn camera_from_pattern(&self, fixed_from_mobile: &Isometry3<f64>) -> Isometry3<f64> {
+        match self.camera.configuration {
+            Configuration::EyeToHand => *fixed_from_mobile,
+            Configuration::EyeInHand => fixed_from_mobile.inverse(),
+        }
+    }
+
+    /// fixed_from_mobile for a measured camera_from_pattern (eq. 16-17).
+    pub fn fixed_from_mobile_of_measurement(&self, camera_from_pattern: &Isometry3<f64>) -> Isometry3<f64> {
+        self.camera_from_pattern(camera_from_pattern)
+    }
+
+    /// The CAD model in the sensor frames: what a user would start from.
+    pub fn nominal_model(&self) -> GoughStewart {
+        let (a, b) = self.cad_points();
+        GoughStewart::new(a, b).in_frames(&self.fixed_from_base(), &self.platform_from_mobile().inverse())
+    }
+
+    /// The true model: CAD plus the seeded manufacturing errors. Ground
+    /// truth only: the calibration must find it from images.
+    pub fn true_model(&self) -> GoughStewart {
+        let (a, b) = self.cad_points();
+        let cad = GoughStewart::new(a, b);
+        perturbed_geometry(&cad, self.robot.error_sigma, self.robot.error_seed)
+            .in_frames(&self.fixed_from_base(), &self.platform_from_mobile().inverse())
+    }
+
+    /// Nominal joint limits.
+    pub fn nominal_limits(&self) -> LegLimits {
+        LegLimits::uniform(self.robot.leg_min, self.robot.leg_max)
+    }
+
+    /// True joint limits: nominal plus seeded errors.
+    pub fn true_limits(&self) -> LegLimits {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.robot.error_seed ^ 0x1117_u64);
+        let s = self.robot.limit_error_sigma;
+        let mut draw = || s * rng.sample::<f64, _>(rand_distr::StandardNormal);
+        let mut lim = self.nominal_limits();
+        for i in 0..LEGS {
+            lim.min[i] += draw();
+            lim.max[i] += draw();
+        }
+        lim
+    }
+
+    /// Home pose in the sensor frames.
+    pub fn home_pose(&self) -> Isometry3<f64> {
+        self.fixed_from_mobile(&self.robot.home.isometry())
+    }
+
+    /// The servo task's goal and initial poses in the sensor frames.
+    pub fn servo_poses(&self) -> (Isometry3<f64>, Isometry3<f64>) {
+        let goal = self.fixed_from_mobile(&self.servo.goal.isometry());
+        // fixed_from_m = fixed_from_m* · (m_from_m*)⁻¹
+        (goal, goal * self.servo.initial_error.isometry().inverse())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jointfree_kinematics::limits::limit_poses;
+    use jointfree_kinematics::se3::pose_distance;
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+
+    fn err_of(text: &str) -> String {
+        Scenario::from_toml_str(text, Path::new("s.toml")).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn built_in_scenarios_load() {
+        let d = Scenario::default_scenario();
+        assert_eq!(d.pattern().dots.len(), 9);
+        assert_eq!((d.camera.width, d.camera.height), (1280, 1024));
+        assert_eq!(Scenario::dense_scenario().pattern().dots.len(), 49);
+        // Serialising and parsing again gives the same scenario.
+        let again = Scenario::from_toml_str(&d.to_toml_string(), Path::new("x")).expect("round trip");
+        assert_eq!(again, d);
+    }
+
+    #[test]
+    fn bad_keys_types_and_ranges_are_named() {
+        let e = err_of(&DEFAULT_SCENARIO.replace("base_radius", "base_radus"));
+        assert!(e.contains("base_radus") && e.contains("s.toml"), "{e}");
+        let e = err_of(&DEFAULT_SCENARIO.replace("width = 1280", "width = \"wide\""));
+        assert!(e.contains("width"), "{e}");
+        let e = err_of(&DEFAULT_SCENARIO.replace("fx = 2200.0", "fx = -2200.0"));
+        assert!(e.contains("camera.fx"), "{e}");
+        let e = err_of(&DEFAULT_SCENARIO.replace("leg_max = 0.40", "leg_max = 0.20"));
+        assert!(e.contains("robot.leg_max"), "{e}");
+        let e = err_of(&DEFAULT_SCENARIO.replace("bit_depth = 8", "bit_depth = 12"));
+        assert!(e.contains("image.bit_depth"), "{e}");
+        let e = err_of(&DEFAULT_SCENARIO.replace("marker_radius = 0.012", "marker_radius = 0.045"));
+        assert!(e.contains("pattern.dots"), "{e}");
+        let e = err_of(&DEFAULT_SCENARIO.replace("backlash = 0.00002", "backlash = -1.0"));
+        assert!(e.contains("backlash"), "{e}");
+    }
+
+    #[test]
+    fn sensor_frames_compose() {
+        let s = Scenario::default_scenario();
+        let bp = s.robot.home.isometry();
+        let fm = s.fixed_from_mobile(&bp);
+        let back = s.base_from_platform(&fm);
+        let (dt, dr) = pose_distance(&bp, &back);
+        assert!(dt < 1e-14 && dr < 1e-14);
+        // Leg lengths do not depend on the frames they are computed in.
+        let (a, b) = s.cad_points();
+        let cad = GoughStewart::new(a, b);
+        let q_cad = cad.leg_lengths(&bp);
+        let q_sensor = s.nominal_model().leg_lengths(&fm);
+        for i in 0..LEGS {
+            assert!((q_cad[i] - q_sensor[i]).abs() < 1e-13);
+        }
+    }
+
+    #[test]
+    fn default_servo_task_is_table_1_and_reachable_with_margin() {
+        let s = Scenario::default_scenario();
+        let (goal, initial) = s.servo_poses();
+        let (dt, dr) = pose_distance(&goal, &initial);
+        assert!((dt - 0.0942).abs() < 5e-5, "initial translation error {dt}");
+        assert!((dr - 0.312).abs() < 5e-4, "initial rotation error {dr}");
+        // The decoupled PBVS path: the error s decays along its own direction.
+        let m_from_goal = s.servo.initial_error.isometry();
+        let t0 = m_from_goal.translation.vector;
+        let r0 = m_from_goal.rotation.scaled_axis();
+        for model in [s.nominal_model(), s.true_model()] {
+            for k in 0..=50 {
+                let a = k as f64 / 50.0;
+                let m_from_goal = Isometry3::from_parts(Translation3::from(t0 * a), UnitQuaternion::from_scaled_axis(r0 * a));
+                let pose = goal * m_from_goal.inverse();
+                let q = model.leg_lengths(&pose);
+                let margin = s.true_limits().margin(&q).min(s.nominal_limits().margin(&q));
+                assert!(margin > 0.008, "leg margin {margin} m at path fraction {a}");
+                assert!(model.condition_number(&pose) < 40.0);
+            }
+        }
+        // The pattern stays in view along the way.
+        let cam = s.camera_model();
+        for pose in [goal, initial] {
+            for d in s.pattern().dots {
+                let p = cam.project(&(pose * nalgebra::Point3::new(d.x, d.y, 0.0))).expect("in front");
+                assert!(cam.contains(&p), "dot at {p} out of the image");
+            }
+        }
+    }
+
+    #[test]
+    fn default_limit_poses_are_reachable_and_well_conditioned() {
+        let s = Scenario::default_scenario();
+        for (model, limits) in [(s.nominal_model(), s.nominal_limits()), (s.true_model(), s.true_limits())] {
+            let poses = limit_poses(&model, &limits, &s.home_pose());
+            assert_eq!(poses.len(), 64);
+            for p in &poses {
+                let sol = p.result.as_ref().unwrap_or_else(|e| panic!("configuration {} unreachable: {e}", p.index));
+                assert!(p.condition < 30.0, "configuration {} condition {}", p.index, p.condition);
+                let q = model.leg_lengths(&sol.fixed_from_mobile);
+                for i in 0..LEGS {
+                    assert!((q[i] - p.q[i]).abs() < 1e-10);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn manufacturing_errors_are_about_a_millimetre() {
+        let s = Scenario::default_scenario();
+        let (n, t) = (s.nominal_model(), s.true_model());
+        let rms = ((0..LEGS).map(|i| (n.a[i] - t.a[i]).norm_squared() + (n.b[i] - t.b[i]).norm_squared()).sum::<f64>() / 12.0).sqrt();
+        assert!((0.8e-3..3.5e-3).contains(&rms), "point error RMS {rms}");
+    }
+}

@@ -1,0 +1,1 @@
+//! jointfree-vision: under construction.
