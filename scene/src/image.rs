@@ -51,13 +51,13 @@ impl GrayImage {
     /// Reads a PNG: 8- or 16-bit grey, or RGB(A) converted to grey (alpha
     /// ignored). Errors name the file.
     pub fn load_png(path: &Path) -> Result<Self, SceneError> {
-        let img = image::ImageReader::open(path)
+        let img = ::image::ImageReader::open(path)
             .map_err(|source| SceneError::Io { path: path.to_path_buf(), source })?
             .with_guessed_format()
             .map_err(|source| SceneError::Io { path: path.to_path_buf(), source })?
             .decode()
             .map_err(|e| SceneError::Parse { path: path.to_path_buf(), message: format!("cannot decode image: {e}") })?;
-        use image::DynamicImage as D;
+        use ::image::DynamicImage as D;
         let (w, h) = (img.width(), img.height());
         Ok(match img {
             D::ImageLuma8(b) => Self { width: w, height: h, max_value: 255, data: b.into_raw().into_iter().map(u16::from).collect() },
@@ -76,15 +76,15 @@ impl GrayImage {
     /// Writes a grey PNG of the image's bit depth, atomically.
     pub fn save_png(&self, path: &Path) -> Result<(), SceneError> {
         let mut bytes = Vec::new();
-        let enc_err = |e: image::ImageError| SceneError::Parse { path: path.to_path_buf(), message: format!("cannot encode PNG: {e}") };
-        let encoder = image::codecs::png::PngEncoder::new(&mut bytes);
-        use image::ImageEncoder;
+        let enc_err = |e: ::image::ImageError| SceneError::Parse { path: path.to_path_buf(), message: format!("cannot encode PNG: {e}") };
+        let encoder = ::image::codecs::png::PngEncoder::new(&mut bytes);
+        use ::image::ImageEncoder;
         if self.bit_depth() == 8 {
-            encoder.write_image(&self.to_u8(), self.width, self.height, image::ExtendedColorType::L8).map_err(enc_err)?;
+            encoder.write_image(&self.to_u8(), self.width, self.height, ::image::ExtendedColorType::L8).map_err(enc_err)?;
         } else {
-            // PNG stores 16-bit samples big-endian.
-            let be: Vec<u8> = self.data.iter().flat_map(|v| v.to_be_bytes()).collect();
-            encoder.write_image(&be, self.width, self.height, image::ExtendedColorType::L16).map_err(enc_err)?;
+            // The encoder takes native-endian samples and writes PNG big-endian.
+            let ne: Vec<u8> = self.data.iter().flat_map(|v| v.to_ne_bytes()).collect();
+            encoder.write_image(&ne, self.width, self.height, ::image::ExtendedColorType::L16).map_err(enc_err)?;
         }
         crate::write_atomic(path, &bytes)
     }
