@@ -153,7 +153,7 @@ impl Dataset {
         let _ = writeln!(s, "]");
         for im in &self.images {
             let legs: Vec<String> = im.legs.iter().map(|l| format!("\"{}\"", l.as_str())).collect();
-            let _ = writeln!(s, "\n[[image]]\nfile = \"{}\"\nlegs = [{}]", im.file, legs.join(", "));
+            let _ = writeln!(s, "\n[[image]]\nfile = {}\nlegs = [{}]", quoted(&im.file), legs.join(", "));
             if let Some(j) = im.joints {
                 finite(&file, "image.joints", &j)?;
                 let _ = writeln!(s, "joints = {}", list(&j));
@@ -191,6 +191,11 @@ fn finite(file: &Path, key: &str, values: &[f64]) -> Result<(), SceneError> {
         None => Ok(()),
         Some(k) => Err(SceneError::invalid(file, format!("{key}[{k}]"), "refusing to write a non-finite number")),
     }
+}
+
+/// A TOML basic string with every character that needs it escaped.
+fn quoted(text: &str) -> String {
+    toml::Value::String(text.to_string()).to_string()
 }
 
 fn list(values: &[f64]) -> String {
@@ -265,8 +270,8 @@ impl Truth {
             finite(file, "image", &im.leg_lengths)?;
             let _ = writeln!(
                 s,
-                "\n[[image]]\nfile = \"{}\"\ntranslation = {}\nrotation = {}\nleg_lengths = {}",
-                im.file,
+                "\n[[image]]\nfile = {}\ntranslation = {}\nrotation = {}\nleg_lengths = {}",
+                quoted(&im.file),
                 list(&im.translation),
                 list(&im.rotation),
                 list(&im.leg_lengths)
