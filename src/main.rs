@@ -5,6 +5,10 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod cli;
+mod synth;
+mod mcap_log;
+mod plots;
+mod servo_loop;
 
 /// Closes a parallel robot's control loop from camera pixels to leg
 /// velocities, with no joint sensors: render, detect, calibrate, servo.
@@ -34,14 +38,30 @@ enum Command {
     Calibrate(cli::calibrate::Args),
     /// Servos the simulated robot from pixels to leg velocities (PBVS).
     Servo(cli::servo::Args),
+    /// Runs the render, vision, calibration and loop benchmarks, each beside
+    /// a baseline measured in the same run.
+    Bench(cli::bench::Args),
+    /// The whole story on the default scenario: render the calibration
+    /// folder, calibrate with and without joint readings, servo with each
+    /// gain, and report against the paper.
+    Demo(cli::demo::Args),
+    /// Runs vision and calibration again on the images an MCAP log holds.
+    Replay(cli::replay::Args),
 }
 
 fn main() -> Result<()> {
+    // Mesa's Vulkan device-select layer probes for a Wayland display and
+    // complains on stderr when there is none; wgpu picks the adapter itself.
+    // Set before any thread starts.
+    if std::env::var_os("NODEVICE_SELECT").is_none() && std::env::var_os("MESA_VK_DEVICE_SELECT").is_none() {
+        std::env::set_var("NODEVICE_SELECT", "1");
+    }
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let cli = Cli::parse();
     match cli.command {
@@ -52,5 +72,8 @@ fn main() -> Result<()> {
         Command::Detect(args) => cli::detect::run(args),
         Command::Calibrate(args) => cli::calibrate::run(args),
         Command::Servo(args) => cli::servo::run(args),
+        Command::Bench(args) => cli::bench::run(args),
+        Command::Demo(args) => cli::demo::run(args),
+        Command::Replay(args) => cli::replay::run(args),
     }
 }

@@ -1,1 +1,70 @@
-//! jointfree-calib: under construction.
+//! Kinematic calibration of a Gough-Stewart platform from measured poses,
+//! without joint readings (Andreff & Martinet 2009, eq. 30) and with them
+//! (eq. 28-29, eq. 20), for comparison.
+//!
+//! # Conventions
+//! - Frames as in the paper: `f` fixed (the camera, eye-to-hand), `m` mobile
+//!   (the pattern). Poses are `fixed_from_mobile: Isometry3<f64>`; A_i is in
+//!   the fixed frame, B_i in the mobile frame. Leg i has length
+//!   `‖R_j B_i + t_j − A_i‖` in image j.
+//! - Units: metres, radians. Residuals are leg-length residuals in metres
+//!   (modelled minus expected).
+//! - Pose covariances are 6x6 over (δt, δθ), translation first: the true
+//!   pose is `(exp([δθ]×)·R, t + δt)`, both in the fixed frame.
+//!   [`covariance_from_rvec`] converts OpenCV's (tvec, rvec) covariance.
+//!
+//! # What it takes and gives
+//! [`calibrate`] takes one [`Observation`] per image (pose, optional
+//! covariance, which limit each leg is at, optional encoder readings) and
+//! [`CalibParams`], and gives a [`Calibration`]: per leg A_i, B_i, the limit
+//! lengths or the joint offset, their covariance and 1σ, residuals per image
+//! with outliers flagged, an [`Identifiability`] report and the solver's
+//! iterations. The six legs are independent problems, solved in parallel.
+//!
+//! # Formulation
+//! The joint-free method gives each leg one unknown length per limit,
+//! `L_min` and `L_max`, and fits `‖R_j B + t_j − A‖ − L_s` over the images.
+//! The paper's eq. 30 sums `(d_j² − d_k²)²` over all 32·31/2 pairs at the
+//! same limit; since `Σ_{j<k} (x_j − x_k)² = n Σ_j (x_j − x̄)²`, that is
+//! exactly least squares on `d_j² − L_s²` with `L_s²` free. Fitting the
+//! distances instead of their squares makes it the maximum-likelihood
+//! estimate for stop scatter (which is in length units, the same on both
+//! limits), uses 64 residuals instead of 992 correlated ones, and gives an
+//! honest covariance and the limit lengths as by-products. The literal
+//! eq. 30 is kept in [`baseline`] for comparison.
+//!
+//! Per leg, Levenberg-Marquardt (crate `levenberg-marquardt`) runs on
+//! analytic Jacobians from a closed-form linear start (see `linear.rs`) or
+//! a CAD model; pose covariances become per-residual weights with one
+//! extra variance component (stop scatter, encoder noise) estimated from
+//! the residuals; the Huber loss is minimised in square-root form; 1σ
+//! comes from `s² (JᵀJ)⁻¹`.
+//!
+//! A pose error is shared by the six legs of an image, so where pose
+//! covariances are given the legs are not independent: a joint refinement
+//! (`coupled.rs`, [`CalibParams::coupled`]) then minimises the generalised
+//! least squares over each image's 6x6 residual covariance
+//! `σ_e² I + G Σ Gᵀ`, which cancels the poorly measured pose directions
+//! (depth, tilt) across legs. It starts from the per-leg solutions and
+//! takes Marquardt steps on the block-assembled 48 x 48 normal equations
+//! (cross-checked against the crate in a unit test).
+//!
+//! [`synth`] makes joint-limit data with known truth; [`bench::run`] gives
+//! the solve-time figures for `jointfree bench`.
+
+mod coupled;
+mod error;
+mod linear;
+mod model;
+mod problem;
+mod solve;
+
+pub mod baseline;
+pub mod bench;
+pub mod synth;
+
+pub use error::CalibError;
+pub use model::{
+    CalibParams, Calibration, Identifiability, ImageResidual, LegCalibration, Method, Observation, Start, WeakDirection,
+};
+pub use solve::{calibrate, calibrate_leg, covariance_from_rvec, covariance_of_inverse};

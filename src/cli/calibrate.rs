@@ -1,10 +1,289 @@
-// Placeholder until the `calibrate` command lands; replaced by its owner.
-use anyhow::{bail, Result};
+//! `jointfree calibrate`: an image folder in the data-set contract → vision
+//! on every image (in parallel) → calibration → calib.toml, and a report.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use jointfree_calib::{calibrate, CalibError, covariance_from_rvec, covariance_of_inverse, CalibParams, Method, Observation, Start};
+use jointfree_scene::dataset::{Dataset, Truth};
+use jointfree_scene::{Configuration, GrayImage};
+use rayon::prelude::*;
+use serde_json::json;
 
 /// Arguments of `jointfree calibrate`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// The data-set folder (holding dataset.toml and images/), or its dataset.toml.
+    dir: PathBuf,
+    /// joint-free (eq. 30, no joint readings), joints (eq. 29, readings with
+    /// unknown offsets) or ikm (eq. 20, readings taken as exact).
+    #[arg(long, default_value = "joint-free")]
+    method: String,
+    /// Where to write the result (written atomically).
+    #[arg(long, default_value = "calib.toml")]
+    out: PathBuf,
+    /// Print one JSON document on stdout instead of the report.
+    #[arg(long)]
+    json: bool,
+    /// After calibrating, compare with the folder's truth.toml (synthetic
+    /// sets only; the calibration itself never reads it).
+    #[arg(long)]
+    truth: bool,
+    /// Huber loss threshold, in robust residual σ (e.g. 1.345); default: plain least squares.
+    #[arg(long)]
+    huber: Option<f64>,
+    /// Ignore the pose covariances that vision reports (unit weights).
+    #[arg(long)]
+    no_covariances: bool,
+    /// Start from the CAD model of this calibration file instead of the closed form.
+    #[arg(long)]
+    start: Option<PathBuf>,
+}
 
-pub fn run(_args: Args) -> Result<()> {
-    bail!("`jointfree calibrate` is not built yet")
+struct Posed {
+    index: usize,
+    pose: Result<(nalgebra::Isometry3<f64>, nalgebra::Matrix6<f64>, f64), String>,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let t0 = Instant::now();
+    let method: Method = args.method.parse()?;
+    // Name what is missing before the reader's generic I/O error does.
+    if !args.dir.exists() {
+        bail!("{}: no such folder or file (expected a data-set folder holding dataset.toml, or its dataset.toml)", args.dir.display());
+    }
+    if args.dir.is_dir() && !args.dir.join("dataset.toml").exists() {
+        let empty = std::fs::read_dir(&args.dir).map(|mut d| d.next().is_none()).unwrap_or(false);
+        bail!(
+            "{}: {}; a data-set folder holds dataset.toml and images/ (see `jointfree dataset --out DIR`)",
+            args.dir.display(),
+            if empty { "the folder is empty" } else { "no dataset.toml in this folder" }
+        );
+    }
+    let ds = Dataset::load(&args.dir).with_context(|| format!("loading data set {}", args.dir.display()))?;
+    if ds.images.is_empty() {
+        bail!("{}: the data set lists no images (no [[image]] in dataset.toml)", args.dir.display());
+    }
+    if method != Method::JointFree && ds.images.iter().all(|i| i.joints.is_none()) {
+        bail!("{}: method {method} needs joint readings (`joints` in [[image]]), and no image has them", args.dir.display());
+    }
+    let start = match &args.start {
+        None => Start::ClosedForm,
+        Some(p) => Start::Nominal(Box::new(jointfree_scene::dataset::Calibration::load(p).with_context(|| format!("loading start model {}", p.display()))?.model())),
+    };
+
+    // Vision on every image, in parallel.
+    let bar = if args.json { ProgressBar::hidden() } else { ProgressBar::new(ds.images.len() as u64) };
+    bar.set_style(ProgressStyle::with_template("{prefix} [{bar:40}] {pos}/{len} {elapsed_precise} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()));
+    bar.set_prefix("vision");
+    let params = jointfree_vision::VisionParams::default();
+    let t_vision = Instant::now();
+    let posed: Vec<Posed> = ds
+        .images
+        .par_iter()
+        .enumerate()
+        .map(|(index, entry)| {
+            let path = ds.image_path(entry);
+            let pose = load_image(&path)
+                .and_then(|img| jointfree_vision::locate_pattern(&img, &ds.camera, &ds.pattern, &params).map_err(|e| format!("no pose: {e}")))
+                .map(|est| {
+                    let cp = est.camera_from_pattern;
+                    let cov = covariance_from_rvec(&cp.rotation.scaled_axis(), &est.covariance);
+                    match ds.configuration {
+                        Configuration::EyeToHand => (cp, cov, est.reprojection_rms_px),
+                        Configuration::EyeInHand => (cp.inverse(), covariance_of_inverse(&cp, &cov), est.reprojection_rms_px),
+                    }
+                });
+            bar.inc(1);
+            Posed { index, pose }
+        })
+        .collect();
+    bar.finish_and_clear();
+    let vision_ms = t_vision.elapsed().as_secs_f64() * 1e3;
+
+    let mut rejected: Vec<(usize, String)> = Vec::new();
+    let mut obs = Vec::new();
+    let mut obs_image = Vec::new();
+    for p in &posed {
+        match &p.pose {
+            Ok((pose, cov, _)) => {
+                let e = &ds.images[p.index];
+                let cov_ok = cov.iter().all(|v| v.is_finite());
+                obs.push(Observation {
+                    fixed_from_mobile: *pose,
+                    covariance: (!args.no_covariances && cov_ok).then_some(*cov),
+                    legs: e.legs,
+                    joints: e.joints,
+                });
+                obs_image.push(p.index);
+            }
+            Err(reason) => rejected.push((p.index, reason.clone())),
+        }
+    }
+    let file = |k: usize| ds.images[k].file.clone();
+    let cparams = CalibParams { method, start, huber: args.huber, use_covariances: !args.no_covariances, ..CalibParams::default() };
+    let cal = match calibrate(&obs, &cparams) {
+        Ok(c) => c,
+        Err(e) => {
+            // Refuse, saying why, and which images were left out on the way.
+            let why = refusal(&e, method, ds.images.len(), obs.len(), rejected.len());
+            if args.json {
+                let doc = json!({
+                    "method": method.as_str(), "error": why, "images_posed": obs.len(),
+                    "images_rejected": rejected.iter().map(|(k, r)| json!({"file": file(*k), "reason": r})).collect::<Vec<_>>(),
+                });
+                println!("{}", serde_json::to_string_pretty(&doc)?);
+            } else {
+                for (k, r) in &rejected {
+                    eprintln!("rejected {}: {r}", file(*k));
+                }
+            }
+            bail!("{}: cannot calibrate: {why}; nothing written", args.dir.display());
+        }
+    };
+    let used: Vec<usize> = cal.images_used().iter().map(|&k| obs_image[k]).collect();
+    let unused: Vec<usize> = obs_image.iter().copied().filter(|k| !used.contains(k)).collect();
+    let contract = cal.to_contract(ds.configuration);
+    contract.write(&args.out).with_context(|| format!("writing {}", args.out.display()))?;
+    let total_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let outliers: Vec<(usize, usize, f64)> = cal.outliers().into_iter().map(|(k, leg, z)| (obs_image[k], leg, z)).collect();
+
+    // Errors against truth.toml, only on request.
+    let truth = if args.truth {
+        let t = Truth::load(&ds.root).with_context(|| format!("--truth: loading {}", ds.root.join("truth.toml").display()))?;
+        let mut legs = Vec::new();
+        let (mut sa, mut sb) = (0.0, 0.0);
+        for (l, tl) in cal.legs.iter().zip(&t.legs) {
+            let ea = (l.a - nalgebra::Vector3::from(tl.a)).norm();
+            let eb = (l.b - nalgebra::Vector3::from(tl.b)).norm();
+            sa += ea * ea;
+            sb += eb * eb;
+            legs.push((ea, eb));
+        }
+        let mut pose_t = 0.0;
+        let mut pose_r = 0.0;
+        let mut n = 0usize;
+        for p in &posed {
+            if let (Ok((pose, _, _)), Some(ti)) = (&p.pose, t.image(&ds.images[p.index].file)) {
+                let truth_fm = match ds.configuration {
+                    Configuration::EyeToHand => ti.camera_from_pattern(),
+                    Configuration::EyeInHand => ti.camera_from_pattern().inverse(),
+                };
+                let (dt, dr) = jointfree_kinematics::se3::pose_distance(pose, &truth_fm);
+                pose_t += dt * dt;
+                pose_r += dr * dr;
+                n += 1;
+            }
+        }
+        let n = n.max(1) as f64;
+        Some((legs, (sa / 6.0).sqrt(), (sb / 6.0).sqrt(), (pose_t / n).sqrt(), (pose_r / n).sqrt()))
+    } else {
+        None
+    };
+
+    if args.json {
+        let v3 = |v: &nalgebra::Vector3<f64>| [v.x, v.y, v.z];
+        let legs: Vec<_> = cal
+            .legs
+            .iter()
+            .map(|l| {
+                json!({"a": v3(&l.a), "b": v3(&l.b), "sigma_a": v3(&l.sigma_a), "sigma_b": v3(&l.sigma_b),
+                    "rms_residual": l.rms_residual, "q_min": l.q_min, "q_max": l.q_max, "q0": l.q0,
+                    "condition_number": l.identifiability.condition_number, "iterations": l.iterations, "converged": l.converged})
+            })
+            .collect();
+        let mut doc = json!({
+            "method": method.as_str(),
+            "images_used": used.len(),
+            "images_rejected": rejected.iter().map(|(k, r)| json!({"file": file(*k), "reason": r})).collect::<Vec<_>>(),
+            "images_unused": unused.iter().map(|&k| json!({"file": file(k), "reason": "no information for this method (legs free, or no joint readings)"})).collect::<Vec<_>>(),
+            "outliers": outliers.iter().map(|(k, leg, z)| json!({"file": file(*k), "leg": leg, "normalized_residual": z})).collect::<Vec<_>>(),
+            "legs": legs,
+            "residual_unit": "m",
+            "coupled": cal.coupled,
+            "solve_ms": cal.solve_seconds * 1e3,
+            "vision_ms": vision_ms,
+            "total_ms": total_ms,
+            "out": args.out.display().to_string(),
+        });
+        if let Some((legs, ra, rb, pt, pr)) = &truth {
+            doc["truth"] = json!({"a_error_rms": ra, "b_error_rms": rb, "pose_translation_error_rms": pt, "pose_rotation_error_rms": pr,
+                "legs": legs.iter().map(|(a, b)| json!({"a_error": a, "b_error": b})).collect::<Vec<_>>()});
+        }
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+        return Ok(());
+    }
+
+    println!("{} images in {}: {} posed, {} used by {method}, vision {:.0} ms", ds.images.len(), ds.root.display(), obs.len(), used.len(), vision_ms);
+    println!("leg  A_i (fixed frame, mm)               ±1σ (µm)             B_i (mobile frame, mm)              ±1σ (µm)             rms (µm)  cond");
+    for l in &cal.legs {
+        let mm = |v: &nalgebra::Vector3<f64>| format!("{:9.4} {:9.4} {:9.4}", v.x * 1e3, v.y * 1e3, v.z * 1e3);
+        let um = |v: &nalgebra::Vector3<f64>| format!("{:6.1} {:6.1} {:6.1}", v.x * 1e6, v.y * 1e6, v.z * 1e6);
+        println!("{:3}  {}  {}  {}  {}  {:8.2}  {:5.1}", l.leg + 1, mm(&l.a), um(&l.sigma_a), mm(&l.b), um(&l.sigma_b), l.rms_residual * 1e6, l.identifiability.condition_number);
+    }
+    for l in &cal.legs {
+        let mut extra = Vec::new();
+        if let (Some(a), Some(b)) = (l.q_min, l.q_max) {
+            extra.push(format!("q_min {:.4} mm, q_max {:.4} mm", a * 1e3, b * 1e3));
+        }
+        if let Some(q0) = l.q0 {
+            extra.push(format!("q0 {:.4} mm ± {:.1} µm", q0 * 1e3, l.sigma_q0.unwrap_or(0.0) * 1e6));
+        }
+        let w = &l.identifiability.weak_directions[0];
+        let comps: Vec<String> = w.components.iter().take(4).map(|(n, c)| format!("{c:+.2} {n}")).collect();
+        println!("leg {}: {}; weakest direction (±{:.1} µm): {}", l.leg + 1, extra.join(", "), w.sigma * 1e6, comps.join(" "));
+    }
+    for (k, r) in &rejected {
+        println!("rejected {}: {r}", file(*k));
+    }
+    for (k, leg, z) in &outliers {
+        println!("outlier {} on leg {}: residual {z:+.1}σ", file(*k), leg + 1);
+    }
+    if !unused.is_empty() {
+        println!("{} images carry no information for {method} (legs free, or no joint readings)", unused.len());
+    }
+    println!("solve {:.2} ms{}, total {:.0} ms; wrote {}", cal.solve_seconds * 1e3, if cal.coupled { " (coupled GLS)" } else { "" }, total_ms, args.out.display());
+    if let Some((legs, ra, rb, pt, pr)) = truth {
+        println!("against truth.toml: A_i error RMS {:.4} mm, B_i error RMS {:.4} mm; pose error RMS {:.4} mm, {:.4} mrad", ra * 1e3, rb * 1e3, pt * 1e3, pr * 1e3);
+        for (i, (a, b)) in legs.iter().enumerate() {
+            println!("  leg {}: |ΔA| {:.4} mm, |ΔB| {:.4} mm", i + 1, a * 1e3, b * 1e3);
+        }
+    }
+    Ok(())
+}
+
+/// An image from disk, or why not, in words that name the file.
+fn load_image(path: &std::path::Path) -> Result<GrayImage, String> {
+    if !path.exists() {
+        return Err(format!("image file not found: {}", path.display()));
+    }
+    GrayImage::load_png(path).map_err(|e| match e {
+        jointfree_scene::SceneError::Io { path, source } => format!("cannot read image {}: {source}", path.display()),
+        other => format!("cannot load image: {other}"),
+    })
+}
+
+/// Why what is left cannot identify the parameters, in the user's terms
+/// (legs numbered from 1, as in the report).
+fn refusal(e: &CalibError, method: Method, listed: usize, posed: usize, rejected: usize) -> String {
+    let left = format!("{posed} of {listed} images posed, {rejected} rejected");
+    match e {
+        CalibError::TooFewObservations { leg, found, needed, .. } if method == Method::JointFree => format!(
+            "too few poses at a joint limit: leg {} has {found} usable images with every leg at a limit, {method} needs at least {needed} ({left})",
+            leg + 1
+        ),
+        CalibError::TooFewObservations { leg, found, needed, .. } => {
+            format!("too few poses with joint readings: leg {} has {found} usable images, {method} needs at least {needed} ({left})", leg + 1)
+        }
+        CalibError::Degenerate { leg, condition } => format!(
+            "degenerate poses: for leg {} the poses vary too little to determine A and B (condition number {condition:.2e}); take images at distinct joint-limit configurations ({left})",
+            leg + 1
+        ),
+        CalibError::StartFailed { leg, reason } => {
+            format!("too few or too similar poses: the closed-form start for leg {} failed ({reason}) ({left})", leg + 1)
+        }
+        other => format!("{other} ({left})"),
+    }
 }

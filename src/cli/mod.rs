@@ -1,10 +1,13 @@
 //! One module per subcommand, each with its `Args` and `run`.
 
+pub mod bench;
 pub mod calibrate;
 pub mod dataset;
+pub mod demo;
 pub mod detect;
 pub mod limits;
 pub mod render;
+pub mod replay;
 pub mod scenario;
 pub mod servo;
 

@@ -1,1 +1,68 @@
-//! jointfree-vision: under construction.
+//! jointfree-vision: from the pixels of one camera image to the pose of the
+//! dot pattern in the camera frame, `camera_from_pattern`, with its
+//! covariance; or a clear reason why there is no pose.
+//!
+//! # Conventions
+//! - Frames: `camera` is OpenCV's (x right, y down, z forward); `pattern`
+//!   has its dots in the z = 0 plane. The result is `camera_from_pattern`
+//!   (maps pattern coordinates to camera coordinates). Eye-to-hand it is
+//!   `fixed_from_mobile`, eye-in-hand its inverse.
+//! - Pixels follow OpenCV: (0, 0) is the centre of the top-left pixel.
+//!   Measured centroids are in *distorted* pixels (where they are seen);
+//!   the camera model ([`jointfree_scene::Camera`]) maps them.
+//! - Units: metres, radians, pixels; grey levels on the image's own scale
+//!   (`0..=max_value`) unless a field says otherwise.
+//! - Covariances of a pose are 6x6, translation (m) then rotation vector
+//!   u·θ (rad), of the reported `camera_from_pattern`'s own (t, r).
+//! - `viewed_from` decides which of a planar match and its mirror image is
+//!   the pattern: only poses that see the printed face from that side are
+//!   returned.
+//!
+//! # What it takes and gives
+//! - [`detect_dots`]: image → sub-pixel dot centroids, each with its noise
+//!   covariance: a decimated local-mean threshold finds candidates; each is
+//!   refined at full resolution from its grey levels against a background
+//!   plane fitted to a ring of plate around it ([`CentroidMethod`]: the
+//!   maximum-likelihood edge fit on sharp images, the edge-band coverage
+//!   centroid on blurred ones; both measured against the grey-weighted and
+//!   binary centroids and the Cramér-Rao bound in the tests).
+//! - [`identify`]: dots → which pattern dot each one is (any coplanar
+//!   pattern without rotational symmetry; missing dots, extra blobs, any
+//!   in-plane rotation), verified by a homography and dot sizes.
+//! - [`estimate_pose`]: identified dots → pose (OpenCV IPPE, both planar
+//!   solutions tried, OpenCV LM refinement, then a weighted Gauss-Newton on
+//!   the model of each projected disc's *area centroid*: the perspective
+//!   bias correction), with covariance from the Jacobian and the measured
+//!   residual.
+//! - [`locate_pattern`]: the three in a row; [`Tracker`]: the same, fed by
+//!   the previous pose (prediction windows), falling back to detection.
+//! - [`baseline`]: the plain OpenCV pipeline (SimpleBlobDetector +
+//!   solvePnP ITERATIVE) that benchmarks compare against;
+//!   [`bench::bench_figures`]: the figures `jointfree bench` reports.
+//! - [`synthetic`]: an analytic, supersampled CPU image of the pattern, for
+//!   tests that need no GPU; [`overlay`]: the inspection picture.
+
+pub mod baseline;
+pub mod bench;
+mod centroid;
+mod detect;
+mod error;
+pub mod geometry;
+mod identify;
+pub mod overlay;
+mod pose;
+pub mod synthetic;
+mod tracker;
+
+pub use centroid::{refine_dot, CentroidMethod, CentroidParams, Ellipse, RefinedDot};
+pub use detect::{detect_dots, Detection, DetectionDiagnostics, DotParams};
+pub use error::VisionError;
+pub use geometry::{project_disc, DiscProjection};
+pub use identify::{identify, Identification, IdentifyParams};
+pub use pose::{estimate_pose, pose_information_bound, IdentifiedDot, PoseDiagnostics, PoseEstimate, PoseParams};
+pub use tracker::{locate_pattern, Mode, Tracker, VisionParams};
+
+pub use jointfree_scene::{Camera, GrayImage, Pattern};
+
+/// The fewest identified dots a pose is computed from.
+pub const MIN_DOTS: usize = 4;

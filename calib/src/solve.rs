@@ -1,0 +1,518 @@
+//! Per-leg calibration: data selection, closed-form start, weighted and
+//! robust Levenberg-Marquardt passes, uncertainties and diagnostics.
+
+use std::time::Instant;
+
+use jointfree_kinematics::limits::LegState;
+use jointfree_kinematics::{Isometry3, Matrix6, Vector3, LEGS};
+use levenberg_marquardt::LevenbergMarquardt;
+use nalgebra::{DMatrix, DVector, Matrix3, Vector6};
+use rayon::prelude::*;
+
+use crate::linear::closed_form;
+use crate::model::*;
+use crate::problem::{extra_count, FiniteDifferenceProblem, LegProblem, Row};
+use crate::CalibError;
+
+/// Converts a pose covariance of OpenCV's (tvec, rvec) into the (δt, δθ)
+/// fixed-frame tangent covariance that [`Observation::covariance`] takes:
+/// `exp(φ + δφ) ≈ exp(J_l(φ) δφ) exp(φ)`, with `J_l` the left Jacobian of SO(3).
+pub fn covariance_from_rvec(rvec: &Vector3<f64>, cov_tvec_rvec: &Matrix6<f64>) -> Matrix6<f64> {
+    let theta = rvec.norm();
+    let k = jointfree_kinematics::se3::skew(rvec);
+    let (a, b) = if theta < 1e-5 {
+        (0.5 - theta * theta / 24.0, 1.0 / 6.0 - theta * theta / 120.0)
+    } else {
+        ((1.0 - theta.cos()) / (theta * theta), (theta - theta.sin()) / (theta * theta * theta))
+    };
+    let jl = Matrix3::identity() + k * a + k * k * b;
+    let mut t = Matrix6::identity();
+    t.fixed_view_mut::<3, 3>(3, 3).copy_from(&jl);
+    t * cov_tvec_rvec * t.transpose()
+}
+
+/// The (δt, δθ) covariance of `pose.inverse()` from that of `pose` (for
+/// eye-in-hand, where fixed_from_mobile = camera_from_pattern⁻¹): to first
+/// order δθ' = −Rᵀδθ and δt' = −Rᵀδt − Rᵀ[t]×δθ.
+pub fn covariance_of_inverse(pose: &Isometry3<f64>, cov: &Matrix6<f64>) -> Matrix6<f64> {
+    let rt = pose.rotation.to_rotation_matrix().matrix().transpose();
+    let mut m = Matrix6::zeros();
+    m.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-rt));
+    m.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-rt * jointfree_kinematics::se3::skew(&pose.translation.vector)));
+    m.fixed_view_mut::<3, 3>(3, 3).copy_from(&(-rt));
+    m * cov * m.transpose()
+}
+
+/// Gradient of the leg length with respect to the pose error (δt, δθ).
+pub(crate) fn length_gradient(row: &Row, a: &Vector3<f64>, b: &Vector3<f64>) -> Vector6<f64> {
+    let d = row.leg_vector(a, b);
+    let u = d / d.norm();
+    let c = (row.r * b).cross(&u);
+    Vector6::new(u.x, u.y, u.z, c.x, c.y, c.z)
+}
+
+pub(crate) fn check_inputs(obs: &[Observation]) -> Result<(), CalibError> {
+    for (image, o) in obs.iter().enumerate() {
+        let p = &o.fixed_from_mobile;
+        if !(p.translation.vector.iter().all(|v| v.is_finite()) && p.rotation.coords.iter().all(|v| v.is_finite())) {
+            return Err(CalibError::NonFinite { image, what: "pose" });
+        }
+        if let Some(j) = o.joints {
+            if j.iter().any(|v| !v.is_finite()) {
+                return Err(CalibError::NonFinite { image, what: "joint reading" });
+            }
+        }
+        if let Some(c) = o.covariance {
+            if c.iter().any(|v| !v.is_finite()) {
+                return Err(CalibError::NonFinite { image, what: "pose covariance" });
+            }
+            let asym = (c - c.transpose()).abs().max();
+            let eig = c.symmetric_eigenvalues();
+            if asym > 1e-9 * c.abs().max().max(1e-300) || eig.min() < -1e-9 * eig.max().abs().max(1e-300) {
+                return Err(CalibError::BadCovariance { image });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The rows of one leg and the names of its limit sides.
+pub(crate) fn select_rows(obs: &[Observation], leg: usize, params: &CalibParams) -> (Vec<Row>, Vec<LegState>) {
+    let mut sides = Vec::new();
+    if params.method == Method::JointFree {
+        for s in [LegState::Min, LegState::Max] {
+            if obs.iter().any(|o| o.legs[leg] == s) {
+                sides.push(s);
+            }
+        }
+    }
+    let rows = obs
+        .iter()
+        .enumerate()
+        .filter_map(|(image, o)| {
+            let (side, q) = match params.method {
+                Method::JointFree => (sides.iter().position(|s| *s == o.legs[leg])?, 0.0),
+                Method::Joints => (0, o.joints?[leg]),
+                Method::InverseModel => {
+                    let q = match (o.joints, o.legs[leg], params.nominal_limits) {
+                        (Some(j), _, _) => j[leg],
+                        (None, LegState::Min, Some(l)) => l.min[leg],
+                        (None, LegState::Max, Some(l)) => l.max[leg],
+                        _ => return None,
+                    };
+                    (0, q)
+                }
+            };
+            let p = &o.fixed_from_mobile;
+            Some(Row {
+                image,
+                r: *p.rotation.to_rotation_matrix().matrix(),
+                t: p.translation.vector,
+                side,
+                q,
+                w: 1.0,
+                pose_var: 0.0,
+                cov: if params.use_covariances { o.covariance } else { None },
+            })
+        })
+        .collect();
+    (rows, sides)
+}
+
+/// The variance component σ_e² ≥ 0 for which Σ e²/(σ_e² + v) = dof.
+fn variance_component(e: &DVector<f64>, rows: &[Row], dof: f64) -> f64 {
+    let chi2 = |s: f64| e.iter().zip(rows).map(|(e, r)| e * e / (s + r.pose_var).max(1e-300)).sum::<f64>();
+    if rows.iter().all(|r| r.pose_var <= 0.0) {
+        return e.norm_squared() / dof;
+    }
+    if chi2(0.0) <= dof {
+        return 0.0;
+    }
+    let (mut lo, mut hi) = (0.0, e.norm_squared() / dof + rows.iter().map(|r| r.pose_var).fold(0.0, f64::max));
+    for _ in 0..100 {
+        let mid = 0.5 * (lo + hi);
+        if chi2(mid) > dof {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+fn median_abs(v: &DVector<f64>) -> f64 {
+    let mut a: Vec<f64> = v.iter().map(|x| x.abs()).collect();
+    a.sort_by(f64::total_cmp);
+    let n = a.len();
+    if n == 0 {
+        0.0
+    } else if n % 2 == 1 {
+        a[n / 2]
+    } else {
+        0.5 * (a[n / 2 - 1] + a[n / 2])
+    }
+}
+
+struct Passes {
+    iterations: usize,
+    evaluations: usize,
+    converged: bool,
+    termination: String,
+}
+
+fn run_lm(problem: LegProblem<'_>, params: &CalibParams, passes: &mut Passes, finite_differences: bool) -> DVector<f64> {
+    let lm = LevenbergMarquardt::new()
+        .with_ftol(params.tolerance)
+        .with_xtol(params.tolerance)
+        .with_gtol(params.tolerance)
+        .with_patience(params.patience);
+    let (x, jacs, report) = if finite_differences {
+        let (p, report) = lm.minimize(FiniteDifferenceProblem(problem));
+        (p.0.x, p.0.jacobians.get(), report)
+    } else {
+        let (p, report) = lm.minimize(problem);
+        (p.x, p.jacobians.get(), report)
+    };
+    passes.iterations += jacs;
+    passes.evaluations += report.number_of_evaluations;
+    passes.converged = report.termination.was_successful();
+    passes.termination = format!("{:?}", report.termination);
+    x
+}
+
+/// Calibrates one leg.
+pub fn calibrate_leg(obs: &[Observation], leg: usize, params: &CalibParams) -> Result<LegCalibration, CalibError> {
+    calibrate_leg_impl(obs, leg, params, false).map(|(l, _)| l)
+}
+
+/// One leg's solution and its rows with the final weights and pose variances.
+pub(crate) fn calibrate_leg_impl(
+    obs: &[Observation],
+    leg: usize,
+    params: &CalibParams,
+    finite_differences: bool,
+) -> Result<(LegCalibration, Vec<Row>), CalibError> {
+    if leg >= LEGS {
+        return Err(CalibError::InvalidParameter { name: "leg", reason: format!("{leg} is not a leg index (0..{LEGS})") });
+    }
+    let method = params.method;
+    let (mut rows, sides) = select_rows(obs, leg, params);
+    let n_extra = extra_count(method, sides.len());
+    let p = 6 + n_extra;
+    let needed = p + 3;
+    if rows.len() < needed || (method == Method::JointFree && sides.is_empty()) {
+        return Err(CalibError::TooFewObservations { leg, method: method.as_str(), found: rows.len(), needed });
+    }
+
+    // Start point.
+    let x0 = match &params.start {
+        Start::ClosedForm => {
+            let s = closed_form(&rows, method, sides.len()).map_err(|reason| CalibError::StartFailed { leg, reason })?;
+            let mut x = vec![s.a.x, s.a.y, s.a.z, s.b.x, s.b.y, s.b.z];
+            x.extend(s.extras);
+            DVector::from_vec(x)
+        }
+        Start::Nominal(model) => {
+            let (a, b) = (model.a[leg], model.b[leg]);
+            let len: Vec<f64> = rows.iter().map(|r| r.leg_vector(&a, &b).norm()).collect();
+            let mut x = vec![a.x, a.y, a.z, b.x, b.y, b.z];
+            let mean = |f: &dyn Fn(usize) -> Option<f64>| {
+                let v: Vec<f64> = (0..rows.len()).filter_map(f).collect();
+                v.iter().sum::<f64>() / v.len().max(1) as f64
+            };
+            match method {
+                Method::JointFree => x.extend((0..sides.len()).map(|s| mean(&|j| (rows[j].side == s).then_some(len[j])))),
+                Method::Joints => x.push(mean(&|j| Some(len[j] - rows[j].q))),
+                Method::InverseModel => {}
+            }
+            DVector::from_vec(x)
+        }
+    };
+    if x0.iter().any(|v| !v.is_finite()) {
+        return Err(CalibError::StartFailed { leg, reason: "non-finite start".into() });
+    }
+    let start_rms = {
+        let pr = LegProblem::new(&rows, method, x0.clone(), None);
+        (pr.raw_residuals().norm_squared() / rows.len() as f64).sqrt()
+    };
+
+    let mut passes = Passes { iterations: 0, evaluations: 0, converged: false, termination: String::new() };
+    let dof = (rows.len() - p) as f64;
+    // Pass 1: unit weights.
+    let mut x = run_lm(LegProblem::new(&rows, method, x0, None), params, &mut passes, finite_differences);
+    let has_cov = rows.iter().any(|r| r.cov.is_some());
+    let mut extra_var;
+    // Reweighting passes: the pose covariance projected on the leg, plus one
+    // variance component for what the covariances do not describe.
+    let reweights = if has_cov { 2 } else { 1 };
+    for _ in 0..reweights {
+        let a = Vector3::new(x[0], x[1], x[2]);
+        let b = Vector3::new(x[3], x[4], x[5]);
+        for r in rows.iter_mut() {
+            r.pose_var = match r.cov {
+                Some(c) => {
+                    let g = length_gradient(r, &a, &b);
+                    (g.transpose() * c * g)[0].max(0.0)
+                }
+                None => 0.0,
+            };
+        }
+        let e = LegProblem::new(&rows, method, x.clone(), None).raw_residuals();
+        extra_var = variance_component(&e, &rows, dof);
+        let floor = 1e-30_f64.max(1e-12 * extra_var);
+        for r in rows.iter_mut() {
+            r.w = 1.0 / (extra_var + r.pose_var).max(floor).sqrt();
+        }
+        if has_cov {
+            x = run_lm(LegProblem::new(&rows, method, x, None), params, &mut passes, finite_differences);
+        }
+    }
+    let e = LegProblem::new(&rows, method, x.clone(), None).raw_residuals();
+    extra_var = variance_component(&e, &rows, dof);
+
+    // Robust pass: Huber in units of the robust (MAD) scale.
+    let mut huber_k = None;
+    if let Some(k) = params.huber {
+        if !(k.is_finite() && k > 0.0) {
+            return Err(CalibError::InvalidParameter { name: "huber", reason: format!("must be > 0, got {k}") });
+        }
+        let we = DVector::from_iterator(rows.len(), e.iter().zip(&rows).map(|(e, r)| e * r.w));
+        let scale = 1.4826 * median_abs(&we);
+        if scale > 0.0 {
+            huber_k = Some(k * scale);
+            x = run_lm(LegProblem::new(&rows, method, x, huber_k), params, &mut passes, finite_differences);
+        }
+    }
+
+    // Uncertainty and identifiability at the solution.
+    let problem = LegProblem::new(&rows, method, x.clone(), huber_k);
+    let (res, jac) = problem.evaluate(true);
+    let jac = jac.unwrap_or_else(|| DMatrix::zeros(rows.len(), p));
+    let s2 = res.norm_squared() / dof;
+    let svd = jac.clone().svd(false, true);
+    let v_t = svd.v_t.as_ref().ok_or_else(|| CalibError::SolverFailed { leg, reason: "SVD failed".into() })?;
+    let sv = &svd.singular_values;
+    let mut order: Vec<usize> = (0..sv.len()).collect();
+    order.sort_by(|&i, &j| sv[j].total_cmp(&sv[i]));
+    let smax = sv[order[0]];
+    let smin = sv[order[sv.len() - 1]];
+    let condition = if smin > 0.0 { smax / smin } else { f64::INFINITY };
+    if condition.is_nan() || condition >= 1e10 {
+        return Err(CalibError::Degenerate { leg, condition });
+    }
+    let mut cov = DMatrix::zeros(p, p);
+    for &k in &order {
+        let v = v_t.row(k).transpose();
+        cov += &v * v.transpose() * (s2 / (sv[k] * sv[k]));
+    }
+    let names = parameter_names(method, &sides);
+    let weak_directions = order
+        .iter()
+        .rev()
+        .take(2)
+        .map(|&k| {
+            let v = v_t.row(k);
+            let mut comps: Vec<(&'static str, f64)> = (0..p).map(|c| (names[c], v[c])).filter(|(_, c)| c.abs() >= 0.1).collect();
+            comps.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()));
+            WeakDirection { sigma: s2.sqrt() / sv[k], singular_value: sv[k], components: comps }
+        })
+        .collect();
+    let identifiability = Identifiability {
+        singular_values: order.iter().map(|&k| sv[k]).collect(),
+        condition_number: condition,
+        weak_directions,
+    };
+
+    // Residuals per image.
+    let e = problem.raw_residuals();
+    let s = if let Some(k) = huber_k {
+        // The robust scale the Huber threshold was set from.
+        k / params.huber.unwrap_or(1.0)
+    } else {
+        s2.sqrt()
+    };
+    let residuals: Vec<ImageResidual> = rows
+        .iter()
+        .zip(e.iter())
+        .map(|(r, &e)| {
+            let normalized = if s > 0.0 { e * r.w / s } else { 0.0 };
+            ImageResidual { image: r.image, residual: e, normalized, outlier: normalized.abs() > params.outlier_threshold }
+        })
+        .collect();
+    let rms_residual = (e.norm_squared() / rows.len() as f64).sqrt();
+
+    let a = Vector3::new(x[0], x[1], x[2]);
+    let b = Vector3::new(x[3], x[4], x[5]);
+    let sd = |k: usize| cov[(k, k)].max(0.0).sqrt();
+    let side_param = |s: LegState| sides.iter().position(|&x| x == s).map(|k| 6 + k);
+    // Limit lengths: parameters (joint-free) or means of the modelled lengths.
+    let limit_length = |s: LegState| -> Option<f64> {
+        if method == Method::JointFree {
+            return side_param(s).map(|k| x[k]);
+        }
+        limit_mean(obs, leg, &a, &b, s)
+    };
+    let sigma_of = |s: LegState| if method == Method::JointFree { side_param(s).map(sd) } else { None };
+    let out = LegCalibration {
+        leg,
+        a,
+        b,
+        sigma_a: Vector3::new(sd(0), sd(1), sd(2)),
+        sigma_b: Vector3::new(sd(3), sd(4), sd(5)),
+        q_min: limit_length(LegState::Min),
+        q_max: limit_length(LegState::Max),
+        sigma_q_min: sigma_of(LegState::Min),
+        sigma_q_max: sigma_of(LegState::Max),
+        q0: (method == Method::Joints).then(|| x[6]),
+        sigma_q0: (method == Method::Joints).then(|| sd(6)),
+        parameter_names: names,
+        parameters: x.clone(),
+        covariance: cov,
+        residuals,
+        rms_residual,
+        sigma0: s2.sqrt(),
+        extra_sigma: extra_var.sqrt(),
+        identifiability,
+        start_rms,
+        iterations: passes.iterations,
+        evaluations: passes.evaluations,
+        converged: passes.converged,
+        termination: passes.termination,
+    };
+    if out.parameters.iter().chain(out.covariance.iter()).any(|v| !v.is_finite()) {
+        return Err(CalibError::SolverFailed { leg, reason: "non-finite result".into() });
+    }
+    Ok((out, rows))
+}
+
+/// Mean modelled length of a leg over the images where it is at limit `s`.
+pub(crate) fn limit_mean(obs: &[Observation], leg: usize, a: &Vector3<f64>, b: &Vector3<f64>, s: LegState) -> Option<f64> {
+    let v: Vec<f64> = obs
+        .iter()
+        .filter(|o| o.legs[leg] == s)
+        .map(|o| (o.fixed_from_mobile.rotation * b + o.fixed_from_mobile.translation.vector - a).norm())
+        .collect();
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+/// Identifiability from a parameter covariance: the weak directions are its
+/// largest eigenvectors; singular values are those of the weighted Jacobian
+/// it came from (`σ0 / sqrt(λ)`).
+pub(crate) fn identifiability_from_covariance(cov: &DMatrix<f64>, sigma0: f64, names: &[&'static str]) -> Identifiability {
+    let eig = cov.clone().symmetric_eigen();
+    let n = cov.nrows();
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&i, &j| eig.eigenvalues[j].total_cmp(&eig.eigenvalues[i]));
+    let lam = |k: usize| eig.eigenvalues[k].max(1e-300);
+    let weak_directions = order
+        .iter()
+        .take(2)
+        .map(|&k| {
+            let v = eig.eigenvectors.column(k);
+            let mut comps: Vec<(&'static str, f64)> = (0..n).map(|c| (names[c], v[c])).filter(|(_, c)| c.abs() >= 0.1).collect();
+            comps.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()));
+            WeakDirection { sigma: lam(k).sqrt(), singular_value: sigma0 / lam(k).sqrt(), components: comps }
+        })
+        .collect();
+    Identifiability {
+        singular_values: order.iter().rev().map(|&k| sigma0 / lam(k).sqrt()).collect(),
+        condition_number: (lam(order[0]) / lam(order[n - 1])).sqrt(),
+        weak_directions,
+    }
+}
+
+fn parameter_names(method: Method, sides: &[LegState]) -> Vec<&'static str> {
+    let mut n = vec!["a.x", "a.y", "a.z", "b.x", "b.y", "b.z"];
+    match method {
+        Method::JointFree => n.extend(sides.iter().map(|s| if *s == LegState::Min { "q_min" } else { "q_max" })),
+        Method::Joints => n.push("q0"),
+        Method::InverseModel => {}
+    }
+    n
+}
+
+/// Calibrates the six legs (independent problems, solved in parallel when
+/// `params.parallel`).
+pub fn calibrate(obs: &[Observation], params: &CalibParams) -> Result<Calibration, CalibError> {
+    calibrate_impl(obs, params, false)
+}
+
+pub(crate) fn calibrate_impl(obs: &[Observation], params: &CalibParams, fd: bool) -> Result<Calibration, CalibError> {
+    if params.outlier_threshold.is_nan() || params.outlier_threshold <= 0.0 {
+        return Err(CalibError::InvalidParameter {
+            name: "outlier_threshold",
+            reason: format!("must be > 0, got {}", params.outlier_threshold),
+        });
+    }
+    check_inputs(obs)?;
+    let t0 = Instant::now();
+    let legs: Result<Vec<_>, _> = if params.parallel {
+        (0..LEGS).into_par_iter().map(|leg| calibrate_leg_impl(obs, leg, params, fd)).collect()
+    } else {
+        (0..LEGS).map(|leg| calibrate_leg_impl(obs, leg, params, fd)).collect()
+    };
+    let (mut legs, rows): (Vec<_>, Vec<_>) = legs?.into_iter().unzip();
+    // A pose error moves all six legs of an image together: with pose
+    // covariances the six problems are coupled, and a joint generalised
+    // least squares over the 6x6 covariance of each image's residuals
+    // removes the poorly measured pose directions (depth, tilt).
+    let coupled = params.coupled && params.huber.is_none() && rows.iter().flatten().any(|r| r.cov.is_some());
+    if coupled {
+        crate::coupled::refine(obs, params, &mut legs, &rows, crate::coupled::CoupledSolver::Normal)?;
+    }
+    Ok(Calibration { method: params.method, legs, images: obs.len(), coupled, solve_seconds: t0.elapsed().as_secs_f64() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jointfree_kinematics::se3::pose_from_vectors;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    /// The linear map M with Σ' = M Σ Mᵀ, recovered column by column from a
+    /// covariance function applied to unit matrices.
+    fn map_of(f: impl Fn(&Matrix6<f64>) -> Matrix6<f64>, probe: usize) -> Vector6<f64> {
+        let mut e = Matrix6::zeros();
+        e[(probe, probe)] = 1.0;
+        // Σ = e_k e_kᵀ gives M e_k (M e_k)ᵀ: its diagonal's square root up to sign.
+        let c = f(&e);
+        let k = (0..6).max_by(|&i, &j| c[(i, i)].total_cmp(&c[(j, j)])).unwrap_or(0);
+        Vector6::from_fn(|i, _| c[(i, k)] / c[(k, k)].sqrt())
+    }
+
+    #[test]
+    fn rvec_covariance_maps_by_the_left_jacobian() {
+        // Near π, as for a camera looking down at the pattern.
+        let rvec = Vector3::new(3.0, 0.2, -0.1);
+        let r0 = UnitQuaternion::from_scaled_axis(rvec);
+        let h = 1e-7;
+        for k in 3..6 {
+            let mut d = Vector3::zeros();
+            d[k - 3] = h;
+            // δθ with exp(δθ)·R(φ) = R(φ + δφ).
+            let dtheta = (UnitQuaternion::from_scaled_axis(rvec + d) * r0.inverse()).scaled_axis() / h;
+            let m = map_of(|c| covariance_from_rvec(&rvec, c), k);
+            let s = m.fixed_rows::<3>(3).dot(&dtheta).signum();
+            assert!((m.fixed_rows::<3>(3) * s - dtheta).norm() < 1e-6, "column {k}: {m} vs {dtheta}");
+        }
+    }
+
+    #[test]
+    fn inverse_pose_covariance_matches_perturbing_the_pose() {
+        let pose = pose_from_vectors(Vector3::new(0.1, -0.05, 0.9), Vector3::new(2.9, 0.3, 0.1));
+        let h = 1e-7;
+        for k in 0..6 {
+            let mut d = Vector6::zeros();
+            d[k] = h;
+            let (dt, dth) = (d.fixed_rows::<3>(0).into_owned(), d.fixed_rows::<3>(3).into_owned());
+            let p = Isometry3::from_parts(Translation3::from(pose.translation.vector + dt), UnitQuaternion::from_scaled_axis(dth) * pose.rotation);
+            let (inv0, inv1) = (pose.inverse(), p.inverse());
+            let dt2 = (inv1.translation.vector - inv0.translation.vector) / h;
+            let dth2 = (inv1.rotation * inv0.rotation.inverse()).scaled_axis() / h;
+            let want = Vector6::new(dt2.x, dt2.y, dt2.z, dth2.x, dth2.y, dth2.z);
+            let m = map_of(|c| covariance_of_inverse(&pose, c), k);
+            let s = m.dot(&want).signum();
+            assert!((m * s - want).norm() < 1e-5 * want.norm().max(1.0), "column {k}: {m} vs {want}");
+        }
+    }
+}

@@ -1,0 +1,164 @@
+//! Synthetic calibration data: the 64 joint-limit poses of a known robot,
+//! with the stops' repeatability, pose-measurement noise of a known
+//! covariance and encoder readings with offsets. For tests, benchmarks and
+//! the `jointfree bench` figures; the true values come with the data.
+
+use jointfree_kinematics::limits::{limit_poses, LegState};
+use jointfree_kinematics::{GoughStewart, Isometry3, KinematicsError, LegLimits, Matrix6, Vector3, LEGS};
+use nalgebra::{Translation3, UnitQuaternion};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+
+use crate::Observation;
+
+/// What is added to the ideal joint-limit poses.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SynthSpec {
+    /// 1σ of the length at which a stop is met, per approach, metres.
+    pub limit_repeatability: f64,
+    /// 1σ of the measured translation per fixed-frame axis, metres.
+    pub translation_sigma: Vector3<f64>,
+    /// 1σ of the measured rotation per fixed-frame axis, radians.
+    pub rotation_sigma: Vector3<f64>,
+    /// Noise of a PnP pose estimate from the pattern's dots seen by this
+    /// camera (eye-to-hand: fixed = camera), with this pixel σ, added to the
+    /// axis noise above: the realistic, strongly correlated kind (depth and
+    /// tilt poorly measured).
+    pub pnp: Option<PnpNoise>,
+    /// Give each observation its (true) pose covariance.
+    pub attach_covariance: bool,
+    /// Encoder offsets (1σ) and noise (1σ), metres; `None`: no readings.
+    pub encoders: Option<(f64, f64)>,
+    /// How many times the 64 configurations are visited (each visit is a
+    /// new approach of every stop).
+    pub repeats: usize,
+    pub seed: u64,
+}
+
+impl Default for SynthSpec {
+    fn default() -> Self {
+        Self {
+            limit_repeatability: 1e-5,
+            translation_sigma: Vector3::zeros(),
+            rotation_sigma: Vector3::zeros(),
+            pnp: None,
+            attach_covariance: true,
+            encoders: Some((0.01, 2e-6)),
+            repeats: 1,
+            seed: 1,
+        }
+    }
+}
+
+/// Synthetic observations and their truth.
+#[derive(Debug, Clone)]
+pub struct SynthData {
+    pub observations: Vec<Observation>,
+    /// The true poses of the same images (the information floor's input).
+    pub true_poses: Vec<Isometry3<f64>>,
+    /// True leg lengths in each image.
+    pub true_lengths: Vec<[f64; LEGS]>,
+    /// True encoder offsets q0 of eq. 28: length = reading + q0.
+    pub offsets: [f64; LEGS],
+}
+
+impl SynthData {
+    /// The same images with the true poses and no pose covariance.
+    pub fn with_true_poses(&self) -> Vec<Observation> {
+        self.observations
+            .iter()
+            .zip(&self.true_poses)
+            .map(|(o, p)| Observation { fixed_from_mobile: *p, covariance: None, ..o.clone() })
+            .collect()
+    }
+}
+
+/// A camera, a pattern and the pixel noise of the dot centres.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PnpNoise {
+    pub camera: jointfree_scene::Camera,
+    pub pattern: jointfree_scene::Pattern,
+    /// 1σ per image coordinate of each dot centre, pixels.
+    pub pixel_sigma: f64,
+}
+
+/// Covariance (δt, δθ) of the PnP pose `camera_from_pattern` from the dots
+/// of `noise.pattern`, to first order (pinhole Jacobian, distortion ignored).
+pub fn pnp_covariance(camera_from_pattern: &Isometry3<f64>, noise: &PnpNoise) -> Matrix6<f64> {
+    let c = &noise.camera;
+    let mut info = Matrix6::zeros();
+    for d in &noise.pattern.dots {
+        let rp = camera_from_pattern.rotation * Vector3::new(d.x, d.y, 0.0);
+        let x = rp + camera_from_pattern.translation.vector;
+        let z = x.z;
+        let du = nalgebra::RowVector3::new(c.fx / z, 0.0, -c.fx * x.x / (z * z));
+        let dv = nalgebra::RowVector3::new(0.0, c.fy / z, -c.fy * x.y / (z * z));
+        // δX = δt + δθ × (R p) = δt − [Rp]× δθ.
+        let mut m = nalgebra::Matrix3x6::zeros();
+        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&nalgebra::Matrix3::identity());
+        m.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-jointfree_kinematics::se3::skew(&rp)));
+        let ju = du * m;
+        let jv = dv * m;
+        info += ju.transpose() * ju + jv.transpose() * jv;
+    }
+    info.try_inverse().unwrap_or_else(Matrix6::zeros) * noise.pixel_sigma.powi(2)
+}
+
+fn normal(rng: &mut ChaCha8Rng) -> f64 {
+    rng.sample::<f64, _>(StandardNormal)
+}
+
+/// The joint-limit images of `truth` with stops at `limits`, reached from
+/// `home`, with the errors of `spec`.
+pub fn limit_observations(
+    truth: &GoughStewart,
+    limits: &LegLimits,
+    home: &Isometry3<f64>,
+    spec: &SynthSpec,
+) -> Result<SynthData, KinematicsError> {
+    let nominal = limit_poses(truth, limits, home);
+    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
+    let offsets: [f64; LEGS] = std::array::from_fn(|_| spec.encoders.map_or(0.0, |(o, _)| o) * normal(&mut rng));
+    let mut cov = Matrix6::zeros();
+    for k in 0..3 {
+        cov[(k, k)] = spec.translation_sigma[k].powi(2);
+        cov[(k + 3, k + 3)] = spec.rotation_sigma[k].powi(2);
+    }
+    let mut data = SynthData { observations: vec![], true_poses: vec![], true_lengths: vec![], offsets };
+    for _ in 0..spec.repeats.max(1) {
+        for lp in &nominal {
+            let sol = lp.result.as_ref().map_err(Clone::clone)?;
+            let q: [f64; LEGS] = std::array::from_fn(|i| lp.q[i] + spec.limit_repeatability * normal(&mut rng));
+            let pose = truth.forward(&q, &sol.fixed_from_mobile)?.fixed_from_mobile;
+            let mut dt = Vector3::from_fn(|k, _| spec.translation_sigma[k] * normal(&mut rng));
+            let mut dr = Vector3::from_fn(|k, _| spec.rotation_sigma[k] * normal(&mut rng));
+            let mut cov = cov;
+            if let Some(pnp) = &spec.pnp {
+                let c = pnp_covariance(&pose, pnp);
+                let l = c.cholesky().map(|ch| ch.l()).unwrap_or_else(Matrix6::zeros);
+                let n = l * nalgebra::Vector6::from_fn(|_, _| normal(&mut rng));
+                dt += n.fixed_rows::<3>(0);
+                dr += n.fixed_rows::<3>(3);
+                cov += c;
+            }
+            let measured = Isometry3::from_parts(
+                Translation3::from(pose.translation.vector + dt),
+                UnitQuaternion::from_scaled_axis(dr) * pose.rotation,
+            );
+            let joints = spec
+                .encoders
+                .map(|(_, noise)| std::array::from_fn(|i| q[i] - offsets[i] + noise * normal(&mut rng)));
+            let legs: [LegState; LEGS] = lp.legs;
+            data.observations.push(Observation {
+                fixed_from_mobile: measured,
+                covariance: spec.attach_covariance.then_some(cov),
+                legs,
+                joints,
+            });
+            data.true_poses.push(pose);
+            data.true_lengths.push(truth.leg_lengths(&pose));
+        }
+    }
+    Ok(data)
+}

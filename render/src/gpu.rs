@@ -1,0 +1,902 @@
+//! The wgpu side: device, pipelines and buffers, created once per camera.
+
+use std::collections::HashMap;
+
+use jointfree_scene::scenario::ImageSpec;
+use jointfree_scene::{Camera, GrayImage};
+use nalgebra::{Isometry3, Matrix3, Point2, Point3, Vector2};
+
+use crate::robot::{scene_mesh, MeshVertex};
+use crate::truth::{dot_truth, printed_face_seen, rim_point, FrameTruth, RIM_SAMPLES};
+use crate::{shaders, PatternLook, RenderError, RobotLook};
+
+const TARGET_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R32Float;
+const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+const PACKED_FLOAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Float;
+/// Depth range of the scene, metres (z_ndc = A − B / Z).
+pub(crate) const NEAR: f64 = 0.05;
+pub(crate) const FAR: f64 = 50.0;
+/// How far in front of the plate's depth a dot is drawn (NDC depth units:
+/// about 0.6 mm at 1 m), so it beats the plate but not a leg.
+const DOT_DEPTH_BIAS: f32 = 3e-5;
+
+/// Tuning of the renderer; the defaults meet the accuracy contract.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RenderOptions {
+    /// Cells per side of the supersampling of edge pixels.
+    pub sub_cells: u32,
+    /// Newton iterations of the lens undistortion (distorted cameras).
+    pub newton_iterations: u32,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        Self { sub_cells: 4, newton_iterations: 6 }
+    }
+}
+
+/// A rendered image and its ground truth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderedFrame {
+    pub image: GrayImage,
+    pub truth: FrameTruth,
+}
+
+/// The renderer: a wgpu device with its pipelines and buffers, created once
+/// for one camera (image size, intrinsics, distortion).
+#[derive(Debug)]
+pub struct Renderer {
+    camera: Camera,
+    options: RenderOptions,
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    info: wgpu::AdapterInfo,
+    blend: bool,
+    pattern_module: wgpu::ShaderModule,
+    fx_module: wgpu::ShaderModule,
+    dot_pl: wgpu::PipelineLayout,
+    fx_pl: wgpu::PipelineLayout,
+    dot_layout: wgpu::BindGroupLayout,
+    /// Dots added onto a float target (general path), and with depth (scene).
+    dot_pipeline: wgpu::RenderPipeline,
+    dot_depth_pipeline: wgpu::RenderPipeline,
+    mesh_pipeline: wgpu::RenderPipeline,
+    /// Pipelines that depend on the sensor's switches, made on first use.
+    keyed: HashMap<(SensorKey, &'static str), wgpu::RenderPipeline>,
+    frame_buf: wgpu::Buffer,
+    sensor_buf: wgpu::Buffer,
+    sensor_bind: wgpu::BindGroup,
+    weights_buf: wgpu::Buffer,
+    dots_buf: wgpu::Buffer,
+    dots_capacity: usize,
+    dot_bind: wgpu::BindGroup,
+    mesh_buf: wgpu::Buffer,
+    mesh_capacity: usize,
+    target_view: wgpu::TextureView,
+    blurred_view: wgpu::TextureView,
+    depth_view: wgpu::TextureView,
+    fx_bind_raw: wgpu::BindGroup,
+    fx_bind_blurred: wgpu::BindGroup,
+    out8: wgpu::Texture,
+    out16: wgpu::Texture,
+    read_buf: wgpu::Buffer,
+}
+
+/// The sensor switches and output depth a pipeline is specialised for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub(crate) struct SensorKey {
+    sixteen: bool,
+    shot: bool,
+    read: bool,
+    vignette: bool,
+    radius: u32,
+}
+
+impl SensorKey {
+    fn of(image: &ImageSpec) -> Self {
+        Self {
+            sixteen: image.bit_depth == 16,
+            shot: image.full_well > 0.0,
+            read: image.read_noise > 0.0,
+            vignette: image.vignetting > 0.0,
+            radius: blur_radius(image.blur_sigma),
+        }
+    }
+
+    fn format(&self) -> wgpu::TextureFormat {
+        if self.sixteen {
+            wgpu::TextureFormat::Rgba16Uint
+        } else {
+            wgpu::TextureFormat::Rgba8Uint
+        }
+    }
+
+    fn max_value(&self) -> u16 {
+        if self.sixteen {
+            65535
+        } else {
+            255
+        }
+    }
+}
+
+/// Half-width of the blur kernel: 3 σ (the weights are renormalised).
+fn blur_radius(sigma: f64) -> u32 {
+    if sigma > 0.0 {
+        (3.0 * sigma).ceil().max(1.0) as u32
+    } else {
+        0
+    }
+}
+
+/// Per-dot instance data, as `DotGpu` in pattern.wgsl.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+pub(crate) struct DotGpu {
+    h: [[f32; 4]; 3],
+    bbox: [f32; 4],
+    refs: [f32; 4],
+    nref: [f32; 4],
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct FrameGpu {
+    ndc_scale: [f32; 2],
+    inv_f: [f32; 2],
+    dist: [f32; 4],
+    dist2: [f32; 4],
+    misc: [f32; 4],
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct SensorGpu {
+    size_keys: [u32; 4],
+    center: [f32; 2],
+    inv_corner2: f32,
+    vignetting: f32,
+    exposure: f32,
+    full_well: f32,
+    read_sigma: f32,
+    max_value: f32,
+    plate: f32,
+    pad: [f32; 3],
+}
+/// Bytes per row of a texture copy: padded to wgpu's 256-byte alignment.
+fn padded_row(width: u32, bytes_per_pixel: u32) -> u32 {
+    (width * bytes_per_pixel).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT) * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT
+}
+
+fn depth_coefficients() -> (f64, f64) {
+    (FAR / (FAR - NEAR), FAR * NEAR / (FAR - NEAR))
+}
+
+fn splitmix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Checks the image effects; errors name the key.
+pub(crate) fn validate_image(image: &ImageSpec) -> Result<(), RenderError> {
+    if image.bit_depth != 8 && image.bit_depth != 16 {
+        return Err(RenderError::invalid("image.bit_depth", format!("must be 8 or 16, got {}", image.bit_depth)));
+    }
+    for (key, v) in [
+        ("image.blur_sigma", image.blur_sigma),
+        ("image.read_noise", image.read_noise),
+        ("image.full_well", image.full_well),
+        ("image.exposure", image.exposure),
+    ] {
+        if !v.is_finite() || v < 0.0 {
+            return Err(RenderError::invalid(key, format!("must be finite and >= 0, got {v}")));
+        }
+    }
+    if !(0.0..1.0).contains(&image.vignetting) {
+        return Err(RenderError::invalid("image.vignetting", format!("must be in [0, 1), got {}", image.vignetting)));
+    }
+    if image.blur_sigma > 20.0 {
+        return Err(RenderError::invalid("image.blur_sigma", format!("at most 20 pixels, got {}", image.blur_sigma)));
+    }
+    Ok(())
+}
+
+fn validate_look(look: &PatternLook, pose: &Isometry3<f64>) -> Result<(), RenderError> {
+    look.pattern.validate().map_err(|(k, r)| RenderError::invalid(format!("pattern.{k}"), r))?;
+    for (key, v) in [("plate_level", look.plate_level), ("dot_level", look.dot_level)] {
+        if !(0.0..=1.0).contains(&v) {
+            return Err(RenderError::invalid(key, format!("must be in [0, 1], got {v}")));
+        }
+    }
+    let finite = pose.translation.vector.iter().chain(pose.rotation.coords.iter()).all(|v| v.is_finite());
+    if !finite {
+        return Err(RenderError::invalid("camera_from_pattern", "must be finite"));
+    }
+    Ok(())
+}
+
+impl Renderer {
+    /// Opens a headless wgpu adapter (lavapipe here) for this camera. No
+    /// adapter: `Err`, never a panic.
+    pub fn new(camera: &Camera) -> Result<Renderer, RenderError> {
+        Self::with_options(camera, RenderOptions::default())
+    }
+
+    pub fn with_options(camera: &Camera, options: RenderOptions) -> Result<Renderer, RenderError> {
+        camera.validate().map_err(|(k, r)| RenderError::invalid(format!("camera.{k}"), r))?;
+        if options.sub_cells == 0 || options.sub_cells > 64 {
+            return Err(RenderError::invalid("sub_cells", format!("must be in 1..=64, got {}", options.sub_cells)));
+        }
+        // Vulkan (lavapipe here), Metal or DX12 unless WGPU_BACKEND says
+        // otherwise: probing GL/EGL without a display only adds noise.
+        let mut descriptor = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
+        if std::env::var_os("WGPU_BACKEND").is_none() {
+            descriptor.backends = wgpu::Backends::PRIMARY;
+        }
+        let instance = wgpu::Instance::new(descriptor);
+        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default()))
+            .map_err(|e| RenderError::NoAdapter { reason: e.to_string() })?;
+        let info = adapter.get_info();
+        let blend = adapter.features().contains(wgpu::Features::FLOAT32_BLENDABLE);
+        let required_features = if blend { wgpu::Features::FLOAT32_BLENDABLE } else { wgpu::Features::empty() };
+        let limits = adapter.limits();
+        let side = limits.max_texture_dimension_2d;
+        if camera.width > side || camera.height > side {
+            return Err(RenderError::TooLarge { width: camera.width, height: camera.height, limit: side });
+        }
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("jointfree-render"),
+            required_features,
+            required_limits: limits,
+            ..Default::default()
+        }))
+        .map_err(|e| RenderError::NoDevice { adapter: info.name.clone(), reason: e.to_string() })?;
+        let (w, h) = (camera.width, camera.height);
+
+        let module = |label: &str, src: &str| {
+            device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some(label), source: wgpu::ShaderSource::Wgsl(src.into()) })
+        };
+        let pattern_module = module("pattern.wgsl", &shaders::with_sensor(shaders::PATTERN));
+        let fx_module = module("effects.wgsl", &shaders::with_sensor(shaders::EFFECTS));
+        let mesh_module = module("mesh.wgsl", shaders::MESH);
+
+        let vf = wgpu::ShaderStages::VERTEX_FRAGMENT;
+        let uniform_entry = |binding, visibility| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility,
+            ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Uniform, has_dynamic_offset: false, min_binding_size: None },
+            count: None,
+        };
+        let storage_entry = |binding, visibility| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility,
+            ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Storage { read_only: true }, has_dynamic_offset: false, min_binding_size: None },
+            count: None,
+        };
+        let dot_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("dots"),
+            entries: &[uniform_entry(0, vf), storage_entry(1, vf)],
+        });
+        let sensor_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("sensor"),
+            entries: &[uniform_entry(0, vf)],
+        });
+        let fx_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("effects"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: vf,
+                    ty: wgpu::BindingType::Texture {
+                        sample_type: wgpu::TextureSampleType::Float { filterable: false },
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                        multisampled: false,
+                    },
+                    count: None,
+                },
+                uniform_entry(1, vf),
+            ],
+        });
+        let dot_pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("dots"),
+            bind_group_layouts: &[Some(&dot_layout), Some(&sensor_layout)],
+            immediate_size: 0,
+        });
+        let fx_pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("effects"),
+            bind_group_layouts: &[Some(&fx_layout), Some(&sensor_layout)],
+            immediate_size: 0,
+        });
+        let mesh_pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("mesh"), bind_group_layouts: &[], immediate_size: 0 });
+
+        // Textures and buffers.
+        let texture = |label: &str, format, usage, width| {
+            device.create_texture(&wgpu::TextureDescriptor {
+                label: Some(label),
+                size: wgpu::Extent3d { width, height: h, depth_or_array_layers: 1 },
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format,
+                usage,
+                view_formats: &[],
+            })
+        };
+        let sampled_target = wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING;
+        let target = texture("irradiance", TARGET_FORMAT, sampled_target, w);
+        let depth = texture("depth", DEPTH_FORMAT, wgpu::TextureUsages::RENDER_ATTACHMENT, w);
+        // Packed targets: 4 horizontal pixels a texel (see effects.wgsl).
+        let pw = packed_width(w);
+        let blurred = texture("blurred", PACKED_FLOAT, sampled_target, pw);
+        let copied_target = wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC;
+        let out8 = texture("out8", wgpu::TextureFormat::Rgba8Uint, copied_target, pw);
+        let out16 = texture("out16", wgpu::TextureFormat::Rgba16Uint, copied_target, pw);
+        let target_view = target.create_view(&Default::default());
+        let blurred_view = blurred.create_view(&Default::default());
+        let depth_view = depth.create_view(&Default::default());
+        let buffer = |label: &str, size: u64, usage| device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size, usage, mapped_at_creation: false });
+        let read_buf = buffer("read-back", padded_row(pw, 8) as u64 * h as u64, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
+        let uniform_usage = wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST;
+        let frame_buf = buffer("frame", std::mem::size_of::<FrameGpu>() as u64, uniform_usage);
+        let sensor_buf = buffer("sensor", std::mem::size_of::<SensorGpu>() as u64, uniform_usage);
+        let weights_buf = buffer("blur-weights", 4 * 256, uniform_usage);
+        let dots_capacity = 64;
+        let dots_buf = buffer("dots", (dots_capacity * std::mem::size_of::<DotGpu>()) as u64, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST);
+        let mesh_capacity = 16384;
+        let mesh_buf = buffer("mesh", (mesh_capacity * std::mem::size_of::<MeshVertex>()) as u64, wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST);
+        let dot_bind = Self::make_dot_bind(&device, &dot_layout, &frame_buf, &dots_buf);
+        let sensor_bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("sensor"),
+            layout: &sensor_layout,
+            entries: &[wgpu::BindGroupEntry { binding: 0, resource: sensor_buf.as_entire_binding() }],
+        });
+        let fx_bind = |src: &wgpu::TextureView| {
+            device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("effects"),
+                layout: &fx_layout,
+                entries: &[
+                    wgpu::BindGroupEntry { binding: 0, resource: wgpu::BindingResource::TextureView(src) },
+                    wgpu::BindGroupEntry { binding: 1, resource: weights_buf.as_entire_binding() },
+                ],
+            })
+        };
+        let fx_bind_raw = fx_bind(&target_view);
+        let fx_bind_blurred = fx_bind(&blurred_view);
+
+        let mesh_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("mesh"),
+            layout: Some(&mesh_pl),
+            vertex: wgpu::VertexState {
+                module: &mesh_module,
+                entry_point: Some("vs_main"),
+                compilation_options: Default::default(),
+                buffers: &[Some(wgpu::VertexBufferLayout {
+                    array_stride: std::mem::size_of::<MeshVertex>() as u64,
+                    step_mode: wgpu::VertexStepMode::Vertex,
+                    attributes: &wgpu::vertex_attr_array![0 => Float32x4, 1 => Float32],
+                })],
+            },
+            primitive: wgpu::PrimitiveState { topology: wgpu::PrimitiveTopology::TriangleList, ..Default::default() },
+            depth_stencil: Some(wgpu::DepthStencilState {
+                format: DEPTH_FORMAT,
+                depth_write_enabled: Some(true),
+                depth_compare: Some(wgpu::CompareFunction::Less),
+                stencil: wgpu::StencilState::default(),
+                bias: wgpu::DepthBiasState::default(),
+            }),
+            multisample: wgpu::MultisampleState::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &mesh_module,
+                entry_point: Some("fs_main"),
+                compilation_options: Default::default(),
+                targets: &[Some(wgpu::ColorTargetState { format: TARGET_FORMAT, blend: None, write_mask: wgpu::ColorWrites::RED })],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
+
+        let mut r = Renderer {
+            camera: *camera,
+            options,
+            device,
+            queue,
+            info,
+            blend,
+            dot_pipeline: mesh_pipeline.clone(),
+            dot_depth_pipeline: mesh_pipeline.clone(),
+            mesh_pipeline,
+            pattern_module,
+            fx_module,
+            dot_pl,
+            fx_pl,
+            dot_layout,
+            keyed: HashMap::new(),
+            frame_buf,
+            sensor_buf,
+            sensor_bind,
+            weights_buf,
+            dots_buf,
+            dots_capacity,
+            dot_bind,
+            mesh_buf,
+            mesh_capacity,
+            target_view,
+            blurred_view,
+            depth_view,
+            fx_bind_raw,
+            fx_bind_blurred,
+            out8,
+            out16,
+            read_buf,
+        };
+        let key = SensorKey { sixteen: false, shot: false, read: false, vignette: false, radius: 0 };
+        r.dot_pipeline = r.make_pipeline(true, "fs_main", key, TARGET_FORMAT, None);
+        r.dot_depth_pipeline = r.make_pipeline(
+            true,
+            "fs_depth",
+            key,
+            TARGET_FORMAT,
+            Some(wgpu::DepthStencilState {
+                format: DEPTH_FORMAT,
+                depth_write_enabled: Some(false),
+                depth_compare: Some(wgpu::CompareFunction::LessEqual),
+                stencil: wgpu::StencilState::default(),
+                bias: wgpu::DepthBiasState::default(),
+            }),
+        );
+        Ok(r)
+    }
+
+    /// A dot (`dots`) or full-frame (effects) pipeline specialised by its
+    /// pipeline constants.
+    fn make_pipeline(&self, dots: bool, entry: &str, key: SensorKey, format: wgpu::TextureFormat, depth: Option<wgpu::DepthStencilState>) -> wgpu::RenderPipeline {
+        let c = &self.camera;
+        let newton = if c.has_distortion() { self.options.newton_iterations.max(1) } else { 0 };
+        let flag = |b: bool| if b { 1.0 } else { 0.0 };
+        let mut constants = vec![("SHOT", flag(key.shot)), ("READ", flag(key.read)), ("VIGNETTE", flag(key.vignette))];
+        let packed = format != TARGET_FORMAT;
+        if dots {
+            constants.extend([("SUB", self.options.sub_cells as f64), ("NEWTON", newton as f64), ("BLEND", flag(self.blend)), ("PACKED", flag(packed))]);
+        } else {
+            constants.push(("RADIUS", key.radius as f64));
+        }
+        let options = || wgpu::PipelineCompilationOptions { constants: &constants, ..Default::default() };
+        let (module, layout) = if dots { (&self.pattern_module, &self.dot_pl) } else { (&self.fx_module, &self.fx_pl) };
+        let additive = dots && format == TARGET_FORMAT && self.blend;
+        let blend = additive.then_some(wgpu::BlendState {
+            color: wgpu::BlendComponent { src_factor: wgpu::BlendFactor::One, dst_factor: wgpu::BlendFactor::One, operation: wgpu::BlendOperation::Add },
+            alpha: wgpu::BlendComponent::REPLACE,
+        });
+        self.device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some(entry),
+            layout: Some(layout),
+            vertex: wgpu::VertexState { module, entry_point: Some("vs_main"), compilation_options: options(), buffers: &[] },
+            primitive: wgpu::PrimitiveState {
+                topology: if dots { wgpu::PrimitiveTopology::TriangleStrip } else { wgpu::PrimitiveTopology::TriangleList },
+                ..Default::default()
+            },
+            depth_stencil: depth,
+            multisample: wgpu::MultisampleState::default(),
+            fragment: Some(wgpu::FragmentState {
+                module,
+                entry_point: Some(entry),
+                compilation_options: options(),
+                targets: &[Some(wgpu::ColorTargetState { format, blend, write_mask: if packed { wgpu::ColorWrites::ALL } else { wgpu::ColorWrites::RED } })],
+            }),
+            multiview_mask: None,
+            cache: None,
+        })
+    }
+
+    fn keyed_pipeline(&mut self, dots: bool, entry: &'static str, key: SensorKey, format: wgpu::TextureFormat) -> wgpu::RenderPipeline {
+        if let Some(p) = self.keyed.get(&(key, entry)) {
+            return p.clone();
+        }
+        let p = self.make_pipeline(dots, entry, key, format, None);
+        self.keyed.insert((key, entry), p.clone());
+        p
+    }
+
+    fn make_dot_bind(device: &wgpu::Device, layout: &wgpu::BindGroupLayout, frame: &wgpu::Buffer, dots: &wgpu::Buffer) -> wgpu::BindGroup {
+        device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("dots"),
+            layout,
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: frame.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 1, resource: dots.as_entire_binding() },
+            ],
+        })
+    }
+
+    /// The adapter's name and backend, e.g. "llvmpipe (LLVM 15.0.6, 256 bits) (Vulkan)".
+    pub fn adapter_name(&self) -> String {
+        format!("{} ({:?})", self.info.name, self.info.backend)
+    }
+
+    /// Whether the adapter is a CPU (software) one such as lavapipe.
+    pub fn is_software(&self) -> bool {
+        self.info.device_type == wgpu::DeviceType::Cpu
+    }
+
+    pub fn camera(&self) -> &Camera {
+        &self.camera
+    }
+
+    pub fn options(&self) -> RenderOptions {
+        self.options
+    }
+
+    /// Whether the dots are added by blending (else written whole).
+    pub fn blends(&self) -> bool {
+        self.blend
+    }
+
+    /// The pattern only (the loop's fast path), with the scenario's image
+    /// effects seeded from `image.seed` and `frame_index`. Without blur
+    /// this is one plate pass (or a clear) and the dot quads straight into
+    /// the integer output; with blur, the float irradiance goes through the
+    /// full-frame effect passes.
+    pub fn render_pattern(
+        &mut self,
+        look: &PatternLook,
+        camera_from_pattern: &Isometry3<f64>,
+        image: &ImageSpec,
+        frame_index: u64,
+    ) -> Result<RenderedFrame, RenderError> {
+        validate_look(look, camera_from_pattern)?;
+        validate_image(image)?;
+        let instances = self.dot_instances(look, camera_from_pattern);
+        self.upload_dots(&instances, look);
+        let key = SensorKey::of(image);
+        self.upload_sensor(image, look.plate_level, frame_index);
+        let mut encoder = self.device.create_command_encoder(&Default::default());
+        let direct = key.radius == 0 && !footprints_overlap(&instances);
+        if direct {
+            let out_view = self.out(key).create_view(&Default::default());
+            let noisy = key.shot || key.read || key.vignette;
+            let plate = self.keyed_pipeline(false, "plate", key, key.format());
+            let dots = self.keyed_pipeline(true, "fs_direct", key, key.format());
+            // Without noise or vignetting the plate is one value: a clear.
+            let clear = if noisy { 0.0 } else { plate_value(look.plate_level, image, key.max_value()) as f64 };
+            let mut pass = begin(&mut encoder, &out_view, clear, None);
+            pass.set_bind_group(1, &self.sensor_bind, &[]);
+            if noisy {
+                pass.set_pipeline(&plate);
+                pass.set_bind_group(0, &self.fx_bind_raw, &[]);
+                pass.draw(0..3, 0..1);
+            }
+            if !instances.is_empty() {
+                pass.set_pipeline(&dots);
+                pass.set_bind_group(0, &self.dot_bind, &[]);
+                pass.draw(0..4, 0..instances.len() as u32);
+            }
+        } else {
+            let mut pass = begin(&mut encoder, &self.target_view, look.plate_level, None);
+            if !instances.is_empty() {
+                pass.set_pipeline(&self.dot_pipeline);
+                pass.set_bind_group(0, &self.dot_bind, &[]);
+                pass.set_bind_group(1, &self.sensor_bind, &[]);
+                pass.draw(0..4, 0..instances.len() as u32);
+            }
+            drop(pass);
+            self.effects(&mut encoder, image);
+        }
+        let img = self.read_back(encoder, key)?;
+        let truth = FrameTruth { camera_from_pattern: *camera_from_pattern, dots: dot_truth(&self.camera, &look.pattern, camera_from_pattern) };
+        Ok(RenderedFrame { image: img, truth })
+    }
+
+    /// Base, legs, platform and pattern plate with depth: legs hide dots, and
+    /// the truth marks the hidden ones not visible.
+    pub fn render_scene(
+        &mut self,
+        look: &PatternLook,
+        robot: &RobotLook,
+        camera_from_pattern: &Isometry3<f64>,
+        image: &ImageSpec,
+        frame_index: u64,
+    ) -> Result<RenderedFrame, RenderError> {
+        validate_look(look, camera_from_pattern)?;
+        validate_image(image)?;
+        robot.validate()?;
+        let instances = self.dot_instances(look, camera_from_pattern);
+        self.upload_dots(&instances, look);
+        self.upload_sensor(image, look.plate_level, frame_index);
+        let mesh = scene_mesh(&self.camera, look, robot, camera_from_pattern);
+        if mesh.len() > self.mesh_capacity {
+            self.mesh_capacity = mesh.len().next_power_of_two();
+            self.mesh_buf = self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("mesh"),
+                size: (self.mesh_capacity * std::mem::size_of::<MeshVertex>()) as u64,
+                usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+        }
+        if !mesh.is_empty() {
+            self.queue.write_buffer(&self.mesh_buf, 0, bytemuck::cast_slice(&mesh));
+        }
+        let mut encoder = self.device.create_command_encoder(&Default::default());
+        {
+            let mut pass = begin(&mut encoder, &self.target_view, robot.background_level, Some(&self.depth_view));
+            if !mesh.is_empty() {
+                pass.set_pipeline(&self.mesh_pipeline);
+                pass.set_vertex_buffer(0, self.mesh_buf.slice(..));
+                pass.draw(0..mesh.len() as u32, 0..1);
+            }
+            if !instances.is_empty() {
+                pass.set_pipeline(&self.dot_depth_pipeline);
+                pass.set_bind_group(0, &self.dot_bind, &[]);
+                pass.set_bind_group(1, &self.sensor_bind, &[]);
+                pass.draw(0..4, 0..instances.len() as u32);
+            }
+        }
+        self.effects(&mut encoder, image);
+        let img = self.read_back(encoder, SensorKey::of(image))?;
+        let mut dots = dot_truth(&self.camera, &look.pattern, camera_from_pattern);
+        let hidden = crate::robot::occluded_dots(&look.pattern, robot, camera_from_pattern);
+        for (d, h) in dots.iter_mut().zip(hidden) {
+            d.visible &= !h;
+        }
+        Ok(RenderedFrame { image: img, truth: FrameTruth { camera_from_pattern: *camera_from_pattern, dots } })
+    }
+
+    fn out(&self, key: SensorKey) -> &wgpu::Texture {
+        if key.sixteen {
+            &self.out16
+        } else {
+            &self.out8
+        }
+    }
+
+    fn upload_sensor(&self, image: &ImageSpec, plate: f64, frame_index: u64) {
+        let c = &self.camera;
+        let (w, h) = (c.width, c.height);
+        let corners = [(-0.5, -0.5), (w as f64 - 0.5, -0.5), (-0.5, h as f64 - 0.5), (w as f64 - 0.5, h as f64 - 0.5)];
+        let corner2 = corners.iter().map(|&(x, y)| (x - c.cx).powi(2) + (y - c.cy).powi(2)).fold(0.0, f64::max);
+        let key = splitmix(splitmix(image.seed) ^ frame_index.wrapping_mul(0xD1B5_4A32_D192_ED03));
+        let s = SensorGpu {
+            size_keys: [w, h, key as u32, (key >> 32) as u32],
+            center: [c.cx as f32, c.cy as f32],
+            inv_corner2: (1.0 / corner2.max(1.0)) as f32,
+            vignetting: image.vignetting as f32,
+            exposure: image.exposure as f32,
+            full_well: image.full_well as f32,
+            read_sigma: (image.read_noise / 255.0) as f32,
+            max_value: SensorKey::of(image).max_value() as f32,
+            plate: plate as f32,
+            pad: [0.0; 3],
+        };
+        self.queue.write_buffer(&self.sensor_buf, 0, bytemuck::bytes_of(&s));
+    }
+
+    /// Blur (if any) and the sensor over the float irradiance, into the
+    /// integer output.
+    fn effects(&mut self, encoder: &mut wgpu::CommandEncoder, image: &ImageSpec) {
+        let key = SensorKey::of(image);
+        if key.radius > 0 {
+            let r = key.radius as i64;
+            let raw: Vec<f64> = (-r..=r).map(|k| (-0.5 * (k as f64 / image.blur_sigma).powi(2)).exp()).collect();
+            let sum: f64 = raw.iter().sum();
+            let weights: Vec<f32> = raw.iter().map(|v| (v / sum) as f32).collect();
+            self.queue.write_buffer(&self.weights_buf, 0, bytemuck::cast_slice(&weights));
+            let blur_h = self.keyed_pipeline(false, "blur_h", key, PACKED_FLOAT);
+            let mut pass = begin(encoder, &self.blurred_view, 0.0, None);
+            pass.set_pipeline(&blur_h);
+            pass.set_bind_group(0, &self.fx_bind_raw, &[]);
+            pass.set_bind_group(1, &self.sensor_bind, &[]);
+            pass.draw(0..3, 0..1);
+        }
+        let finish = self.keyed_pipeline(false, "finish", key, key.format());
+        let out_view = self.out(key).create_view(&Default::default());
+        let mut pass = begin(encoder, &out_view, 0.0, None);
+        pass.set_pipeline(&finish);
+        pass.set_bind_group(0, if key.radius > 0 { &self.fx_bind_blurred } else { &self.fx_bind_raw }, &[]);
+        pass.set_bind_group(1, &self.sensor_bind, &[]);
+        pass.draw(0..3, 0..1);
+    }
+
+    /// Copies the integer output to the mapped buffer and reads it.
+    pub(crate) fn read_back(&mut self, mut encoder: wgpu::CommandEncoder, key: SensorKey) -> Result<GrayImage, RenderError> {
+        let (w, h) = (self.camera.width, self.camera.height);
+        let bpp = if key.sixteen { 2 } else { 1 };
+        let pw = packed_width(w);
+        let row = padded_row(pw, 4 * bpp);
+        encoder.copy_texture_to_buffer(
+            wgpu::TexelCopyTextureInfo { texture: self.out(key), mip_level: 0, origin: wgpu::Origin3d::ZERO, aspect: wgpu::TextureAspect::All },
+            wgpu::TexelCopyBufferInfo { buffer: &self.read_buf, layout: wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(row), rows_per_image: Some(h) } },
+            wgpu::Extent3d { width: pw, height: h, depth_or_array_layers: 1 },
+        );
+        self.queue.submit([encoder.finish()]);
+        let bytes = row as u64 * h as u64;
+        let slice = self.read_buf.slice(0..bytes);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        let err = |e: &dyn std::fmt::Display| RenderError::Readback { reason: e.to_string() };
+        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| err(&e))?;
+        rx.recv().map_err(|e| err(&e))?.map_err(|e| err(&e))?;
+        let mut data = Vec::with_capacity(w as usize * h as usize);
+        {
+            let view = slice.get_mapped_range().map_err(|e| err(&e))?;
+            for line in view.chunks_exact(row as usize) {
+                let line = &line[..(w * bpp) as usize];
+                if key.sixteen {
+                    data.extend(line.chunks_exact(2).map(|b| u16::from_ne_bytes([b[0], b[1]])));
+                } else {
+                    data.extend(line.iter().map(|&b| b as u16));
+                }
+            }
+        }
+        self.read_buf.unmap();
+        Ok(GrayImage { width: w, height: h, max_value: key.max_value(), data })
+    }
+
+    pub(crate) fn device_queue(&self) -> (&wgpu::Device, &wgpu::Queue) {
+        (&self.device, &self.queue)
+    }
+
+    pub(crate) fn target_view(&self) -> &wgpu::TextureView {
+        &self.target_view
+    }
+
+    /// The float irradiance through the effects and read-back, for the
+    /// benchmark's baseline (which draws the irradiance itself).
+    pub(crate) fn finish_frame(&mut self, mut encoder: wgpu::CommandEncoder, image: &ImageSpec, frame_index: u64) -> Result<GrayImage, RenderError> {
+        self.upload_sensor(image, 0.0, frame_index);
+        self.effects(&mut encoder, image);
+        self.read_back(encoder, SensorKey::of(image))
+    }
+
+    fn upload_dots(&mut self, instances: &[DotGpu], look: &PatternLook) {
+        let c = &self.camera;
+        let (a, b) = depth_coefficients();
+        let [k1, k2, p1, p2, k3] = c.distortion;
+        let frame = FrameGpu {
+            ndc_scale: [2.0 / c.width as f32, 2.0 / c.height as f32],
+            inv_f: [(1.0 / c.fx) as f32, (1.0 / c.fy) as f32],
+            dist: [k1 as f32, k2 as f32, p1 as f32, p2 as f32],
+            dist2: [k3 as f32, a as f32, b as f32, DOT_DEPTH_BIAS],
+            misc: [look.plate_level as f32, 2.0 / packed_width(c.width) as f32, 0.0, 0.0],
+        };
+        self.queue.write_buffer(&self.frame_buf, 0, bytemuck::bytes_of(&frame));
+        if instances.len() > self.dots_capacity {
+            self.dots_capacity = instances.len().next_power_of_two();
+            self.dots_buf = self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("dots"),
+                size: (self.dots_capacity * std::mem::size_of::<DotGpu>()) as u64,
+                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            self.dot_bind = Self::make_dot_bind(&self.device, &self.dot_layout, &self.frame_buf, &self.dots_buf);
+        }
+        if !instances.is_empty() {
+            self.queue.write_buffer(&self.dots_buf, 0, bytemuck::cast_slice(instances));
+        }
+    }
+
+    /// Instance data of every dot the camera can see: its footprint and the
+    /// homography from the pixel (or ideal normalised) offset to its unit disc.
+    pub(crate) fn dot_instances(&self, look: &PatternLook, camera_from_pattern: &Isometry3<f64>) -> Vec<DotGpu> {
+        let c = &self.camera;
+        if !printed_face_seen(&look.pattern, camera_from_pattern) {
+            return Vec::new();
+        }
+        let r = camera_from_pattern.rotation.to_rotation_matrix();
+        let rm = r.matrix();
+        let t = camera_from_pattern.translation.vector;
+        let normal = rm.column(2).into_owned();
+        let plane_c = normal.dot(&t);
+        if plane_c.abs() < 1e-12 {
+            return Vec::new(); // the camera lies in the pattern plane
+        }
+        // G: (n, 1) -> homogeneous pattern-plane (x, y, 1); see pattern.wgsl.
+        let rt = rm.transpose();
+        let m = rt - (rt * t) * normal.transpose() / plane_c;
+        let g = Matrix3::from_rows(&[m.row(0).into_owned(), m.row(1).into_owned(), (normal / plane_c).transpose()]);
+        let delta = (look.dot_level - look.plate_level) as f32;
+        let distorted = c.has_distortion();
+        let (w, h) = (c.width as f64, c.height as f64);
+        let mut out = Vec::with_capacity(look.pattern.dots.len());
+        for dot in &look.pattern.dots {
+            // Footprint: the projected rim, padded for the curvature between
+            // samples and the half pixel each side.
+            let mut lo = Vector2::new(f64::INFINITY, f64::INFINITY);
+            let mut hi = -lo;
+            let mut behind = false;
+            for k in 0..RIM_SAMPLES {
+                let theta = 2.0 * std::f64::consts::PI * k as f64 / RIM_SAMPLES as f64;
+                match c.project(&rim_point(dot, camera_from_pattern, theta)) {
+                    Some(p) => {
+                        lo = lo.inf(&p.coords);
+                        hi = hi.sup(&p.coords);
+                    }
+                    None => behind = true,
+                }
+            }
+            if behind {
+                continue; // a disc crossing the focal plane is not an image
+            }
+            let pad = 1.5 + 0.01 * (hi - lo).max();
+            let x0 = ((lo.x - pad).floor() - 0.5).max(-0.5);
+            let y0 = ((lo.y - pad).floor() - 0.5).max(-0.5);
+            let x1 = ((hi.x + pad).ceil() + 0.5).min(w - 0.5);
+            let y1 = ((hi.y + pad).ceil() + 0.5).min(h - 0.5);
+            if x1 <= x0 || y1 <= y0 {
+                continue;
+            }
+            let centre = c.project(&(camera_from_pattern * Point3::new(dot.x, dot.y, 0.0))).unwrap_or(Point2::new(lo.x, lo.y));
+            let ref_px = Point2::new(centre.x.round().clamp(0.0, w - 1.0), centre.y.round().clamp(0.0, h - 1.0));
+            let ref_d = c.pixel_to_normalized(&ref_px);
+            let ref_n = if distorted { c.undistort(ref_d) } else { ref_d };
+            let local = Matrix3::new(1.0 / dot.r, 0.0, -dot.x / dot.r, 0.0, 1.0 / dot.r, -dot.y / dot.r, 0.0, 0.0, 1.0);
+            let shift = if distorted {
+                Matrix3::new(1.0, 0.0, ref_n.x, 0.0, 1.0, ref_n.y, 0.0, 0.0, 1.0)
+            } else {
+                Matrix3::new(1.0 / c.fx, 0.0, ref_n.x, 0.0, 1.0 / c.fy, ref_n.y, 0.0, 0.0, 1.0)
+            };
+            let hm = local * g * shift;
+            let row = |i: usize| [hm[(i, 0)] as f32, hm[(i, 1)] as f32, hm[(i, 2)] as f32, 0.0];
+            out.push(DotGpu {
+                h: [row(0), row(1), row(2)],
+                bbox: [x0 as f32, y0 as f32, x1 as f32, y1 as f32],
+                refs: [ref_px.x as f32, ref_px.y as f32, ref_d.x as f32, ref_d.y as f32],
+                nref: [ref_n.x as f32, ref_n.y as f32, delta, 0.0],
+            });
+        }
+        out
+    }
+
+}
+
+/// Starts a render pass that clears `view` to `clear`.
+fn begin<'a>(encoder: &'a mut wgpu::CommandEncoder, view: &'a wgpu::TextureView, clear: f64, depth: Option<&'a wgpu::TextureView>) -> wgpu::RenderPass<'a> {
+    encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+        label: None,
+        color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+            view,
+            depth_slice: None,
+            resolve_target: None,
+            // Every channel: packed targets hold 4 pixels a texel.
+            ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color { r: clear, g: clear, b: clear, a: clear }), store: wgpu::StoreOp::Store },
+        })],
+        depth_stencil_attachment: depth.map(|view| wgpu::RenderPassDepthStencilAttachment {
+            view,
+            depth_ops: Some(wgpu::Operations { load: wgpu::LoadOp::Clear(1.0), store: wgpu::StoreOp::Discard }),
+            stencil_ops: None,
+        }),
+        timestamp_writes: None,
+        occlusion_query_set: None,
+        multiview_mask: None,
+    })
+}
+
+/// The plate's output value without noise or vignetting, exactly as the
+/// shader computes it (f32, round half to even).
+fn plate_value(plate: f64, image: &ImageSpec, max_value: u16) -> u32 {
+    let v = plate as f32 * image.exposure as f32;
+    (v * max_value as f32).round_ties_even().clamp(0.0, max_value as f32) as u32
+}
+
+/// Width of the packed targets: 4 pixels a texel.
+fn packed_width(width: u32) -> u32 {
+    width.div_ceil(4)
+}
+
+/// Whether two dots' quads share a packed fragment (the fast path writes
+/// each group of 4 pixels from one dot only).
+fn footprints_overlap(instances: &[DotGpu]) -> bool {
+    let packed = |b: [f32; 4]| [((b[0] + 0.5) / 4.0).floor(), b[1], ((b[2] + 0.5) / 4.0).ceil(), b[3]];
+    for (i, a) in instances.iter().enumerate() {
+        for b in &instances[i + 1..] {
+            let (a, b) = (packed(a.bbox), packed(b.bbox));
+            if a[0] < b[2] && b[0] < a[2] && a[1] < b[3] && b[1] < a[3] {
+                return true;
+            }
+        }
+    }
+    false
+}
+

@@ -1,0 +1,188 @@
+//! The full scene (legs hide dots) and the sensor effects (GPU tests).
+
+mod common;
+
+use common::*;
+use jointfree_render::{PatternLook, RobotLook};
+use jointfree_scene::scenario::ImageSpec;
+use jointfree_scene::Scenario;
+use nalgebra::Point3;
+
+#[test]
+fn legs_hide_dots_and_the_truth_says_so() {
+    let cam = camera();
+    let mut r = renderer(&cam);
+    let l = look();
+    let p = tilted(1.0, 0.2, 0.5, [0.0, 0.0]);
+    let s = Scenario::default_scenario();
+    let mut robot = RobotLook::from_scenario(&s);
+    // Move leg 0's base joint so that the leg passes between the camera and
+    // the middle column of dots (in front of the plate).
+    let b0 = p * robot.platform_points_pattern[0];
+    let mid = p * Point3::new(0.0, 0.0, 0.0);
+    let toward_camera = mid + (Point3::origin() - mid) * 0.25;
+    robot.base_points_camera[0] = toward_camera + (toward_camera - b0) * 0.3;
+    robot.leg_radius = 0.006;
+    let f = r.render_scene(&l, &robot, &p, &exact16(), 0).expect("scene");
+    let clean = r.render_pattern(&l, &p, &exact16(), 0).expect("pattern");
+    let hidden: Vec<usize> = f.truth.dots.iter().filter(|d| !d.visible).map(|d| d.id).collect();
+    eprintln!("hidden dots: {hidden:?}; image {}", dump(&f.image, "scene-occlusion"));
+    assert!(!hidden.is_empty() && hidden.len() < 9, "a leg should hide some dots, not all: {hidden:?}");
+    let m = 65535.0;
+    for d in &f.truth.dots {
+        let (x, y) = (d.center_px.x.round() as u32, d.center_px.y.round() as u32);
+        let v = f.image.get(x, y) as f64 / m;
+        let dot = &l.pattern.dots[d.id];
+        if d.visible {
+            // An unhidden dot is drawn on the plate exactly as without the robot.
+            let (x0, y0, x1, y1) = window(&cam, dot, &p, 2.0);
+            for yy in y0..=y1 {
+                for xx in x0..=x1 {
+                    let (a, b) = (f.image.get(xx, yy) as i64, clean.image.get(xx, yy) as i64);
+                    assert!((a - b).abs() <= 1, "dot {} pixel ({xx}, {yy}): scene {a} vs pattern {b}", d.id);
+                }
+            }
+        } else {
+            // Hidden: wherever the leg covers the dot's footprint the image
+            // shows neither the dot nor the plate.
+            let (x0, y0, x1, y1) = window(&cam, dot, &p, 0.0);
+            let leg_pixels = (y0..=y1)
+                .flat_map(|yy| (x0..=x1).map(move |xx| (xx, yy)))
+                .filter(|&(xx, yy)| {
+                    let v = f.image.get(xx, yy) as f64 / m;
+                    (v - l.plate_level).abs() > 0.02 && (v - l.dot_level).abs() > 0.02
+                })
+                .count();
+            assert!(leg_pixels > 0, "dot {} is marked hidden but nothing covers it (centre grey {v:.3})", d.id);
+        }
+    }
+}
+
+#[test]
+fn the_default_scene_renders_with_its_plate_and_all_dots() {
+    let s = Scenario::default_scenario();
+    let cam = s.camera_model();
+    let mut r = renderer(&cam);
+    let l = PatternLook::from_scenario(&s);
+    let robot = RobotLook::from_scenario(&s);
+    let p = s.camera_from_pattern(&s.home_pose());
+    let f = r.render_scene(&l, &robot, &p, &exact16(), 0).expect("scene");
+    assert!(f.truth.dots.iter().all(|d| d.visible), "at home nothing hides the pattern");
+    for d in &f.truth.dots {
+        let v = f.image.get(d.center_px.x.round() as u32, d.center_px.y.round() as u32) as f64 / 65535.0;
+        assert!((v - l.dot_level).abs() < 1e-3, "dot {} centre grey {v}", d.id);
+    }
+    // The background is the background, the platform is around the plate.
+    assert!((f.image.get(2, 2) as f64 / 65535.0 - robot.background_level).abs() < 1e-3);
+}
+
+fn flat_stats(img: &jointfree_scene::GrayImage, x0: u32, y0: u32, n: u32) -> (f64, f64) {
+    let vals: Vec<f64> = (y0..y0 + n).flat_map(|y| (x0..x0 + n).map(move |x| (x, y))).map(|(x, y)| img.get(x, y) as f64).collect();
+    let mean = vals.iter().sum::<f64>() / vals.len() as f64;
+    let var = vals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (vals.len() - 1) as f64;
+    (mean, var.sqrt())
+}
+
+#[test]
+fn noise_has_the_specified_sigma_and_is_seeded_by_frame() {
+    let cam = camera();
+    let mut r = renderer(&cam);
+    let l = look();
+    let p = tilted(1.0, 0.1, 0.3, [0.0, 0.0]);
+    let read = ImageSpec { read_noise: 4.0, bit_depth: 16, ..ImageSpec::default() };
+    let a = r.render_pattern(&l, &p, &read, 7).expect("render");
+    let b = r.render_pattern(&l, &p, &read, 7).expect("render");
+    let c = r.render_pattern(&l, &p, &read, 8).expect("render");
+    assert_eq!(a.image, b.image, "same seed and frame: same image");
+    assert_ne!(a.image, c.image, "another frame: other noise");
+    // Read noise: sigma = 4 grey levels of an 8-bit scale.
+    let (mean, sd) = flat_stats(&a.image, 20, 20, 200);
+    let sd8 = sd / 257.0;
+    eprintln!("read noise: mean {:.4} (plate {}), sigma {sd8:.3} (8-bit levels, expected 4)", mean / 65535.0, l.plate_level);
+    assert!((sd8 - 4.0).abs() < 0.1, "read-noise sigma {sd8}");
+    assert!((mean / 65535.0 - l.plate_level).abs() < 2e-4);
+    // Shot noise: variance = signal / full well.
+    let shot = ImageSpec { full_well: 5000.0, bit_depth: 16, ..ImageSpec::default() };
+    let s = r.render_pattern(&l, &p, &shot, 0).expect("render");
+    let (_, sd) = flat_stats(&s.image, 20, 20, 200);
+    let expected = (l.plate_level / 5000.0).sqrt() * 65535.0;
+    eprintln!("shot noise sigma {sd:.1} vs sqrt(signal/full well) {expected:.1}");
+    assert!((sd / expected - 1.0).abs() < 0.03, "shot-noise sigma {sd} vs {expected}");
+    // Neighbouring pixels are uncorrelated.
+    let mut num = 0.0;
+    let mut den = 0.0;
+    let (m, _) = flat_stats(&a.image, 20, 20, 200);
+    for y in 20..220 {
+        for x in 20..219 {
+            let (u, v) = (a.image.get(x, y) as f64 - m, a.image.get(x + 1, y) as f64 - m);
+            num += u * v;
+            den += u * u;
+        }
+    }
+    assert!((num / den).abs() < 0.02, "lag-1 correlation {}", num / den);
+}
+
+#[test]
+fn vignetting_exposure_and_saturation() {
+    let cam = camera();
+    let mut r = renderer(&cam);
+    let l = look();
+    let p = tilted(1.0, 0.0, 0.0, [0.0, 0.0]);
+    let v = ImageSpec { vignetting: 0.3, bit_depth: 16, ..ImageSpec::default() };
+    let f = r.render_pattern(&l, &p, &v, 0).expect("render");
+    // Farthest corner from (641.3, 509.8) is (0, 1023): loses 30 % (to within the half pixel).
+    let corner = f.image.get(0, 1023) as f64 / 65535.0 / l.plate_level;
+    // A plate pixel between the dots near the centre: 1 - 0.3 r^2 / r_corner^2.
+    let centre = f.image.get(696, 510) as f64 / 65535.0 / l.plate_level;
+    let r_corner2 = 641.8f64.powi(2) + 513.7f64.powi(2);
+    let expected = 1.0 - 0.3 * ((696.0f64 - 641.3).powi(2) + 0.2f64.powi(2)) / r_corner2;
+    eprintln!("vignetting: corner {corner:.4} (expected 0.7), near the centre {centre:.5} (expected {expected:.5})");
+    assert!((corner - 0.7).abs() < 2e-3 && (centre - expected).abs() < 1e-4, "{corner} {centre}");
+    let e = ImageSpec { exposure: 1.5, bit_depth: 8, ..ImageSpec::default() };
+    let f = r.render_pattern(&l, &p, &e, 0).expect("render");
+    assert_eq!(f.image.get(5, 5), 255, "0.85 x 1.5 saturates");
+    assert_eq!(f.image.max_value, 255);
+    let d = f.truth.dots[4].center_px;
+    assert_eq!(f.image.get(d.x.round() as u32, d.y.round() as u32), (0.10f64 * 1.5 * 255.0).round() as u16);
+}
+
+#[test]
+fn blur_keeps_centroid_and_dot_mass() {
+    let cam = camera();
+    let mut r = renderer(&cam);
+    let l = look();
+    let p = tilted(1.0, 0.4, 0.7, [0.01, 0.0]);
+    let sharp = r.render_pattern(&l, &p, &exact16(), 0).expect("render");
+    let blurred = r.render_pattern(&l, &p, &ImageSpec { blur_sigma: 1.5, ..exact16() }, 0).expect("render");
+    let mut changed = 0;
+    for d in sharp.truth.dots.iter() {
+        let win = window(&cam, &l.pattern.dots[d.id], &p, 8.0);
+        let (c0, a0) = measure(&sharp.image, &l, win);
+        let (c1, a1) = measure(&blurred.image, &l, win);
+        assert!((c1 - c0).norm() < 0.005, "dot {}: blur moved the centroid by {}", d.id, (c1 - c0).norm());
+        assert!((a1 / a0 - 1.0).abs() < 1e-3, "dot {}: blur changed the mass {a0} -> {a1}", d.id);
+        let (x, y) = (win.0 + 2, (win.1 + win.3) / 2);
+        changed += (sharp.image.get(x, y) != blurred.image.get(x, y)) as usize;
+    }
+    let diff = sharp.image.data.iter().zip(&blurred.image.data).filter(|(a, b)| a != b).count();
+    assert!(diff > 1000, "blur changed only {diff} pixels");
+    let _ = changed;
+}
+
+#[test]
+fn bad_input_is_an_error_naming_the_key() {
+    let cam = camera();
+    let mut r = renderer(&cam);
+    let l = look();
+    let p = tilted(1.0, 0.0, 0.0, [0.0, 0.0]);
+    let e = r.render_pattern(&l, &p, &ImageSpec { bit_depth: 12, ..ImageSpec::default() }, 0).expect_err("bad input must fail").to_string();
+    assert!(e.contains("bit_depth"), "{e}");
+    let mut bad = l.clone();
+    bad.plate_level = 1.5;
+    let e = r.render_pattern(&bad, &p, &exact16(), 0).expect_err("bad input must fail").to_string();
+    assert!(e.contains("plate_level"), "{e}");
+    let nan = nalgebra::Isometry3::translation(f64::NAN, 0.0, 1.0);
+    assert!(r.render_pattern(&l, &nan, &exact16(), 0).is_err());
+    let e = jointfree_render::Renderer::new(&jointfree_scene::Camera { fx: -1.0, ..cam }).expect_err("bad input must fail").to_string();
+    assert!(e.contains("camera.fx"), "{e}");
+}

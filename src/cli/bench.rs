@@ -1,0 +1,130 @@
+//! `jointfree bench`: the render, vision, calibration and loop benchmarks in
+//! one run, each beside a baseline measured in the same run, as one table
+//! (or one JSON object, keys naming figure and unit).
+
+use anyhow::{anyhow, Result};
+use jointfree_kinematics::se3::{exp_twist, pose_distance};
+use jointfree_kinematics::Vector6;
+use jointfree_render::{BenchOptions, PatternLook, Renderer, RobotLook};
+use rand::{Rng, SeedableRng};
+use serde_json::{json, Map, Value};
+
+/// Arguments of `jointfree bench`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Scenario TOML file, or a built-in name (`default`, `dense`).
+    #[arg(long)]
+    scenario: Option<std::path::PathBuf>,
+    /// Frames per render figure.
+    #[arg(long, default_value_t = 60)]
+    frames: usize,
+    /// Images for the vision figures.
+    #[arg(long, default_value_t = 40)]
+    images: usize,
+    /// Closed-loop iterations for the loop figure.
+    #[arg(long, default_value_t = 300)]
+    loop_frames: usize,
+    /// Print one JSON object on stdout instead of the table.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let s = super::load_scenario(args.scenario.as_deref())?;
+    let camera = s.camera_model();
+    let look = PatternLook::from_scenario(&s);
+    let robot = RobotLook::from_scenario(&s);
+    let mut rows: Vec<(&str, String, f64, &str)> = Vec::new();
+    let mut out = Map::new();
+    let mut put = |key: &'static str, v: f64| {
+        out.insert(key.into(), json!(if v.is_finite() { Some(v) } else { None }));
+    };
+
+    tracing::info!("render benchmark");
+    let mut renderer = Renderer::new(&camera).map_err(|e| anyhow!("bench needs a wgpu adapter: {e}"))?;
+    let (goal, _) = s.servo_poses();
+    let cp = s.camera_from_pattern(&goal);
+    let opts = BenchOptions { frames: args.frames.max(1), ..BenchOptions::default() };
+    let r = jointfree_render::bench_fps(&mut renderer, &look, &robot, &cp, &opts)?;
+    put("render_pattern_fps", r.pattern_fps);
+    put("render_pattern_noisy_fps", r.pattern_noisy_fps);
+    put("render_scene_fps", r.scene_fps);
+    put("render_readback_fps", r.readback_fps);
+    put("baseline_render_fps", r.baseline_single_disc_fps);
+    put("baseline_render_all_dots_fps", r.baseline_fps);
+    put("render_speedup", r.pattern_fps / r.baseline_single_disc_fps);
+    rows.push(("render", format!("pattern only, {}x{}, exact AA, read-back", r.width, r.height), r.pattern_fps, "fps"));
+    rows.push(("render", "pattern + read/shot noise".into(), r.pattern_noisy_fps, "fps"));
+    rows.push(("render", "full scene, blur + noise".into(), r.scene_fps, "fps"));
+    rows.push(("render", "baseline: full-frame 8x8 supersampling, one disc".into(), r.baseline_single_disc_fps, "fps"));
+    rows.push(("render", "baseline: full-frame 8x8 supersampling, all dots".into(), r.baseline_fps, "fps"));
+    rows.push(("render", "speed-up over the one-disc baseline".into(), r.pattern_fps / r.baseline_single_disc_fps, "x"));
+
+    tracing::info!("vision benchmark");
+    // Images along the servo task's workspace, with the scenario's noise.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let (mut images, mut truth) = (Vec::new(), Vec::new());
+    for k in 0..args.images.max(2) {
+        let tw = Vector6::from_fn(|i, _| if i < 3 { rng.random_range(-0.04..0.04) } else { rng.random_range(-0.25..0.25) });
+        let pose = goal * exp_twist(&tw);
+        let cp = s.camera_from_pattern(&pose);
+        let f = renderer.render_pattern(&look, &cp, &s.image, k as u64)?;
+        images.push(f.image);
+        truth.push(cp);
+    }
+    let v = jointfree_vision::bench::bench_figures(&images, &truth, &camera, &s.pattern(), 3);
+    put("vision_detect_ms", v.detect_ms);
+    put("vision_track_ms", v.track_ms);
+    put("baseline_vision_ms", v.baseline_ms);
+    put("vision_detect_translation_rms_m", v.detect_translation_rms_m);
+    put("vision_detect_rotation_rms_rad", v.detect_rotation_rms_rad);
+    put("baseline_vision_translation_rms_m", v.baseline_translation_rms_m);
+    put("baseline_vision_rotation_rms_rad", v.baseline_rotation_rms_rad);
+    let (gain_t, gain_r) = v.accuracy_gain();
+    rows.push(("vision", format!("detection mode ({} of {} posed)", v.detect_posed, v.frames), v.detect_ms, "ms"));
+    rows.push(("vision", format!("tracking mode ({} posed)", v.track_posed), v.track_ms, "ms"));
+    rows.push(("vision", format!("baseline: SimpleBlobDetector + solvePnP ({} posed)", v.baseline_posed), v.baseline_ms, "ms"));
+    rows.push(("vision", "detection speed-up over the baseline".into(), v.detect_speedup(), "x"));
+    rows.push(("vision", "pose error, detection mode".into(), v.detect_translation_rms_m * 1e6, "µm RMS"));
+    rows.push(("vision", "pose error, baseline".into(), v.baseline_translation_rms_m * 1e6, "µm RMS"));
+    rows.push(("vision", "accuracy gain over the baseline (translation, rotation)".into(), gain_t.min(gain_r), "x (min)"));
+    let _ = pose_distance; // (pose errors come from bench_figures)
+
+    tracing::info!("calibration benchmark");
+    let c = jointfree_calib::bench::run(7)?;
+    for (k, val) in c.entries() {
+        out.insert(k.into(), json!(val));
+    }
+    rows.push(("calib", "solve, 64 poses x 6 legs".into(), c.calib_solve_ms, "ms"));
+    rows.push(("calib", "solve with pose covariances (coupled GLS)".into(), c.calib_solve_coupled_ms, "ms"));
+    rows.push(("calib", "solve, 1000 poses x 6 legs".into(), c.calib_solve_1000_ms, "ms"));
+    rows.push(("calib", "baseline: finite-difference Jacobians".into(), c.baseline_fd_ms, "ms"));
+    rows.push(("calib", "baseline: literal eq. 30 over all pairs".into(), c.baseline_eq30_pairs_ms, "ms"));
+
+    tracing::info!("closed-loop benchmark");
+    drop(renderer);
+    let l = crate::servo_loop::bench_loop(&s, args.loop_frames.max(10), false)?;
+    out.insert("loop_hz".into(), json!(l.loop_hz));
+    out.insert("loop_render_ms".into(), json!(l.render_ms));
+    out.insert("loop_vision_ms".into(), json!(l.vision_ms));
+    out.insert("loop_control_us".into(), json!(l.control_us));
+    rows.push(("loop", "closed loop, pattern-only render + tracking".into(), l.loop_hz, "Hz"));
+    rows.push(("loop", "  of which render".into(), l.render_ms, "ms"));
+    rows.push(("loop", "  of which vision".into(), l.vision_ms, "ms"));
+    rows.push(("loop", "  of which control".into(), l.control_us, "µs"));
+    let full = crate::servo_loop::bench_loop(&s, (args.loop_frames / 3).max(10), true)?;
+    out.insert("loop_full_scene_hz".into(), json!(full.loop_hz));
+    rows.push(("loop", "closed loop, full-scene render + tracking".into(), full.loop_hz, "Hz"));
+    out.insert("adapter".into(), Value::String(r.adapter.clone()));
+
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&Value::Object(out))?);
+    } else {
+        println!("jointfree bench — scenario `{}`, adapter {}", s.name, r.adapter);
+        println!("{:<7} {:<58} {:>12}  unit", "stage", "figure", "value");
+        for (stage, what, v, unit) in rows {
+            println!("{stage:<7} {what:<58} {v:>12.3}  {unit}");
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,304 @@
+//! The loop on the simulated rig with a simulated pose sensor (no GPU): the
+//! paper's Table 1 task, friction, latency, lost poses, calibration error.
+
+// benches/servo_loop.rs includes the loop with cfg(test) but without the
+// #[test] functions: their imports would warn there.
+#![allow(unused_imports)]
+
+use super::*;
+use jointfree_control::{ControllerConfig, Gain, StopReason};
+use jointfree_kinematics::robot::perturbed_geometry;
+use jointfree_kinematics::GoughStewart;
+
+fn scenario() -> Scenario {
+    Scenario::default_scenario()
+}
+
+struct Case {
+    gain: Gain,
+    ideal: bool,
+    noise: (f64, f64),
+    model: Option<GoughStewart>,
+    /// Leg-limit stop on (with the model's own leg lengths).
+    limits: bool,
+    stall: Option<f64>,
+}
+
+impl Case {
+    fn new(gain: Gain, ideal: bool) -> Self {
+        Self { gain, ideal, noise: (0.0, 0.0), model: None, limits: true, stall: None }
+    }
+}
+
+fn servo(s: &Scenario, case: &Case) -> ServoRun {
+    let (goal, start) = s.servo_poses();
+    let actuators = if case.ideal { ActuatorModel::ideal() } else { s.actuators };
+    let mut rig = SimulatedRig::new(s, actuators, start, None).expect("rig");
+    let mut sensor = NoisyTruthSensor::new(case.noise.0, case.noise.1, s.camera.configuration, 9);
+    let config = ControllerConfig {
+        gain: case.gain,
+        max_leg_speed: s.servo.max_leg_speed,
+        limits: case.limits.then(|| s.nominal_limits()),
+        ..ControllerConfig::default()
+    };
+    let model = case.model.clone().unwrap_or_else(|| s.nominal_model());
+    let mut ctl = Controller::new(model, goal, config).expect("controller");
+    let lc = LoopConfig { configuration: s.camera.configuration, period: rig.period(), timeout: s.servo.timeout, stop_when_converged: true, rest_frames: 3, stall_seconds: case.stall };
+    let g = Goal { fixed_from_goal: goal, true_fixed_from_goal: Some(goal) };
+    run_servo(&mut rig, &mut sensor, &mut ctl, &g, &lc, |_, _| {})
+}
+
+fn row(label: &str, r: &ServoRun) -> String {
+    let f = |e: Option<ErrorNorms>| e.map_or("-".to_string(), |e| format!("{:9.4} mm {:8.4} mrad", e.translation * 1e3, e.rotation * 1e3));
+    format!(
+        "{label:<28} initial {} | final measured {} | final true {} | {} after {:.2} s",
+        f(r.initial_true()),
+        f(r.final_measured()),
+        f(r.final_true()),
+        r.stopped_because,
+        r.simulated_s
+    )
+}
+
+fn gains() -> [(&'static str, Gain); 3] {
+    [("λ = 3", Gain::Constant(3.0)), ("λ = 8", Gain::Constant(8.0)), ("adaptive", Gain::paper_adaptive())]
+}
+
+#[test]
+fn table1_with_ideal_actuators_reaches_the_goal() {
+    let s = scenario();
+    for (name, gain) in gains() {
+        let r = servo(&s, &Case::new(gain, true));
+        println!("{}", row(&format!("{name}, ideal, CAD model"), &r));
+        let i = r.initial_true().expect("truth");
+        assert!((i.translation - 0.0942).abs() < 1e-4 && (i.rotation - 0.312).abs() < 1e-3, "initial {i:?}");
+        assert!(r.converged, "{name}: {}", r.stopped_because);
+        let f = r.final_true().expect("truth");
+        assert!(f.translation <= 0.05e-3 && f.rotation <= 0.2e-3, "{name}: final true {f:?}");
+        // The rest frame confirms the legs stayed put after the last command.
+        let m = r.final_measured().expect("measured");
+        assert!((m.translation - f.translation).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn friction_leaves_a_residual_that_the_higher_and_adaptive_gains_reduce() {
+    // The paper's Figs. 8-10: with the scenario's dead band (0.2 mm/s),
+    // backlash and lag, λ = 3 stalls where |q̇| drops below the dead band;
+    // λ = 8 and the adaptive gain (8 near the goal) stall 8/3 closer.
+    let s = scenario();
+    let mut finals = Vec::new();
+    for (name, gain) in gains() {
+        let r = servo(&s, &Case { stall: Some(1.0), ..Case::new(gain, false) });
+        println!("{}", row(&format!("{name}, friction+backlash"), &r));
+        // The legs stop short of the tolerances and the loop says so.
+        assert_eq!(r.stopped_because, "stalled", "{name}: {:?}", r.detail);
+        assert!(r.simulated_s < s.servo.timeout);
+        finals.push(r.final_true().expect("truth"));
+    }
+    let (l3, l8, ad) = (finals[0], finals[1], finals[2]);
+    assert!(l8.translation < 0.7 * l3.translation, "λ = 8 {l8:?} vs λ = 3 {l3:?}");
+    assert!(ad.translation < 0.7 * l3.translation, "adaptive {ad:?} vs λ = 3 {l3:?}");
+    // And friction makes λ = 3 visibly worse than its ideal-actuator run.
+    assert!(l3.translation > 0.05e-3, "λ = 3 with friction {l3:?}");
+}
+
+#[test]
+fn commands_act_one_frame_late() {
+    let s = scenario();
+    let (_, start) = s.servo_poses();
+    let mut rig = SimulatedRig::new(&s, ActuatorModel::ideal(), start, None).expect("rig");
+    let q0 = rig.robot().leg_lengths();
+    let v = [0.01, -0.01, 0.005, 0.0, 0.002, -0.004];
+    rig.send(&v).expect("motion");
+    assert_eq!(rig.robot().leg_lengths(), q0, "the first command must not act in its own period");
+    rig.send(&[0.0; LEGS]).expect("motion");
+    let q1 = rig.robot().leg_lengths();
+    for i in 0..LEGS {
+        assert!((q1[i] - q0[i] - v[i] * rig.period()).abs() < 1e-12, "leg {i}");
+    }
+    let f = rig.capture().expect("frame");
+    assert!((f.timestamp - 2.0 * rig.period()).abs() < 1e-12);
+    assert_eq!(f.truth.map(|t| t.leg_lengths), Some(q1));
+    assert!(f.image.is_none());
+}
+
+/// Drops the frames whose index is in `drop`.
+struct Dropout<P> {
+    inner: P,
+    drop: Vec<std::ops::Range<u64>>,
+}
+
+impl<P: PoseSensor> PoseSensor for Dropout<P> {
+    fn measure(&mut self, frame: &CameraFrame) -> Measurement {
+        if self.drop.iter().any(|r| r.contains(&frame.index)) {
+            return Measurement::failed("dropped");
+        }
+        self.inner.measure(frame)
+    }
+}
+
+#[test]
+fn lost_poses_hold_then_stop_the_legs_and_the_loop_recovers() {
+    let s = scenario();
+    let (goal, start) = s.servo_poses();
+    let mut rig = SimulatedRig::new(&s, ActuatorModel::ideal(), start, None).expect("rig");
+    let inner = NoisyTruthSensor::new(0.0, 0.0, s.camera.configuration, 1);
+    let mut sensor = Dropout { inner, drop: vec![20..22, 100..110] };
+    let config = ControllerConfig { max_leg_speed: s.servo.max_leg_speed, max_missing_frames: 3, ..Default::default() };
+    let mut ctl = Controller::new(s.nominal_model(), goal, config).expect("controller");
+    let lc = LoopConfig { configuration: s.camera.configuration, period: rig.period(), timeout: s.servo.timeout, stop_when_converged: true, rest_frames: 3, stall_seconds: None };
+    let g = Goal { fixed_from_goal: goal, true_fixed_from_goal: Some(goal) };
+    let r = run_servo(&mut rig, &mut sensor, &mut ctl, &g, &lc, |_, _| {});
+    let status = |k: usize| r.records[k].status.expect("a controller ran");
+    assert_eq!(status(20), Status::Holding { missing: 1 });
+    assert_eq!(r.records[20].q_dot, r.records[19].q_dot);
+    assert_eq!(status(101), Status::Holding { missing: 2 });
+    for k in 102..110 {
+        assert!(matches!(status(k), Status::PoseLost { .. }), "frame {k}: {:?}", status(k));
+        assert_eq!(r.records[k].q_dot, [0.0; LEGS]);
+    }
+    // Frame 103 was commanded zero at 102; the legs are still from 104 on.
+    let q = |k: usize| r.records[k].leg_lengths_true.expect("truth");
+    assert_eq!(q(104), q(109));
+    assert_eq!(status(110), Status::Servoing);
+    assert!(r.converged, "{}", r.stopped_because);
+    println!("{}", row("λ = 3 with 13 lost frames", &r));
+}
+
+#[test]
+fn a_goal_past_the_joint_limits_stops_at_the_limit() {
+    let s = scenario();
+    let (_, start) = s.servo_poses();
+    // 12 cm above the home pose: legs longer than their 0.40 m stops.
+    let far = s.fixed_from_mobile(&(s.robot.home.isometry() * jointfree_kinematics::se3::pose_from_vectors([0.0, 0.0, 0.12].into(), [0.0; 3].into())));
+    let mut rig = SimulatedRig::new(&s, ActuatorModel::ideal(), start, None).expect("rig");
+    let mut sensor = NoisyTruthSensor::new(0.0, 0.0, s.camera.configuration, 1);
+    let config = ControllerConfig { max_leg_speed: s.servo.max_leg_speed, limits: Some(s.nominal_limits()), ..Default::default() };
+    let mut ctl = Controller::new(s.nominal_model(), far, config).expect("controller");
+    let lc = LoopConfig { configuration: s.camera.configuration, period: rig.period(), timeout: s.servo.timeout, stop_when_converged: true, rest_frames: 3, stall_seconds: None };
+    let g = Goal { fixed_from_goal: far, true_fixed_from_goal: Some(far) };
+    let r = run_servo(&mut rig, &mut sensor, &mut ctl, &g, &lc, |_, _| {});
+    assert_eq!(r.stopped_because, "leg_limit", "{:?}", r.detail);
+    assert!(matches!(r.records.last().and_then(|x| x.status), Some(Status::Stopped(StopReason::LegLimit { .. }))));
+    let lim = s.true_limits();
+    let q = r.final_frame.as_ref().and_then(|f| f.leg_lengths_true).expect("truth");
+    println!("stopped: {} with legs {q:?}", r.detail.clone().unwrap_or_default());
+    assert!(lim.margin(&q) > 0.0, "a leg passed its true limit: {q:?}");
+}
+
+#[test]
+fn calibration_error_sweep() {
+    // How far may A_i and B_i be off while the loop still converges? Each
+    // point of the nominal model is moved by a Gaussian of σ per axis.
+    let s = scenario();
+    let truth = s.true_model();
+    let mut worst_ok = 0.0;
+    for sigma in [0.005, 0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.08] {
+        let mut results = Vec::new();
+        for seed in 0..3u64 {
+            let model = perturbed_geometry(&truth, sigma, 100 + seed);
+            // Limit stops off: they judge leg lengths by the (wrong) model,
+            // and here the question is whether the control law converges.
+            let r = servo(&s, &Case { model: Some(model), limits: false, ..Case::new(Gain::Constant(3.0), true) });
+            results.push(r);
+        }
+        let ok = results.iter().filter(|r| r.converged).count();
+        let times: Vec<String> = results
+            .iter()
+            .map(|r| {
+                let f = r.final_true().expect("truth");
+                format!("{} {:.2} s, {:.3} mm {:.3} mrad", r.stopped_because, r.simulated_s, f.translation * 1e3, f.rotation * 1e3)
+            })
+            .collect();
+        println!("σ = {:5.1} mm per axis: {ok}/3 converged ({})", sigma * 1e3, times.join(", "));
+        if sigma <= 0.02 {
+            assert_eq!(ok, 3, "σ = {sigma}: {times:?}");
+            for r in &results {
+                let f = r.final_true().expect("truth");
+                assert!(f.translation <= 0.05e-3 && f.rotation <= 0.2e-3, "σ = {sigma}: {f:?}");
+            }
+            worst_ok = sigma;
+        }
+    }
+    assert!(worst_ok >= 0.02);
+}
+
+#[test]
+fn eye_in_hand_measurements_are_inverted_back() {
+    let s = scenario();
+    let (_, start) = s.servo_poses();
+    let mut rig = SimulatedRig::new(&s, ActuatorModel::ideal(), start, None).expect("rig");
+    let frame = rig.capture().expect("frame");
+    let mut eih = NoisyTruthSensor::new(0.0, 0.0, Configuration::EyeInHand, 1);
+    let m = eih.measure(&frame).camera_from_pattern.expect("pose");
+    // The camera sees the inverse; the loop turns it back into fixed_from_mobile (eq. 17).
+    let back = fixed_from_camera_pose(Configuration::EyeInHand, &m);
+    let (dt, dr) = jointfree_kinematics::se3::pose_distance(&back, &start);
+    assert!(dt < 1e-14 && dr < 1e-14);
+    let (dt, _) = jointfree_kinematics::se3::pose_distance(&m, &start);
+    assert!(dt > 0.1, "the eye-in-hand measurement must be the inverse pose");
+}
+
+#[test]
+fn noisy_sensor_has_the_requested_noise() {
+    let s = scenario();
+    let (_, start) = s.servo_poses();
+    let mut rig = SimulatedRig::new(&s, ActuatorModel::ideal(), start, None).expect("rig");
+    let frame = rig.capture().expect("frame");
+    let mut sensor = NoisyTruthSensor::new(1e-5, 3e-5, s.camera.configuration, 4);
+    let n = 2000;
+    let (mut st, mut sr) = (0.0, 0.0);
+    for _ in 0..n {
+        let m = sensor.measure(&frame).camera_from_pattern.expect("pose");
+        let d = jointfree_kinematics::se3::log_pose(&(start.inverse() * m));
+        st += d.fixed_rows::<3>(0).norm_squared();
+        sr += d.fixed_rows::<3>(3).norm_squared();
+    }
+    let (st, sr) = ((st / (3.0 * n as f64)).sqrt(), (sr / (3.0 * n as f64)).sqrt());
+    // 6000 samples per part: the RMS is within a few percent of σ.
+    assert!((st / 1e-5 - 1.0).abs() < 0.06 && (sr / 3e-5 - 1.0).abs() < 0.06, "{st:e} {sr:e}");
+}
+
+#[test]
+fn the_csv_log_has_every_frame_and_no_nan() {
+    let s = scenario();
+    let r = servo(&s, &Case { noise: (1e-6, 1e-6), ..Case::new(Gain::Constant(8.0), true) });
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("servo.csv");
+    write_csv(&r, &path).expect("written");
+    let text = std::fs::read_to_string(&path).expect("read back");
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 1 + r.records.len() + 1);
+    let columns = lines[0].split(',').count();
+    assert!(lines.iter().all(|l| l.split(',').count() == columns));
+    assert!(!text.contains("NaN") && !text.contains("inf"));
+    assert!(lines.last().is_some_and(|l| l.contains(",rest,")));
+}
+
+/// A short noisy run, for the tests of the plots.
+pub(crate) fn sample_run() -> ServoRun {
+    servo(&scenario(), &Case { noise: (1e-6, 1e-6), ..Case::new(Gain::Constant(8.0), true) })
+}
+
+#[test]
+fn the_same_loop_servos_eye_in_hand() {
+    // Camera on the platform looking down at a pattern on the base (eq. 17):
+    // fixed = pattern, mobile = camera, and the measurement is inverted.
+    let mut s = scenario();
+    s.camera.configuration = Configuration::EyeInHand;
+    s.camera.mount = jointfree_scene::scenario::PoseSpec { translation: [0.0, 0.0, -0.02], rotation: [std::f64::consts::PI, 0.0, 0.0] };
+    s.pattern.mount = jointfree_scene::scenario::PoseSpec { translation: [0.0, 0.0, 0.0], rotation: [0.0, 0.0, 0.0] };
+    // Table 1's error seen from the camera would take legs past their stops: a smaller one.
+    s.servo.initial_error = jointfree_scene::scenario::PoseSpec { translation: [0.03, 0.01, -0.01], rotation: [0.02, 0.0, 0.1] };
+    let (goal, start) = s.servo_poses();
+    // The pose the sensor reports really is the camera's view of the pattern.
+    assert!(s.camera_from_pattern(&start).translation.vector.z > 0.2);
+    let r = servo(&s, &Case::new(Gain::Constant(3.0), true));
+    println!("{}", row("eye-in-hand, λ = 3, ideal", &r));
+    assert!(r.converged, "{} {:?}", r.stopped_because, r.detail);
+    let f = r.final_true().expect("truth");
+    assert!(f.translation <= 0.05e-3 && f.rotation <= 0.2e-3, "{f:?}");
+    let (dt, dr) = jointfree_kinematics::se3::pose_distance(&r.final_frame.as_ref().and_then(|x| x.truth).expect("truth"), &goal);
+    assert!(dt < 0.05e-3 && dr < 0.2e-3);
+}

@@ -1,0 +1,111 @@
+//! Pixels to calibration on the default scenario: the 64 joint-limit poses
+//! (10 µm and 2 µm stop repeatability) rendered by the wgpu renderer with
+//! the scenario's image noise, posed by the vision pipeline with its
+//! covariance, calibrated joint-free and with joint readings. Every figure
+//! beside its information floor (the same method on the true poses).
+//! Needs a GPU adapter (lavapipe in CI) and fails loudly without one.
+
+use jointfree_calib::synth::{limit_observations, SynthData, SynthSpec};
+use jointfree_calib::{calibrate, covariance_from_rvec, CalibParams, Calibration, Method, Observation};
+use jointfree_render::{PatternLook, Renderer};
+use jointfree_scene::Scenario;
+
+struct Bench {
+    s: Scenario,
+    renderer: Renderer,
+    look: PatternLook,
+}
+
+impl Bench {
+    fn new() -> Self {
+        let s = Scenario::default_scenario();
+        let renderer = Renderer::new(&s.camera_model()).unwrap_or_else(|e| panic!("no GPU adapter for the rendered calibration test: {e}"));
+        let look = PatternLook::from_scenario(&s);
+        Self { s, renderer, look }
+    }
+
+    /// Synthetic stops, rendered images, vision poses with covariances.
+    fn observe(&mut self, rep: f64, seed: u64) -> (SynthData, Vec<Observation>, f64) {
+        let d = limit_observations(&self.s.true_model(), &self.s.true_limits(), &self.s.home_pose(), &SynthSpec { limit_repeatability: rep, seed, ..SynthSpec::default() })
+            .expect("limit poses reachable");
+        let (cam, pat) = (self.s.camera_model(), self.s.pattern());
+        let vp = jointfree_vision::VisionParams::default();
+        let mut chi2 = 0.0;
+        let obs = d
+            .observations
+            .iter()
+            .zip(&d.true_poses)
+            .enumerate()
+            .map(|(k, (o, truth))| {
+                let frame = self.renderer.render_pattern(&self.look, truth, &self.s.image, seed * 1000 + k as u64).expect("renders");
+                let est = jointfree_vision::locate_pattern(&frame.image, &cam, &pat, &vp).unwrap_or_else(|e| panic!("image {k}: {e}"));
+                let cp = est.camera_from_pattern;
+                let cov = covariance_from_rvec(&cp.rotation.scaled_axis(), &est.covariance);
+                let dt = cp.translation.vector - truth.translation.vector;
+                let dr = (cp.rotation * truth.rotation.inverse()).scaled_axis();
+                let e = nalgebra::Vector6::new(dt.x, dt.y, dt.z, dr.x, dr.y, dr.z);
+                chi2 += (e.transpose() * cov.try_inverse().unwrap_or_default() * e)[0];
+                // Eye-to-hand: fixed_from_mobile = camera_from_pattern.
+                Observation { fixed_from_mobile: cp, covariance: Some(cov), ..o.clone() }
+            })
+            .collect();
+        (d, obs, chi2 / 64.0)
+    }
+}
+
+fn sq_errors(c: &Calibration, s: &Scenario) -> (f64, f64) {
+    let t = s.true_model();
+    let a = c.legs.iter().map(|l| (l.a - t.a[l.leg]).norm_squared()).sum::<f64>() / 6.0;
+    let b = c.legs.iter().map(|l| (l.b - t.b[l.leg]).norm_squared()).sum::<f64>() / 6.0;
+    (a, b)
+}
+
+fn run(obs: &[Observation], method: Method) -> Calibration {
+    calibrate(obs, &CalibParams { method, ..CalibParams::default() }).expect("calibrates")
+}
+
+#[test]
+fn rendered_limit_images_calibrate_at_the_information_floor() {
+    let mut b = Bench::new();
+    for (rep, seeds) in [(1e-5, 8u64), (2e-6, 4)] {
+        let (mut floor, mut got, mut chi) = ((0.0, 0.0), (0.0, 0.0), 0.0);
+        let (mut worst_gap, mut zmax) = (0.0f64, 0.0f64);
+        for seed in 0..seeds {
+            let (d, obs, chi2) = b.observe(rep, seed);
+            chi += chi2 / seeds as f64;
+            let f = sq_errors(&run(&d.with_true_poses(), Method::JointFree), &b.s);
+            let jf = run(&obs, Method::JointFree);
+            let g = sq_errors(&jf, &b.s);
+            floor = (floor.0 + f.0 / seeds as f64, floor.1 + f.1 / seeds as f64);
+            got = (got.0 + g.0 / seeds as f64, got.1 + g.1 / seeds as f64);
+            let jr = run(&obs, Method::Joints);
+            for (l, m) in jf.legs.iter().zip(&jr.legs) {
+                worst_gap = worst_gap.max((l.a - m.a).norm()).max((l.b - m.b).norm());
+                for k in 0..3 {
+                    zmax = zmax.max(((l.a[k] - m.a[k]) / l.sigma_a[k].hypot(m.sigma_a[k])).abs());
+                    zmax = zmax.max(((l.b[k] - m.b[k]) / l.sigma_b[k].hypot(m.sigma_b[k])).abs());
+                }
+            }
+        }
+        let r = |x: f64| x.sqrt() * 1e3;
+        let (ra, rb) = (r(got.0) / r(floor.0), r(got.1) / r(floor.1));
+        println!(
+            "stops {:.0} µm, {seeds} data sets: vision χ² per pose {chi:.2} (6 expected); joint-free A {:.4} mm vs floor {:.4} ({ra:.2}x), B {:.4} mm vs floor {:.4} ({rb:.2}x); joint-free vs joints: largest {:.4} mm, {zmax:.2} combined σ",
+            rep * 1e6,
+            r(got.0),
+            r(floor.0),
+            r(got.1),
+            r(floor.1),
+            worst_gap * 1e3
+        );
+        assert!((4.0..9.0).contains(&chi), "vision covariance off: mean χ² {chi}");
+        assert!(zmax < 3.0, "methods differ by {zmax:.2} combined σ");
+        if rep >= 1e-5 {
+            assert!(ra <= 1.15, "A: {ra:.3}x the floor (limit 1.15x)");
+            assert!(rb <= 1.3, "B: {rb:.3}x the floor (limit 1.3x)");
+        } else {
+            assert!(r(got.0) < 0.05 && r(got.1) < 0.05, "A {:.4} mm, B {:.4} mm RMS (limit 0.05 mm)", r(got.0), r(got.1));
+            assert!(worst_gap < 1e-4, "joint-free and joints differ by {worst_gap:e} m (limit 0.1 mm)");
+        }
+    }
+}

@@ -1,0 +1,308 @@
+//! Dot detection: a decimated image, a local-mean (adaptive) threshold,
+//! connected components with their moments, shape filters, then the
+//! sub-pixel refinement of each candidate at full resolution.
+
+use jointfree_scene::{GrayImage, Polarity};
+use nalgebra::{Matrix2, Point2};
+
+use crate::centroid::{refine_dot, CentroidParams, Ellipse, RefinedDot};
+use crate::VisionError;
+
+/// Parameters of [`detect_dots`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct DotParams {
+    /// Dark dots on a light plate, or bright dots on a dark one.
+    pub polarity: Polarity,
+    /// Decimation of the coarse search image (1, 2, 4, ...); dots must be a
+    /// few coarse pixels wide. 0: choose from `min_radius_px`.
+    pub decimation: u32,
+    /// Smallest and largest dot radius searched for, px.
+    pub min_radius_px: f64,
+    pub max_radius_px: f64,
+    /// Largest ratio of an ellipse's axes (a disc seen at 80° gives 5.8).
+    pub max_aspect: f64,
+    /// Side of the local-mean window, as a fraction of the image width.
+    pub window_fraction: f64,
+    /// Refinement of each candidate.
+    pub centroid: CentroidParams,
+}
+
+impl Default for DotParams {
+    fn default() -> Self {
+        Self {
+            polarity: Polarity::Dark,
+            decimation: 0,
+            min_radius_px: 6.0,
+            max_radius_px: 200.0,
+            max_aspect: 6.0,
+            window_fraction: 0.125,
+            centroid: CentroidParams::default(),
+        }
+    }
+}
+
+/// What [`detect_dots`] found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Detection {
+    pub dots: Vec<RefinedDot>,
+    pub diagnostics: DetectionDiagnostics,
+}
+
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct DetectionDiagnostics {
+    pub decimation: u32,
+    /// Connected components in the coarse threshold image.
+    pub components: usize,
+    /// Components that passed the coarse shape filters.
+    pub candidates: usize,
+    /// Candidates the sub-pixel refinement rejected.
+    pub rejected: usize,
+    /// Median of the dots' measured pixel noise σ, grey levels.
+    pub noise_sigma: f64,
+}
+
+pub(crate) fn check_image(image: &GrayImage) -> Result<(), VisionError> {
+    let n = image.width as usize * image.height as usize;
+    if image.data.len() != n || n == 0 {
+        return Err(VisionError::ImageData { expected: n, found: image.data.len() });
+    }
+    Ok(())
+}
+
+fn auto_decimation(min_radius_px: f64) -> u32 {
+    if min_radius_px >= 5.0 {
+        4
+    } else if min_radius_px >= 3.0 {
+        2
+    } else {
+        1
+    }
+}
+
+/// Finds the dots of `params.polarity` in an image: their sub-pixel
+/// centroids, sizes and noise covariances. Blobs that are not dots (plate
+/// edges, shapes that are not ellipses, dots cut by the border) are left out.
+pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, VisionError> {
+    check_image(image)?;
+    let d = if params.decimation == 0 { auto_decimation(params.min_radius_px) } else { params.decimation } as usize;
+    let (w, h) = (image.width as usize, image.height as usize);
+    let (cw, ch) = (w / d, h / d);
+    if cw < 4 || ch < 4 {
+        return Err(VisionError::TooFewDots { found: 0, needed: crate::MIN_DOTS });
+    }
+    // Coarse image: the sum of d pixels along the middle row of each d x d block.
+    let mut coarse = vec![0u32; cw * ch];
+    let row_off = d / 2;
+    for cy in 0..ch {
+        let row = &image.data[(cy * d + row_off) * w..(cy * d + row_off) * w + cw * d];
+        let out = &mut coarse[cy * cw..(cy + 1) * cw];
+        for (o, chunk) in out.iter_mut().zip(row.chunks_exact(d)) {
+            *o = chunk.iter().map(|&v| v as u32).sum::<u32>();
+        }
+    }
+    // Integral image (integers: exact and fast) for the local mean.
+    let iw = cw + 1;
+    let mut integral = vec![0u64; iw * (ch + 1)];
+    for y in 0..ch {
+        let mut acc = 0u64;
+        let (prev, cur) = integral.split_at_mut((y + 1) * iw);
+        let prev = &prev[y * iw..];
+        for x in 0..cw {
+            acc += coarse[y * cw + x] as u64;
+            cur[x + 1] = prev[x + 1] + acc;
+        }
+    }
+    let half = ((params.window_fraction * w as f64 / d as f64) / 2.0).max(3.0) as usize;
+    let pol: i64 = match params.polarity {
+        Polarity::Bright => 1,
+        Polarity::Dark => -1,
+    };
+    // pol (v - mean) > thr  <=>  pol (v area - box) > thr area, in coarse sums.
+    let thr = (0.5 * params.centroid.min_contrast * image.max_value as f64 * d as f64).round() as i64;
+    let mut mask = vec![false; cw * ch];
+    for y in 0..ch {
+        let y0 = y.saturating_sub(half);
+        let y1 = (y + half + 1).min(ch);
+        let (r0, r1) = (&integral[y0 * iw..(y0 + 1) * iw], &integral[y1 * iw..(y1 + 1) * iw]);
+        let crow = &coarse[y * cw..(y + 1) * cw];
+        let mrow = &mut mask[y * cw..(y + 1) * cw];
+        for x in 0..cw {
+            let x0 = x.saturating_sub(half);
+            let x1 = (x + half + 1).min(cw);
+            let boxsum = (r1[x1] + r0[x0]) as i64 - (r0[x1] + r1[x0]) as i64;
+            let area = ((y1 - y0) * (x1 - x0)) as i64;
+            mrow[x] = pol * (crow[x] as i64 * area - boxsum) > thr * area;
+        }
+    }
+    let comps = components(&mask, cw, ch);
+    let mut diag = DetectionDiagnostics { decimation: d as u32, components: comps.len(), ..Default::default() };
+    let df = d as f64;
+    let min_area = (std::f64::consts::PI * (params.min_radius_px / df).powi(2) * 0.5).max(2.0);
+    let max_area = std::f64::consts::PI * (params.max_radius_px / df).powi(2);
+    let mut dots: Vec<RefinedDot> = Vec::new();
+    for c in &comps {
+        let n = c.n as f64;
+        if n < min_area || n > max_area {
+            continue;
+        }
+        if c.x0 == 0 || c.y0 == 0 || c.x1 + 1 >= cw || c.y1 + 1 >= ch {
+            continue;
+        }
+        let mx = c.sx / n;
+        let my = c.sy / n;
+        let mom = Matrix2::new(c.sxx / n - mx * mx + 1.0 / 12.0, c.sxy / n - mx * my, c.sxy / n - mx * my, c.syy / n - my * my + 1.0 / 12.0);
+        let e = mom.symmetric_eigenvalues();
+        let (lmax, lmin) = (e[0].max(e[1]), e[0].min(e[1]));
+        if lmin <= 0.0 || (lmax / lmin).sqrt() > params.max_aspect {
+            continue;
+        }
+        // Filled ellipse: area = 4 pi sqrt(det); coarse pixels are crude, so be lenient.
+        let fill = n / (4.0 * std::f64::consts::PI * (lmax * lmin).sqrt());
+        if !(0.55..=1.5).contains(&fill) {
+            continue;
+        }
+        diag.candidates += 1;
+        let init = Ellipse {
+            center: Point2::new(mx * df + (df - 1.0) / 2.0, my * df + row_off as f64),
+            moments: mom * (df * df),
+        };
+        match refine_dot(image, &init, params.polarity, df + 1.0, &params.centroid) {
+            Some(r) if plausible(&r, params) => dots.push(r),
+            _ => diag.rejected += 1,
+        }
+    }
+    // The same dot reached from two components: keep one.
+    dots.sort_by(|a, b| b.area.total_cmp(&a.area));
+    let mut kept: Vec<RefinedDot> = Vec::with_capacity(dots.len());
+    for dot in dots {
+        if kept.iter().all(|k| (k.centroid - dot.centroid).norm() > 1.0) {
+            kept.push(dot);
+        }
+    }
+    let mut sig: Vec<f64> = kept.iter().map(|k| k.noise_sigma).collect();
+    sig.sort_by(f64::total_cmp);
+    diag.noise_sigma = sig.get(sig.len() / 2).copied().unwrap_or(0.0);
+    Ok(Detection { dots: kept, diagnostics: diag })
+}
+
+fn plausible(r: &RefinedDot, params: &DotParams) -> bool {
+    let e = Ellipse { center: r.centroid, moments: r.moments };
+    let (a, b) = e.semi_axes();
+    let fill = r.area / e.area();
+    b >= 0.5 * params.min_radius_px.min(3.0) && a <= params.max_radius_px && a / b <= params.max_aspect && (0.8..=1.25).contains(&fill)
+}
+
+pub(crate) struct Component {
+    pub n: u32,
+    pub sx: f64,
+    pub sy: f64,
+    pub sxx: f64,
+    pub sxy: f64,
+    pub syy: f64,
+    pub x0: usize,
+    pub y0: usize,
+    pub x1: usize,
+    pub y1: usize,
+}
+
+/// 8-connected components of a mask by runs and union-find, with moments.
+pub(crate) fn components(mask: &[bool], w: usize, h: usize) -> Vec<Component> {
+    struct Run {
+        y: usize,
+        x0: usize,
+        x1: usize,
+        label: usize,
+    }
+    let mut runs: Vec<Run> = Vec::new();
+    let mut parent: Vec<usize> = Vec::new();
+    fn find(p: &mut [usize], mut i: usize) -> usize {
+        while p[i] != i {
+            p[i] = p[p[i]];
+            i = p[i];
+        }
+        i
+    }
+    let mut prev_start = 0usize;
+    for y in 0..h {
+        let row = &mask[y * w..(y + 1) * w];
+        let cur_start = runs.len();
+        let mut x = 0;
+        while x < w {
+            if !row[x] {
+                x += 1;
+                continue;
+            }
+            let x0 = x;
+            while x < w && row[x] {
+                x += 1;
+            }
+            let x1 = x - 1;
+            let label = parent.len();
+            parent.push(label);
+            // Union with overlapping runs of the previous row (8-connected).
+            for r in &runs[prev_start..cur_start] {
+                if r.x1 + 1 >= x0 && r.x0 <= x1 + 1 {
+                    let a = find(&mut parent, r.label);
+                    let b = find(&mut parent, label);
+                    if a != b {
+                        parent[a.max(b)] = a.min(b);
+                    }
+                }
+            }
+            runs.push(Run { y, x0, x1, label });
+        }
+        prev_start = cur_start;
+    }
+    let mut index = vec![usize::MAX; parent.len()];
+    let mut out: Vec<Component> = Vec::new();
+    for r in &runs {
+        let root = find(&mut parent, r.label);
+        if index[root] == usize::MAX {
+            index[root] = out.len();
+            out.push(Component { n: 0, sx: 0.0, sy: 0.0, sxx: 0.0, sxy: 0.0, syy: 0.0, x0: r.x0, y0: r.y, x1: r.x1, y1: r.y });
+        }
+        let c = &mut out[index[root]];
+        let n = (r.x1 - r.x0 + 1) as f64;
+        let (a, b) = (r.x0 as f64, r.x1 as f64);
+        let s1 = (a + b) * n / 2.0;
+        let s2 = (b * (b + 1.0) * (2.0 * b + 1.0) - (a - 1.0) * a * (2.0 * a - 1.0)) / 6.0;
+        let y = r.y as f64;
+        c.n += n as u32;
+        c.sx += s1;
+        c.sy += n * y;
+        c.sxx += s2;
+        c.sxy += s1 * y;
+        c.syy += n * y * y;
+        c.x0 = c.x0.min(r.x0);
+        c.x1 = c.x1.max(r.x1);
+        c.y0 = c.y0.min(r.y);
+        c.y1 = c.y1.max(r.y);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn components_count_shapes_and_moments() {
+        let (w, h) = (20, 10);
+        let mut m = vec![false; w * h];
+        for y in 2..5 {
+            for x in 3..7 {
+                m[y * w + x] = true;
+            }
+        }
+        // A diagonal chain: 8-connected, one component.
+        for k in 0..4 {
+            m[(5 + k) * w + 12 + k] = true;
+        }
+        let c = components(&m, w, h);
+        assert_eq!(c.len(), 2);
+        let r = c.iter().find(|c| c.n == 12).expect("rectangle");
+        assert!((r.sx / 12.0 - 4.5).abs() < 1e-12 && (r.sy / 12.0 - 3.0).abs() < 1e-12);
+        assert!((r.sxx / 12.0 - 4.5 * 4.5 - 1.25).abs() < 1e-12);
+        assert_eq!(c.iter().find(|c| c.n == 4).map(|c| (c.x0, c.y1)), Some((12, 8)));
+    }
+}

@@ -1,0 +1,35 @@
+//! The one error type of the crate: every "no pose" says why.
+
+use thiserror::Error;
+
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum VisionError {
+    #[error("image is {found_width}x{found_height} but the camera is {width}x{height}")]
+    ImageSize { width: u32, height: u32, found_width: u32, found_height: u32 },
+    #[error("image data holds {found} values, expected {expected}")]
+    ImageData { expected: usize, found: usize },
+    #[error("only {found} dots found, a pose needs {needed}")]
+    TooFewDots { found: usize, needed: usize },
+    #[error("only {identified} dots identified, a pose needs {needed} ({found} dots found)")]
+    TooFewIdentified { identified: usize, needed: usize, found: usize },
+    #[error("pattern not found: {found} dots found, no arrangement of them matches the pattern")]
+    PatternNotFound { found: usize },
+    #[error("identification is ambiguous: {candidates} matches of the pattern fit the {found} dots equally well (is the marker hidden?)")]
+    Ambiguous { candidates: usize, found: usize },
+    #[error("the pose solver found no solution that sees the pattern's printed face")]
+    WrongFace,
+    #[error("pose rejected: reprojection RMS {rms_px:.3} px exceeds {limit_px:.3} px")]
+    PoseRejected { rms_px: f64, limit_px: f64 },
+    #[error("pose did not converge: {reason}")]
+    NoConvergence { reason: String },
+    #[error("invalid pattern: {key}: {reason}")]
+    InvalidPattern { key: String, reason: String },
+    #[error("OpenCV: {0}")]
+    OpenCv(String),
+}
+
+impl From<opencv::Error> for VisionError {
+    fn from(e: opencv::Error) -> Self {
+        VisionError::OpenCv(e.to_string())
+    }
+}

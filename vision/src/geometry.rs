@@ -1,0 +1,269 @@
+//! Projection with its Jacobians, the image of a dot (its area centroid,
+//! which is not the image of its centre), and homographies.
+
+use jointfree_scene::{pattern::Dot, Camera};
+use nalgebra::{Isometry3, Matrix2, Matrix2x3, Matrix3, Point2, Point3, Vector2, Vector3};
+
+/// Distorted pixel of a camera-frame point and d(pixel)/d(point); `None`
+/// behind the camera.
+pub fn project_with_jacobian(camera: &Camera, p: &Point3<f64>) -> Option<(Point2<f64>, Matrix2x3<f64>)> {
+    if p.z <= 1e-9 {
+        return None;
+    }
+    let iz = 1.0 / p.z;
+    let n = Vector2::new(p.x * iz, p.y * iz);
+    let d = camera.distort(n);
+    let jd = distortion_jacobian(camera, n);
+    let dn_dp = Matrix2x3::new(iz, 0.0, -p.x * iz * iz, 0.0, iz, -p.y * iz * iz);
+    let k = Matrix2::new(camera.fx, 0.0, 0.0, camera.fy);
+    Some((camera.normalized_to_pixel(d), k * jd * dn_dp))
+}
+
+/// d(distorted normalised)/d(ideal normalised) of OpenCV's model.
+pub fn distortion_jacobian(camera: &Camera, n: Vector2<f64>) -> Matrix2<f64> {
+    let [k1, k2, p1, p2, k3] = camera.distortion;
+    let (x, y) = (n.x, n.y);
+    let r2 = x * x + y * y;
+    let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+    let dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2);
+    Matrix2::new(
+        radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x,
+        2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y,
+        2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y,
+        radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x,
+    )
+}
+
+/// The image of one dot at a pose: where its centre projects, and the area
+/// centroid, area and second central moments of the projected (distorted)
+/// disc. The centroid is what a grey-level estimator measures; the
+/// difference `centroid - center` is the perspective bias.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DiscProjection {
+    pub center: Point2<f64>,
+    pub centroid: Point2<f64>,
+    pub area: f64,
+    /// Second central moments of the projected disc, px² (a uniform ellipse
+    /// with these moments has its boundary at Mahalanobis distance 2).
+    pub moments: Matrix2<f64>,
+}
+
+/// Boundary samples used for [`project_disc`]; the polygon's radius is set
+/// so that its area equals the disc's, which makes the centroid and area
+/// exact to well below 1e-4 px for dots of any size here.
+pub const DISC_SAMPLES: usize = 64;
+
+/// Projects one dot's disc at `camera_from_pattern`; `None` when any part
+/// of it is behind the camera.
+pub fn project_disc(camera: &Camera, camera_from_pattern: &Isometry3<f64>, dot: &Dot) -> Option<DiscProjection> {
+    project_disc_n(camera, camera_from_pattern, dot, DISC_SAMPLES)
+}
+
+pub(crate) fn project_disc_n(camera: &Camera, camera_from_pattern: &Isometry3<f64>, dot: &Dot, n: usize) -> Option<DiscProjection> {
+    let center = camera.project(&(camera_from_pattern * Point3::new(dot.x, dot.y, 0.0)))?;
+    let step = 2.0 * std::f64::consts::PI / n as f64;
+    // Equal-area polygon: (n/2) r'^2 sin(2pi/n) = pi r^2.
+    let rp = dot.r * (step / step.sin()).sqrt();
+    let (c, s) = (step.cos(), step.sin());
+    let rot = camera_from_pattern.rotation.to_rotation_matrix();
+    let rm = rot.matrix();
+    let origin = camera_from_pattern * Point3::new(dot.x, dot.y, 0.0);
+    let ex = rm.column(0) * rp;
+    let ey = rm.column(1) * rp;
+    let (mut ca, mut sa) = (1.0f64, 0.0f64);
+    let mut pts: [Vector2<f64>; 256] = [Vector2::zeros(); 256];
+    let n = n.min(256);
+    for pt in pts.iter_mut().take(n) {
+        let p = origin + ex * ca + ey * sa;
+        let q = camera.project(&p)?;
+        *pt = q - center;
+        let nc = ca * c - sa * s;
+        sa = sa * c + ca * s;
+        ca = nc;
+    }
+    let (mut a2, mut cx6, mut cy6, mut ixx, mut iyy, mut ixy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for i in 0..n {
+        let p = pts[i];
+        let q = pts[(i + 1) % n];
+        let cr = p.x * q.y - q.x * p.y;
+        a2 += cr;
+        cx6 += (p.x + q.x) * cr;
+        cy6 += (p.y + q.y) * cr;
+        ixx += (p.x * p.x + p.x * q.x + q.x * q.x) * cr;
+        iyy += (p.y * p.y + p.y * q.y + q.y * q.y) * cr;
+        ixy += (p.x * q.y + 2.0 * p.x * p.y + 2.0 * q.x * q.y + q.x * p.y) * cr;
+    }
+    let area = 0.5 * a2;
+    if area.abs() < 1e-12 {
+        return None;
+    }
+    let mx = cx6 / (6.0 * area);
+    let my = cy6 / (6.0 * area);
+    let sxx = ixx / (12.0 * area) - mx * mx;
+    let syy = iyy / (12.0 * area) - my * my;
+    let sxy = ixy / (24.0 * area) - mx * my;
+    Some(DiscProjection {
+        center,
+        centroid: center + Vector2::new(mx, my),
+        area: area.abs(),
+        moments: Matrix2::new(sxx, sxy, sxy, syy),
+    })
+}
+
+/// The Cramér-Rao bound (2x2 covariance, px²) of the centroid of one
+/// sharp-edged dot of grey-level `contrast` in white noise of σ `sigma`
+/// (same units): the inverse of `(contrast/σ)² Σ_p v_p v_pᵀ`, where `v_p`
+/// is the outward normal integrated along the part of the projected edge
+/// inside pixel p (d coverage_p / d shift). `None` when degenerate.
+pub fn centroid_crb(camera: &Camera, camera_from_pattern: &Isometry3<f64>, dot: &Dot, contrast: f64, sigma: f64) -> Option<Matrix2<f64>> {
+    let n = 4096;
+    let pts: Vec<Point2<f64>> = (0..n)
+        .map(|k| {
+            let a = k as f64 / n as f64 * std::f64::consts::TAU;
+            camera.project(&(camera_from_pattern * Point3::new(dot.x + dot.r * a.cos(), dot.y + dot.r * a.sin(), 0.0)))
+        })
+        .collect::<Option<_>>()?;
+    let mut area2 = 0.0;
+    for k in 0..n {
+        let (p, q) = (pts[k], pts[(k + 1) % n]);
+        area2 += p.x * q.y - q.x * p.y;
+    }
+    let orient = area2.signum();
+    let mut acc: std::collections::HashMap<(i64, i64), Vector2<f64>> = std::collections::HashMap::new();
+    for k in 0..n {
+        let (p, q) = (pts[k], pts[(k + 1) % n]);
+        let d = q - p;
+        // Outward normal times length for a counter-clockwise (orient > 0) polygon.
+        let nv = Vector2::new(d.y, -d.x) * orient;
+        let m = p + d * 0.5;
+        *acc.entry((m.x.round() as i64, m.y.round() as i64)).or_insert_with(Vector2::zeros) += nv;
+    }
+    let mut info = Matrix2::zeros();
+    for v in acc.values() {
+        info += v * v.transpose();
+    }
+    (info * (contrast / sigma).powi(2)).try_inverse()
+}
+
+/// Homography (pattern plane → ideal pixels) by normalised DLT from at
+/// least 4 pairs; `None` when degenerate.
+pub fn fit_homography(src: &[Vector2<f64>], dst: &[Vector2<f64>]) -> Option<Matrix3<f64>> {
+    let n = src.len();
+    if n < 4 || dst.len() != n {
+        return None;
+    }
+    let norm = |pts: &[Vector2<f64>]| {
+        let m = pts.iter().sum::<Vector2<f64>>() / pts.len() as f64;
+        let s = pts.iter().map(|p| (p - m).norm()).sum::<f64>() / pts.len() as f64;
+        let k = if s > 0.0 { std::f64::consts::SQRT_2 / s } else { 1.0 };
+        Matrix3::new(k, 0.0, -k * m.x, 0.0, k, -k * m.y, 0.0, 0.0, 1.0)
+    };
+    let ts = norm(src);
+    let td = norm(dst);
+    // Normal equations of the 2n x 9 DLT system; smallest eigenvector.
+    let mut ata = nalgebra::SMatrix::<f64, 9, 9>::zeros();
+    for (s, d) in src.iter().zip(dst) {
+        let a = ts * Vector3::new(s.x, s.y, 1.0);
+        let b = td * Vector3::new(d.x, d.y, 1.0);
+        let (x, y, u, v) = (a.x / a.z, a.y / a.z, b.x / b.z, b.y / b.z);
+        let r1 = nalgebra::SVector::<f64, 9>::from_column_slice(&[-x, -y, -1.0, 0.0, 0.0, 0.0, u * x, u * y, u]);
+        let r2 = nalgebra::SVector::<f64, 9>::from_column_slice(&[0.0, 0.0, 0.0, -x, -y, -1.0, v * x, v * y, v]);
+        ata += r1 * r1.transpose() + r2 * r2.transpose();
+    }
+    let eig = ata.symmetric_eigen();
+    let (imin, _) = eig.eigenvalues.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1))?;
+    let h = eig.eigenvectors.column(imin);
+    let hn = Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8]);
+    let hm = td.try_inverse()? * hn * ts;
+    let s = hm[(2, 2)];
+    if !s.is_finite() || s.abs() < 1e-300 {
+        return None;
+    }
+    Some(hm / s)
+}
+
+/// Applies a homography to a point.
+pub fn apply_homography(h: &Matrix3<f64>, p: &Vector2<f64>) -> Option<Vector2<f64>> {
+    let q = h * Vector3::new(p.x, p.y, 1.0);
+    (q.z.abs() > 1e-12).then(|| Vector2::new(q.x / q.z, q.y / q.z))
+}
+
+/// Local linear map (2x2 Jacobian) of a homography at a point.
+pub fn homography_jacobian(h: &Matrix3<f64>, p: &Vector2<f64>) -> Matrix2<f64> {
+    let q = h * Vector3::new(p.x, p.y, 1.0);
+    let w2 = q.z * q.z;
+    Matrix2::new(
+        (h[(0, 0)] * q.z - q.x * h[(2, 0)]) / w2,
+        (h[(0, 1)] * q.z - q.x * h[(2, 1)]) / w2,
+        (h[(1, 0)] * q.z - q.y * h[(2, 0)]) / w2,
+        (h[(1, 1)] * q.z - q.y * h[(2, 1)]) / w2,
+    )
+}
+
+/// Whether the camera sees the pattern from the side `viewed_from` names:
+/// the camera centre in pattern coordinates has z of that sign.
+pub fn sees_face(camera_from_pattern: &Isometry3<f64>, face_sign: f64) -> bool {
+    let c = camera_from_pattern.inverse() * Point3::origin();
+    c.z * face_sign > 0.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jointfree_kinematics::se3::pose_from_vectors;
+
+    fn cam() -> Camera {
+        Camera { width: 1280, height: 1024, fx: 2200.0, fy: 2190.0, cx: 641.3, cy: 509.8, distortion: [-0.1, 0.05, 0.001, -0.0005, 0.0] }
+    }
+
+    #[test]
+    fn projection_jacobian_matches_finite_differences() {
+        let c = cam();
+        let p = Point3::new(0.05, -0.03, 0.9);
+        let (_, j) = project_with_jacobian(&c, &p).expect("in front");
+        let h = 1e-7;
+        for k in 0..3 {
+            let mut a = p;
+            let mut b = p;
+            a[k] += h;
+            b[k] -= h;
+            let fd = (c.project(&a).expect("a") - c.project(&b).expect("b")) / (2.0 * h);
+            assert!((fd - j.column(k)).norm() < 1e-4 * j.column(k).norm().max(1.0), "column {k}: {fd} vs {}", j.column(k));
+        }
+    }
+
+    #[test]
+    fn disc_centroid_converges_and_differs_from_centre_under_tilt() {
+        let c = cam();
+        let pose = pose_from_vectors(Vector3::new(0.08, 0.05, 0.8), Vector3::new(0.6, 0.3, 0.1));
+        let dot = Dot { x: 0.04, y: -0.02, r: 0.01 };
+        let fine = project_disc_n(&c, &pose, &dot, 256).expect("fine");
+        let std = project_disc(&c, &pose, &dot).expect("std");
+        assert!((fine.centroid - std.centroid).norm() < 2e-5, "{} vs {}", fine.centroid, std.centroid);
+        assert!((fine.area - std.area).abs() < 1e-3 * fine.area);
+        // The perspective bias of a tilted 1 cm dot at 0.8 m is well above 0.01 px.
+        assert!((std.centroid - std.center).norm() > 0.01);
+        // Without tilt, dot on the axis: no bias.
+        let front = pose_from_vectors(Vector3::new(0.0, 0.0, 0.8), Vector3::zeros());
+        let c0 = Camera { distortion: [0.0; 5], cx: 0.0, cy: 0.0, ..c };
+        let d0 = project_disc(&c0, &front, &Dot { x: 0.0, y: 0.0, r: 0.01 }).expect("front");
+        assert!((d0.centroid - d0.center).norm() < 1e-9);
+        let r_px = 0.01 / 0.8 * 2200.0;
+        assert!((d0.moments[(0, 0)] - r_px * r_px / 4.0).abs() < 1e-3 * r_px * r_px);
+    }
+
+    #[test]
+    fn homography_recovers_a_projective_map() {
+        let h = Matrix3::new(900.0, 30.0, 600.0, -20.0, 880.0, 500.0, 0.3, -0.2, 1.0);
+        let src: Vec<Vector2<f64>> = (0..9).map(|i| Vector2::new((i % 3) as f64 * 0.05 - 0.05, (i / 3) as f64 * 0.05 - 0.05)).collect();
+        let dst: Vec<Vector2<f64>> = src.iter().map(|p| apply_homography(&h, p).expect("finite")).collect();
+        let f = fit_homography(&src, &dst).expect("fit");
+        for (s, d) in src.iter().zip(&dst) {
+            assert!((apply_homography(&f, s).expect("finite") - d).norm() < 1e-8);
+        }
+        let p = Vector2::new(0.01, 0.02);
+        let e = 1e-7;
+        let fd = (apply_homography(&h, &(p + Vector2::new(e, 0.0))).expect("a") - apply_homography(&h, &(p - Vector2::new(e, 0.0))).expect("b")) / (2.0 * e);
+        assert!((fd - homography_jacobian(&h, &p).column(0)).norm() < 1e-5);
+    }
+}

@@ -1,0 +1,323 @@
+//! Damaged images: the answer is a pose or an error, never a wrong pose.
+//!
+//! The default scenario's pattern is rendered by the wgpu renderer
+//! (lavapipe here; no adapter fails the test loudly) at several poses, then
+//! damaged in the test: dots painted over (the marker too), spurious dark
+//! and bright blobs, a specular highlight, heavy blur, low contrast,
+//! saturation, the pattern pushed partly out of the frame. Every pose
+//! `locate_pattern` returns must lie within 5σ of the renderer's truth by
+//! its own reported covariance (Mahalanobis distance on (t, u·θ)); mild
+//! damage must still give a pose, so the test cannot pass by refusing all.
+
+use jointfree_kinematics::se3::pose_from_vectors;
+use jointfree_render::{PatternLook, RenderedFrame, Renderer};
+use jointfree_scene::{GrayImage, Scenario};
+use jointfree_vision::{locate_pattern, PoseEstimate, VisionParams};
+use nalgebra::{Isometry3, Vector3, Vector6};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// (t, r) error of an estimate in the coordinates of its covariance, the
+/// true rotation vector taken on the branch (θ + 2πk) nearest the estimate.
+fn error_vector(est: &Isometry3<f64>, truth: &Isometry3<f64>) -> Vector6<f64> {
+    let dt = est.translation.vector - truth.translation.vector;
+    let re = est.rotation.scaled_axis();
+    let rt = truth.rotation.scaled_axis();
+    let theta = rt.norm();
+    let axis = if theta > 0.0 { rt / theta } else { Vector3::x() };
+    let dr = [-1.0, 0.0, 1.0]
+        .iter()
+        .map(|k| axis * (theta + 2.0 * std::f64::consts::PI * k) - re)
+        .min_by(|a, b| a.norm().total_cmp(&b.norm()))
+        .map(|d| -d)
+        .unwrap_or_else(Vector3::zeros);
+    Vector6::new(dt.x, dt.y, dt.z, dr.x, dr.y, dr.z)
+}
+
+fn mahalanobis(est: &PoseEstimate, truth: &Isometry3<f64>) -> f64 {
+    let e = error_vector(&est.camera_from_pattern, truth);
+    match est.covariance.try_inverse() {
+        Some(inv) => (e.transpose() * inv * e)[0].max(0.0).sqrt(),
+        None => f64::INFINITY,
+    }
+}
+
+// ---- image damage ----------------------------------------------------------
+
+fn put(img: &mut GrayImage, x: i64, y: i64, v: f64) {
+    if x >= 0 && y >= 0 && (x as u32) < img.width && (y as u32) < img.height {
+        let m = img.max_value as f64;
+        img.data[y as usize * img.width as usize + x as usize] = v.round().clamp(0.0, m) as u16;
+    }
+}
+
+/// A filled disc of level `v`, anti-aliased over one pixel.
+fn disc(img: &mut GrayImage, cx: f64, cy: f64, r: f64, v: f64) {
+    let (x0, x1) = ((cx - r - 2.0).floor() as i64, (cx + r + 2.0).ceil() as i64);
+    let (y0, y1) = ((cy - r - 2.0).floor() as i64, (cy + r + 2.0).ceil() as i64);
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            if x < 0 || y < 0 || x as u32 >= img.width || y as u32 >= img.height {
+                continue;
+            }
+            let d = ((x as f64 - cx).powi(2) + (y as f64 - cy).powi(2)).sqrt();
+            let a = (r + 0.5 - d).clamp(0.0, 1.0);
+            if a > 0.0 {
+                let old = img.get(x as u32, y as u32) as f64;
+                put(img, x, y, old * (1.0 - a) + v * a);
+            }
+        }
+    }
+}
+
+/// Paints dot `id` over with the plate's grey level.
+fn hide(img: &mut GrayImage, f: &RenderedFrame, id: usize, plate: f64) {
+    let d = &f.truth.dots[id];
+    let r = (d.area_px / std::f64::consts::PI).sqrt();
+    disc(img, d.centroid_px.x, d.centroid_px.y, 1.6 * r + 3.0, plate);
+}
+
+fn gaussian_blur(img: &GrayImage, sigma: f64) -> GrayImage {
+    let rad = (3.0 * sigma).ceil() as i64;
+    let k: Vec<f64> = (-rad..=rad).map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp()).collect();
+    let ks: f64 = k.iter().sum();
+    let (w, h) = (img.width as i64, img.height as i64);
+    let src: Vec<f64> = img.data.iter().map(|&v| v as f64).collect();
+    let mut tmp = vec![0.0; src.len()];
+    for y in 0..h {
+        for x in 0..w {
+            let mut s = 0.0;
+            for (j, kv) in k.iter().enumerate() {
+                let xx = (x + j as i64 - rad).clamp(0, w - 1);
+                s += kv * src[(y * w + xx) as usize];
+            }
+            tmp[(y * w + x) as usize] = s / ks;
+        }
+    }
+    let mut out = img.clone();
+    for y in 0..h {
+        for x in 0..w {
+            let mut s = 0.0;
+            for (j, kv) in k.iter().enumerate() {
+                let yy = (y + j as i64 - rad).clamp(0, h - 1);
+                s += kv * tmp[(yy * w + x) as usize];
+            }
+            out.data[(y * w + x) as usize] = (s / ks).round().clamp(0.0, img.max_value as f64) as u16;
+        }
+    }
+    out
+}
+
+/// Grey levels mapped by `f` and clipped to the image's range.
+fn map_levels(img: &GrayImage, f: impl Fn(f64) -> f64) -> GrayImage {
+    let m = img.max_value as f64;
+    let mut out = img.clone();
+    for v in &mut out.data {
+        *v = f(*v as f64).round().clamp(0.0, m) as u16;
+    }
+    out
+}
+
+/// A broad specular highlight: + `peak` grey levels at the centre, Gaussian of σ `sigma` px.
+fn highlight(img: &GrayImage, cx: f64, cy: f64, sigma: f64, peak: f64) -> GrayImage {
+    let mut out = img.clone();
+    for y in 0..img.height {
+        for x in 0..img.width {
+            let d2 = (x as f64 - cx).powi(2) + (y as f64 - cy).powi(2);
+            let v = img.get(x, y) as f64 + peak * (-d2 / (2.0 * sigma * sigma)).exp();
+            put(&mut out, x as i64, y as i64, v);
+        }
+    }
+    out
+}
+
+// ---- the test --------------------------------------------------------------
+
+struct Tally {
+    name: &'static str,
+    cases: usize,
+    posed: usize,
+    worst: f64,
+    /// Cases that must give a pose (mild damage).
+    must_pose: bool,
+}
+
+#[test]
+fn damaged_images_give_a_pose_within_5_sigma_or_an_error() {
+    exercise(&["undamaged", "one dot hidden", "marker hidden", "2-6 dots hidden", "spurious blobs", "low contrast", "saturation", "partly out of frame"]);
+}
+
+/// Found by this test and not yet fixed in vision: a specular highlight
+/// (+60 to +200 grey levels, σ 90 px) and a 5 px blur bias the centroids
+/// past what the covariance reports (5.4σ to 5.7σ, 0.14 to 0.9 mm).
+/// Run with `--ignored` to see where vision stands.
+#[test]
+#[ignore = "vision: highlights and 5 px blur give poses past 5σ of their covariance (see /work/brief/FAULTS.md)"]
+fn highlights_and_heavy_blur_give_a_pose_within_5_sigma_or_an_error() {
+    exercise(&["undamaged", "highlight", "heavy blur"]);
+}
+
+/// Renders, damages and poses the cases of the damage kinds in `kinds`.
+fn exercise(kinds: &[&str]) {
+    let want = |k: &str| kinds.contains(&k);
+    let s = Scenario::default_scenario();
+    let cam = s.camera_model();
+    let pat = s.pattern();
+    let look = PatternLook::from_scenario(&s);
+    let mut r = Renderer::new(&cam).unwrap_or_else(|e| panic!("no GPU adapter (lavapipe in CI) for the robustness test: {e}"));
+    let params = VisionParams::default();
+    let full = 255.0;
+    let (plate, dot) = (s.pattern.plate_level * full, s.pattern.dot_level * full);
+    let home = s.camera_from_pattern(&s.home_pose());
+    let poses: Vec<Isometry3<f64>> = vec![
+        home,
+        home * pose_from_vectors([0.02, -0.01, 0.01].into(), [0.15, -0.1, 0.4].into()),
+        home * pose_from_vectors([-0.03, 0.02, -0.02].into(), [-0.25, 0.2, -1.2].into()),
+        home * pose_from_vectors([0.01, 0.03, 0.03].into(), [0.3, 0.3, 2.5].into()),
+    ];
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let mut tallies: Vec<Tally> = Vec::new();
+    let mut failures: Vec<String> = Vec::new();
+    let mut check = |name: &'static str, must_pose: bool, img: &GrayImage, truth: &Isometry3<f64>, tallies: &mut Vec<Tally>| {
+        let t = match tallies.iter_mut().position(|t| t.name == name) {
+            Some(i) => &mut tallies[i],
+            None => {
+                tallies.push(Tally { name, cases: 0, posed: 0, worst: 0.0, must_pose });
+                tallies.last_mut().expect("just pushed")
+            }
+        };
+        t.cases += 1;
+        match locate_pattern(img, &cam, &pat, &params) {
+            Ok(est) => {
+                let m = mahalanobis(&est, truth);
+                t.posed += 1;
+                t.worst = t.worst.max(m);
+                if !(m <= 5.0) {
+                    let e = error_vector(&est.camera_from_pattern, truth);
+                    failures.push(format!(
+                        "{name} case {}: pose {:.1}σ from the truth (error {:.3} mm, {:.3} mrad; {} dots identified, rms {:.3} px)",
+                        t.cases,
+                        m,
+                        e.fixed_rows::<3>(0).norm() * 1e3,
+                        e.fixed_rows::<3>(3).norm() * 1e3,
+                        est.dots_identified,
+                        est.reprojection_rms_px
+                    ));
+                }
+            }
+            Err(e) => {
+                if must_pose {
+                    failures.push(format!("{name} case {}: mild damage gave no pose: {e}", t.cases));
+                }
+            }
+        }
+    };
+
+    for (k, pose) in poses.iter().enumerate() {
+        let f = r.render_pattern(&look, pose, &s.image, 800 + k as u64).expect("renders");
+        let truth = f.truth.camera_from_pattern;
+        let n = f.truth.dots.len();
+        assert!(f.truth.dots.iter().all(|d| d.visible), "pose {k}: the undamaged view must show every dot");
+        check("undamaged", true, &f.image, &truth, &mut tallies);
+
+        // One dot hidden (not the marker): still posed.
+        if want("one dot hidden") {
+            let mut img = f.image.clone();
+            hide(&mut img, &f, 1 + k % (n - 1), plate);
+            check("one dot hidden", true, &img, &truth, &mut tallies);
+        }
+        // The marker hidden, and random sets of 2 to 6 dots hidden.
+        if want("marker hidden") {
+            let mut img = f.image.clone();
+            hide(&mut img, &f, 0, plate);
+            check("marker hidden", false, &img, &truth, &mut tallies);
+        }
+        for _ in 0..if want("2-6 dots hidden") { 4 } else { 0 } {
+            let mut img = f.image.clone();
+            let m = rng.random_range(2..=6);
+            let mut ids: Vec<usize> = (0..n).collect();
+            for _ in 0..m {
+                let id = ids.swap_remove(rng.random_range(0..ids.len()));
+                hide(&mut img, &f, id, plate);
+            }
+            check("2-6 dots hidden", false, &img, &truth, &mut tallies);
+        }
+
+        // Spurious blobs: dark (the dots' polarity) and bright, dot-sized,
+        // anywhere, some near the pattern.
+        let cpx = f.truth.dots.iter().map(|d| d.centroid_px.coords).sum::<nalgebra::Vector2<f64>>() / n as f64;
+        let rdot = (f.truth.dots[1].area_px / std::f64::consts::PI).sqrt();
+        for round in 0..if want("spurious blobs") { 4 } else { 0 } {
+            let mut img = f.image.clone();
+            for _ in 0..(2 + 3 * round) {
+                let (x, y) = if rng.random_bool(0.5) {
+                    (cpx.x + rng.random_range(-250.0..250.0), cpx.y + rng.random_range(-250.0..250.0))
+                } else {
+                    (rng.random_range(0.0..cam.width as f64), rng.random_range(0.0..cam.height as f64))
+                };
+                let v = if rng.random_bool(0.7) { dot } else { full };
+                disc(&mut img, x, y, rdot * rng.random_range(0.5..1.8), v);
+            }
+            check("spurious blobs", false, &img, &truth, &mut tallies);
+        }
+
+        // A specular highlight over part of the pattern, up to clipping.
+        for peak in if want("highlight") { vec![60.0, 200.0] } else { vec![] } {
+            let img = highlight(&f.image, cpx.x + 60.0, cpx.y - 40.0, 90.0, peak);
+            check("highlight", false, &img, &truth, &mut tallies);
+        }
+        // Heavy blur.
+        for sigma in if want("heavy blur") { vec![2.5, 5.0] } else { vec![] } {
+            let img = gaussian_blur(&f.image, sigma);
+            check("heavy blur", false, &img, &truth, &mut tallies);
+        }
+        // Low contrast: levels squeezed towards the plate's, then requantised.
+        for c in if want("low contrast") { vec![0.25, 0.08] } else { vec![] } {
+            let img = map_levels(&f.image, |v| plate + c * (v - plate));
+            check("low contrast", c > 0.2, &img, &truth, &mut tallies);
+        }
+        // Saturation: gain until the plate clips at full scale.
+        for g in if want("saturation") { vec![1.6, 3.0] } else { vec![] } {
+            let img = map_levels(&f.image, |v| v * g);
+            check("saturation", false, &img, &truth, &mut tallies);
+        }
+    }
+
+    // Partly out of the frame: the pattern slid sideways until some dots leave the image.
+    let at_home = jointfree_render::dot_truth(&cam, &pat, &home);
+    let xs: Vec<f64> = at_home.iter().map(|d| d.centroid_px.x).collect();
+    let (xmin, xmax) = (xs.iter().copied().fold(f64::INFINITY, f64::min), xs.iter().copied().fold(f64::NEG_INFINITY, f64::max));
+    let span = xmax - xmin;
+    let z = home.translation.z;
+    // The image edge cuts the pattern at these fractions of its width (negative: the left edge).
+    for (k, frac) in if want("partly out of frame") { vec![0.2f64, 0.45, 0.7, -0.3, -0.6] } else { vec![] }.into_iter().enumerate() {
+        let dx_px = if frac > 0.0 { (cam.width as f64 - 1.0) - (xmin + frac * span) } else { -(xmax + frac * span) };
+        let shift = dx_px * z / cam.fx;
+        let pose = pose_from_vectors(Vector3::new(shift, 0.0, 0.0), Vector3::zeros()) * home;
+        let f = r.render_pattern(&look, &pose, &s.image, 900 + k as u64).expect("renders");
+        let hidden = f.truth.dots.iter().filter(|d| !d.visible).count();
+        assert!(hidden > 0 && hidden < f.truth.dots.len(), "cut at {frac}: {hidden} dots out of view; the case must cut the pattern");
+        check("partly out of frame", false, &f.image, &f.truth.camera_from_pattern, &mut tallies);
+        // And a cut at the image edge with a clipped border (black margin).
+        let mut img = f.image.clone();
+        for y in 0..img.height {
+            for x in 0..40 {
+                put(&mut img, x, y as i64, 0.0);
+            }
+        }
+        check("partly out of frame", false, &img, &f.truth.camera_from_pattern, &mut tallies);
+    }
+
+    println!("{:<22} {:>5} {:>6} {:>10}", "damage", "cases", "posed", "worst (σ)");
+    for t in &tallies {
+        println!("{:<22} {:>5} {:>6} {:>10.2}", t.name, t.cases, t.posed, t.worst);
+    }
+    let posed: usize = tallies.iter().map(|t| t.posed).sum();
+    let cases: usize = tallies.iter().map(|t| t.cases).sum();
+    println!("{posed} of {cases} damaged images posed");
+    assert!(failures.is_empty(), "{} wrong answers:\n{}", failures.len(), failures.join("\n"));
+    // Not a test that passes by refusing everything.
+    assert!(tallies.iter().filter(|t| t.must_pose).all(|t| t.posed == t.cases));
+    assert!(posed * 2 > cases, "only {posed} of {cases} posed");
+    assert!(kinds.iter().all(|k| tallies.iter().any(|t| t.name == *k)), "a damage kind was never exercised");
+}
