@@ -144,17 +144,16 @@ struct Tally {
 
 #[test]
 fn damaged_images_give_a_pose_within_5_sigma_or_an_error() {
-    exercise(&["undamaged", "one dot hidden", "marker hidden", "2-6 dots hidden", "spurious blobs", "low contrast", "saturation", "partly out of frame"]);
+    exercise(&["undamaged", "one dot hidden", "marker hidden", "2-6 dots hidden", "spurious blobs", "highlight", "low contrast", "saturation", "partly out of frame"]);
 }
 
-/// Found by this test and not yet fixed in vision: a specular highlight
-/// (+60 to +200 grey levels, σ 90 px) and a 5 px blur bias the centroids
-/// past what the covariance reports (5.4σ to 5.7σ, 0.14 to 0.9 mm).
-/// Run with `--ignored` to see where vision stands.
+/// Found by this test and not yet fixed in vision: a 5 px Gaussian blur
+/// biases the centroids past what the covariance reports (5.7σ, 0.9 mm on
+/// one of the four poses). Run with `--ignored` to see where vision stands.
 #[test]
-#[ignore = "vision: highlights and 5 px blur give poses past 5σ of their covariance (see /work/brief/FAULTS.md)"]
-fn highlights_and_heavy_blur_give_a_pose_within_5_sigma_or_an_error() {
-    exercise(&["undamaged", "highlight", "heavy blur"]);
+#[ignore = "vision: a 5 px blur gives a pose 5.7σ from the truth by its own covariance (see /work/brief/FAULTS.md)"]
+fn heavy_blur_gives_a_pose_within_5_sigma_or_an_error() {
+    exercise(&["undamaged", "heavy blur"]);
 }
 
 /// Renders, damages and poses the cases of the damage kinds in `kinds`.

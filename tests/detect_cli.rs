@@ -1,0 +1,47 @@
+//! `jointfree detect` on a folder another program wrote (shared/data/
+//! foreign-b: its own camera with distortion, bright dots, a pattern frame
+//! seen from -z): every image is posed, in the contract's JSON, closer to
+//! its truth.toml than the plain pipeline its README quotes.
+
+use std::path::Path;
+use std::process::Command;
+
+use jointfree_kinematics::se3::{pose_distance, pose_from_vectors};
+use jointfree_scene::dataset::Truth;
+
+#[test]
+fn detect_poses_every_foreign_image_better_than_the_plain_pipeline() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/foreign-b");
+    let out = Command::new(env!("CARGO_BIN_EXE_jointfree"))
+        .arg("detect")
+        .arg(&dir)
+        .arg("--dataset")
+        .arg(dir.join("dataset.toml"))
+        .arg("--json")
+        .output()
+        .expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON array on stdout");
+    let rows = v.as_array().expect("an array, one object per image");
+    let truth = Truth::load(&dir).expect("truth.toml");
+    assert_eq!(rows.len(), 68);
+    let (mut st, mut sr) = (0.0, 0.0);
+    for row in rows {
+        let file = row["file"].as_str().expect("file");
+        assert_eq!(row["ok"], true, "{file}: {}", row["error"]);
+        let t: Vec<f64> = serde_json::from_value(row["translation"].clone()).expect("translation");
+        let r: Vec<f64> = serde_json::from_value(row["rotation"].clone()).expect("rotation");
+        let pose = pose_from_vectors([t[0], t[1], t[2]].into(), [r[0], r[1], r[2]].into());
+        let want = truth.image(file).expect("truth of every image").camera_from_pattern();
+        let (dt, dr) = pose_distance(&pose, &want);
+        assert!(dt < 1e-4 && dr < 2e-3, "{file}: {dt} m, {dr} rad from the truth");
+        st += dt * dt;
+        sr += dr * dr;
+        let cov = row["covariance"].as_array().expect("6x6 covariance");
+        assert_eq!(cov.len(), 6);
+    }
+    let (rt, rr) = ((st / 68.0).sqrt(), (sr / 68.0).sqrt());
+    eprintln!("foreign-b via the CLI: {:.4} mm, {:.3} mrad RMS", rt * 1e3, rr * 1e3);
+    // The README's plain pipeline: 61 of 68 posed, 0.028 mm and 0.31 mrad RMS.
+    assert!(rt < 0.028e-3 && rr < 0.31e-3, "{rt} m, {rr} rad RMS");
+}
