@@ -614,16 +614,7 @@ where
 
 fn unreachable_command() -> Command {
     // frame_step always returns a command when given a controller.
-    Command {
-        q_dot: [0.0; LEGS],
-        twist: Vector6::zeros(),
-        s: None,
-        lambda: 0.0,
-        saturation: 1.0,
-        condition: f64::NAN,
-        model_leg_lengths: None,
-        status: Status::PoseLost { missing: 0 },
-    }
+    Command::rest(Status::PoseLost { missing: 0 })
 }
 
 /// One frame: measure, control (when a controller is given), record.

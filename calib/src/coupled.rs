@@ -289,19 +289,11 @@ pub(crate) fn refine(
             eigs.iter().zip(e).map(|(eg, e)| ((eg.eigenvectors.transpose() * e).map(|v| v * v), eg.eigenvalues.map(|l| l.max(0.0)))).collect();
         let chi2 = |s2: f64| proj.iter().map(|(q, l)| q.iter().zip(l.iter()).map(|(q, l)| q / (s2 + l).max(1e-300)).sum::<f64>()).sum::<f64>();
         let total: f64 = e.iter().map(|v| v.norm_squared()).sum();
-        let (mut lo, mut hi) = (0.0f64, total / dof + 1e-300);
+        let hi = total / dof + 1e-300;
         if chi2(hi) > dof {
             return hi;
         }
-        for _ in 0..200 {
-            let mid = 0.5 * (lo + hi);
-            if chi2(mid) > dof {
-                lo = mid;
-            } else {
-                hi = mid;
-            }
-        }
-        0.5 * (lo + hi)
+        crate::solve::bisect_down(0.0, hi, 200, |s2| chi2(s2) > dof)
     };
     let build = |s2: f64| -> Result<Vec<Group>, CalibError> {
         entries

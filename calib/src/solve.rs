@@ -128,10 +128,16 @@ fn variance_component(e: &DVector<f64>, rows: &[Row], dof: f64) -> f64 {
     if chi2(0.0) <= dof {
         return 0.0;
     }
-    let (mut lo, mut hi) = (0.0, e.norm_squared() / dof + rows.iter().map(|r| r.pose_var).fold(0.0, f64::max));
-    for _ in 0..100 {
+    let hi = e.norm_squared() / dof + rows.iter().map(|r| r.pose_var).fold(0.0, f64::max);
+    bisect_down(0.0, hi, 100, |s2| chi2(s2) > dof)
+}
+
+/// The point in [lo, hi] where `above` turns false, by bisection: `above`
+/// holds below it (for a χ² that falls as the variance it assumes grows).
+pub(crate) fn bisect_down(mut lo: f64, mut hi: f64, iterations: usize, above: impl Fn(f64) -> bool) -> f64 {
+    for _ in 0..iterations {
         let mid = 0.5 * (lo + hi);
-        if chi2(mid) > dof {
+        if above(mid) {
             lo = mid;
         } else {
             hi = mid;

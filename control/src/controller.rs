@@ -184,7 +184,8 @@ pub struct Command {
 }
 
 impl Command {
-    fn rest(status: Status) -> Self {
+    /// Zero leg velocities with this status.
+    pub fn rest(status: Status) -> Self {
         Command {
             q_dot: [0.0; LEGS],
             twist: Vector6::zeros(),
