@@ -71,15 +71,16 @@ fn assert_legs_within_limits(log: &Log) {
 
 #[test]
 fn vision_lost_mid_run_stops_the_legs_and_says_why() {
-    // A narrow camera (f = 4000 px): the goal takes the pattern partly out
-    // of the frame, so vision loses it on the way.
-    let s = jointfree_scene::scenario::DEFAULT_SCENARIO.replace("fx = 2200.0", "fx = 4000.0").replace("fy = 2200.0", "fy = 4000.0");
-    assert_ne!(s, jointfree_scene::scenario::DEFAULT_SCENARIO, "the camera edit did not apply");
+    // A narrow camera (f = 4000 px) looking off-centre (principal point
+    // near the right edge): the goal takes all but a column of dots out of
+    // the frame, so vision loses the pattern on the way.
+    let s = jointfree_scene::scenario::DEFAULT_SCENARIO.replace("fx = 2200.0", "fx = 4000.0").replace("fy = 2200.0", "fy = 4000.0").replace("cx = 641.3", "cx = 1200.0");
+    assert_eq!(s.matches("= 4000.0").count() + s.matches("cx = 1200.0").count(), 3, "the camera edit did not apply");
     let dir = tempfile::tempdir().expect("tempdir");
     let scenario = dir.path().join("narrow.toml");
     std::fs::write(&scenario, s).expect("write scenario");
     let log = dir.path().join("run.csv");
-    let v = servo(&["--scenario", scenario.to_str().expect("utf-8"), "--timeout", "3", "--goal-pose=0.02,0.09,1.0,-3.14159,0,0"], &log);
+    let v = servo(&["--scenario", scenario.to_str().expect("utf-8"), "--timeout", "3", "--goal-pose=0.05,0.033,1.0,-3.14159,0,0"], &log);
     assert_eq!(v["stopped_because"], "pose_lost", "{v:#}");
     let detail = v["detail"].as_str().expect("detail");
     assert!(detail.contains("no pose in the last") && detail.contains("legs stopped"), "{detail}");
@@ -127,7 +128,7 @@ fn a_goal_outside_the_workspace_stops_at_a_leg_limit_and_says_which() {
         assert_eq!(log.text(last, "status"), "rest");
         assert_legs_within_limits(&log);
         // The leg it names sits near the limit it names, on the model.
-        let leg: usize = detail[4..].split(' ').next().and_then(|n| n.parse().ok()).expect("leg index");
+        let leg: usize = detail[4..].split(' ').next().and_then(|n| n.parse::<usize>().ok()).and_then(|n| n.checked_sub(1)).expect("leg number, from 1");
         let limit: f64 = detail.rsplit("limit ").next().and_then(|t| t.trim_end_matches(" m").parse().ok()).expect("limit");
         let stop = (0..log.rows.len()).find(|&r| log.text(r, "status") == "leg_limit").expect("a leg_limit frame");
         let q = log.num(stop, &format!("q_model{leg}")).expect("model length");

@@ -121,7 +121,8 @@ impl fmt::Display for StopReason {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             StopReason::LegLimit { leg, predicted, limit } => {
-                write!(f, "leg {leg} would reach {predicted:.6} m, past its limit {limit:.6} m")
+                // Legs are numbered from 1 for people, as in every report.
+                write!(f, "leg {} would reach {predicted:.6} m, past its limit {limit:.6} m", leg + 1)
             }
             StopReason::IllConditioned { condition, max } => {
                 write!(f, "D_inv condition number {condition:.1} exceeds {max:.1}")
