@@ -254,7 +254,7 @@ mod tests {
     #[test]
     fn limits_check_names_the_leg() {
         let lim = LegLimits::uniform(0.3, 0.4);
-        let err = lim.check(&[0.35, 0.35, 0.41, 0.35, 0.35, 0.35]).unwrap_err();
+        let err = lim.check(&[0.35, 0.35, 0.41, 0.35, 0.35, 0.35]).expect_err("must be refused");
         assert!(matches!(err, KinematicsError::LegOutOfLimits { leg: 2, .. }), "{err}");
         assert!((lim.margin(&[0.35; 6]) - 0.05).abs() < 1e-15);
     }

@@ -155,8 +155,8 @@ impl SimulatedRobot {
         let steps = (duration / self.dt).round().max(1.0) as usize;
         let h = duration / steps as f64;
         for _ in 0..steps {
-            for i in 0..LEGS {
-                self.step_leg(i, commands[i], h);
+            for (i, &command) in commands.iter().enumerate() {
+                self.step_leg(i, command, h);
             }
             let q = self.leg_lengths();
             let sol = self.truth.forward(&q, &self.pose)?;

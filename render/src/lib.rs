@@ -48,6 +48,7 @@
 //!   irradiance is drawn (dots added by blending; the scene's meshes with
 //!   depth, the dots depth-tested on the plate so legs hide them), then a
 //!   horizontal blur pass and a `finish` pass (vertical blur + sensor).
+//!
 //! Full-frame passes handle 4 horizontal pixels per fragment, which shares
 //! the blur's reads between neighbours; the output is RGBA-integer of a
 //! quarter of the width, whose memory is the grey image's.

@@ -164,6 +164,6 @@ mod tests {
     fn validation_names_the_key() {
         let mut c = lens();
         c.fx = -1.0;
-        assert_eq!(c.validate().unwrap_err().0, "fx");
+        assert_eq!(c.validate().expect_err("must be refused").0, "fx");
     }
 }

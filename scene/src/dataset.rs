@@ -399,16 +399,16 @@ mod tests {
     fn errors_name_the_key() {
         let d = sample();
         let text = d.to_toml_string().expect("finite").replace("fx = 100.0", "fx = -100.0");
-        let e = Dataset::from_toml_str(&text, Path::new("d/dataset.toml"), d.root.clone()).unwrap_err().to_string();
+        let e = Dataset::from_toml_str(&text, Path::new("d/dataset.toml"), d.root.clone()).expect_err("must be refused").to_string();
         assert!(e.contains("camera.fx") && e.contains("d/dataset.toml"), "{e}");
         let text = d.to_toml_string().expect("finite").replace("jointfree-dataset/1", "other/2");
-        let e = Dataset::from_toml_str(&text, Path::new("dataset.toml"), d.root.clone()).unwrap_err().to_string();
+        let e = Dataset::from_toml_str(&text, Path::new("dataset.toml"), d.root.clone()).expect_err("must be refused").to_string();
         assert!(e.contains("unknown format"), "{e}");
         let text = d.to_toml_string().expect("finite").replace("\"min\", \"min\"", "\"min\", \"middle\"");
-        let e = Dataset::from_toml_str(&text, Path::new("dataset.toml"), d.root.clone()).unwrap_err().to_string();
+        let e = Dataset::from_toml_str(&text, Path::new("dataset.toml"), d.root.clone()).expect_err("must be refused").to_string();
         assert!(e.contains("legs") || e.contains("middle"), "{e}");
         let text = d.to_toml_string().expect("finite").replace("fy = 101.0", "fy = nan");
-        let e = Dataset::from_toml_str(&text, Path::new("dataset.toml"), d.root.clone()).unwrap_err().to_string();
+        let e = Dataset::from_toml_str(&text, Path::new("dataset.toml"), d.root.clone()).expect_err("must be refused").to_string();
         assert!(e.contains("camera.fy"), "{e}");
     }
 

@@ -113,7 +113,7 @@ mod tests {
         let dir = tempfile::tempdir().expect("tempdir");
         let p = dir.path().join("bad.png");
         std::fs::write(&p, b"\x89PNG\r\n\x1a\nnot really").expect("write");
-        let e = GrayImage::load_png(&p).unwrap_err().to_string();
+        let e = GrayImage::load_png(&p).expect_err("must be refused").to_string();
         assert!(e.contains("bad.png"), "{e}");
     }
 }

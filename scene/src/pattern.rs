@@ -117,6 +117,6 @@ mod tests {
     fn overlapping_dots_are_rejected() {
         let mut p = Pattern::grid(3, 0.06, 0.008, 0.012, Polarity::Dark);
         p.dots[1].x = p.dots[0].x + 0.01;
-        assert_eq!(p.validate().unwrap_err().0, "dots[1]");
+        assert_eq!(p.validate().expect_err("must be refused").0, "dots[1]");
     }
 }

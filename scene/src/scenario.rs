@@ -465,7 +465,7 @@ mod tests {
     use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 
     fn err_of(text: &str) -> String {
-        Scenario::from_toml_str(text, Path::new("s.toml")).unwrap_err().to_string()
+        Scenario::from_toml_str(text, Path::new("s.toml")).expect_err("must be refused").to_string()
     }
 
     #[test]
