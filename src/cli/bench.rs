@@ -112,6 +112,13 @@ pub fn run(args: Args) -> Result<()> {
     rows.push(("loop", "  of which render".into(), l.render_ms, "ms"));
     rows.push(("loop", "  of which vision".into(), l.vision_ms, "ms"));
     rows.push(("loop", "  of which control".into(), l.control_us, "µs"));
+    // The same loop on images without sensor noise: what the render costs
+    // when it only draws the dots (the noise pass is a full-frame pass).
+    let mut clean = s.clone();
+    clean.image = jointfree_scene::scenario::ImageSpec { read_noise: 0.0, full_well: 0.0, blur_sigma: 0.0, vignetting: 0.0, ..s.image.clone() };
+    let nf = crate::servo_loop::bench_loop(&clean, args.loop_frames.max(10), false)?;
+    out.insert("loop_noise_free_hz".into(), json!(nf.loop_hz));
+    rows.push(("loop", "closed loop, pattern-only render without sensor noise".into(), nf.loop_hz, "Hz"));
     let full = crate::servo_loop::bench_loop(&s, (args.loop_frames / 3).max(10), true)?;
     out.insert("loop_full_scene_hz".into(), json!(full.loop_hz));
     rows.push(("loop", "closed loop, full-scene render + tracking".into(), full.loop_hz, "Hz"));
