@@ -485,13 +485,10 @@ fn edge_fit(image: &GrayImage, ell: &Ellipse, pol: f64, f_at: &dyn Fn(f64, f64) 
     Some((c, info.try_inverse()? * sigma2))
 }
 
-/// Least-squares plane `v = p0 + p1 dx + p2 dy` over the ring between the
-/// Mahalanobis radii `s_in` and `s_out`; with `clip`, pixels further than it
-/// from the given plane are left out. Returns the plane and the residual variance.
+/// Calls `f(dx, dy, value)` for every pixel between the Mahalanobis radii
+/// `s_in` and `s_out` about (cx, cy), rows y0..=y1, clamped to the image.
 #[allow(clippy::too_many_arguments)]
-fn ring_fit(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64, y1: i64, s_in: f64, s_out: f64, clip: Option<(Vector3<f64>, f64)>) -> Option<(Vector3<f64>, f64)> {
-    let (mut n, mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
-    let (mut sv, mut svx, mut svy, mut svv) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+fn ring_pixels(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64, y1: i64, s_in: f64, s_out: f64, mut f: impl FnMut(f64, f64, u16)) {
     for y in y0..=y1 {
         let dy = y as f64 - cy;
         let Some((xo0, xo1)) = span(inv, cx, dy, s_out) else { continue };
@@ -502,34 +499,44 @@ fn ring_fit(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64,
             _ => (xb + 1, xb),
         };
         let row = &data[(y * w) as usize..((y + 1) * w) as usize];
+        // Left of the inner span, then right of it (or the whole row when
+        // the inner ellipse does not reach this row).
         for (a, b) in [(xa, (ia - 1).min(xb)), ((ib + 1).max(xa), xb)] {
-            if b < a {
-                continue;
-            }
             for x in a..=b {
-                let v = row[x as usize] as f64;
-                let dx = x as f64 - cx;
-                if let Some((p, c)) = clip {
-                    if (v - (p[0] + p[1] * dx + p[2] * dy)).abs() > c {
-                        continue;
-                    }
-                }
-                n += 1.0;
-                sx += dx;
-                sy += dy;
-                sxx += dx * dx;
-                sxy += dx * dy;
-                syy += dy * dy;
-                sv += v;
-                svx += v * dx;
-                svy += v * dy;
-                svv += v * v;
+                f(x as f64 - cx, dy, row[x as usize]);
             }
             if ia > ib {
                 break;
             }
         }
     }
+}
+
+/// Least-squares plane `v = p0 + p1 dx + p2 dy` over the ring between the
+/// Mahalanobis radii `s_in` and `s_out`; with `clip`, pixels further than it
+/// from the given plane are left out. Returns the plane and the residual variance.
+#[allow(clippy::too_many_arguments)]
+fn ring_fit(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64, y1: i64, s_in: f64, s_out: f64, clip: Option<(Vector3<f64>, f64)>) -> Option<(Vector3<f64>, f64)> {
+    let (mut n, mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    let (mut sv, mut svx, mut svy, mut svv) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    ring_pixels(data, w, inv, cx, cy, y0, y1, s_in, s_out, |dx, dy, v| {
+        let v = v as f64;
+        if let Some((p, c)) = clip {
+            if (v - (p[0] + p[1] * dx + p[2] * dy)).abs() > c {
+                return;
+            }
+        }
+        n += 1.0;
+        sx += dx;
+        sy += dy;
+        sxx += dx * dx;
+        sxy += dx * dy;
+        syy += dy * dy;
+        sv += v;
+        svx += v * dx;
+        svy += v * dy;
+        svv += v * v;
+    });
     if n < 8.0 {
         return None;
     }
@@ -554,25 +561,12 @@ fn ring_fit(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64,
 #[allow(clippy::too_many_arguments)]
 fn clipped_fraction(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64, y1: i64, s_in: f64, s_out: f64, max: u16) -> f64 {
     let (mut n, mut c) = (0usize, 0usize);
-    for y in y0..=y1 {
-        let dy = y as f64 - cy;
-        let Some((xo0, xo1)) = span(inv, cx, dy, s_out) else { continue };
-        let xa = (xo0.ceil() as i64).max(0);
-        let xb = (xo1.floor() as i64).min(w - 1);
-        let (ia, ib) = match span(inv, cx, dy, s_in) {
-            Some((i0, i1)) if i1.floor() >= i0.ceil() => (i0.ceil() as i64, i1.floor() as i64),
-            _ => (xb + 1, xb),
-        };
-        let row = &data[(y * w) as usize..((y + 1) * w) as usize];
-        let segs = if ib >= ia { [(xa, ia - 1), (ib + 1, xb)] } else { [(xa, xb), (1, 0)] };
-        for x in segs.into_iter().flat_map(|(a, b)| a..=b) {
-            let v = row[x as usize];
-            n += 1;
-            if v == 0 || v >= max {
-                c += 1;
-            }
+    ring_pixels(data, w, inv, cx, cy, y0, y1, s_in, s_out, |_, _, v| {
+        n += 1;
+        if v == 0 || v >= max {
+            c += 1;
         }
-    }
+    });
     c as f64 / n.max(1) as f64
 }
 
