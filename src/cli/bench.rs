@@ -3,7 +3,7 @@
 //! (or one JSON object, keys naming figure and unit).
 
 use anyhow::{anyhow, Result};
-use jointfree_kinematics::se3::{exp_twist, pose_distance};
+use jointfree_kinematics::se3::exp_twist;
 use jointfree_kinematics::Vector6;
 use jointfree_render::{BenchOptions, PatternLook, Renderer, RobotLook};
 use rand::{Rng, SeedableRng};
@@ -29,6 +29,11 @@ pub struct Args {
     json: bool,
 }
 
+/// A figure for the JSON object; a non-finite one is written as null.
+fn put(out: &mut Map<String, Value>, key: &str, v: f64) {
+    out.insert(key.into(), json!(if v.is_finite() { Some(v) } else { None }));
+}
+
 pub fn run(args: Args) -> Result<()> {
     let s = super::load_scenario(args.scenario.as_deref())?;
     let camera = s.camera_model();
@@ -36,9 +41,6 @@ pub fn run(args: Args) -> Result<()> {
     let robot = RobotLook::from_scenario(&s);
     let mut rows: Vec<(&str, String, f64, &str)> = Vec::new();
     let mut out = Map::new();
-    let mut put = |key: &'static str, v: f64| {
-        out.insert(key.into(), json!(if v.is_finite() { Some(v) } else { None }));
-    };
 
     tracing::info!("render benchmark");
     let mut renderer = Renderer::new(&camera).map_err(|e| anyhow!("bench needs a wgpu adapter: {e}"))?;
@@ -46,13 +48,13 @@ pub fn run(args: Args) -> Result<()> {
     let cp = s.camera_from_pattern(&goal);
     let opts = BenchOptions { frames: args.frames.max(1), ..BenchOptions::default() };
     let r = jointfree_render::bench_fps(&mut renderer, &look, &robot, &cp, &opts)?;
-    put("render_pattern_fps", r.pattern_fps);
-    put("render_pattern_noisy_fps", r.pattern_noisy_fps);
-    put("render_scene_fps", r.scene_fps);
-    put("render_readback_fps", r.readback_fps);
-    put("baseline_render_fps", r.baseline_single_disc_fps);
-    put("baseline_render_all_dots_fps", r.baseline_fps);
-    put("render_speedup", r.pattern_fps / r.baseline_single_disc_fps);
+    put(&mut out, "render_pattern_fps", r.pattern_fps);
+    put(&mut out, "render_pattern_noisy_fps", r.pattern_noisy_fps);
+    put(&mut out, "render_scene_fps", r.scene_fps);
+    put(&mut out, "render_readback_fps", r.readback_fps);
+    put(&mut out, "baseline_render_fps", r.baseline_single_disc_fps);
+    put(&mut out, "baseline_render_all_dots_fps", r.baseline_fps);
+    put(&mut out, "render_speedup", r.pattern_fps / r.baseline_single_disc_fps);
     rows.push(("render", format!("pattern only, {}x{}, exact AA, read-back", r.width, r.height), r.pattern_fps, "fps"));
     rows.push(("render", "pattern + read/shot noise".into(), r.pattern_noisy_fps, "fps"));
     rows.push(("render", "full scene, blur + noise".into(), r.scene_fps, "fps"));
@@ -73,13 +75,13 @@ pub fn run(args: Args) -> Result<()> {
         truth.push(cp);
     }
     let v = jointfree_vision::bench::bench_figures(&images, &truth, &camera, &s.pattern(), 3);
-    put("vision_detect_ms", v.detect_ms);
-    put("vision_track_ms", v.track_ms);
-    put("baseline_vision_ms", v.baseline_ms);
-    put("vision_detect_translation_rms_m", v.detect_translation_rms_m);
-    put("vision_detect_rotation_rms_rad", v.detect_rotation_rms_rad);
-    put("baseline_vision_translation_rms_m", v.baseline_translation_rms_m);
-    put("baseline_vision_rotation_rms_rad", v.baseline_rotation_rms_rad);
+    put(&mut out, "vision_detect_ms", v.detect_ms);
+    put(&mut out, "vision_track_ms", v.track_ms);
+    put(&mut out, "baseline_vision_ms", v.baseline_ms);
+    put(&mut out, "vision_detect_translation_rms_m", v.detect_translation_rms_m);
+    put(&mut out, "vision_detect_rotation_rms_rad", v.detect_rotation_rms_rad);
+    put(&mut out, "baseline_vision_translation_rms_m", v.baseline_translation_rms_m);
+    put(&mut out, "baseline_vision_rotation_rms_rad", v.baseline_rotation_rms_rad);
     let (gain_t, gain_r) = v.accuracy_gain();
     rows.push(("vision", format!("detection mode ({} of {} posed)", v.detect_posed, v.frames), v.detect_ms, "ms"));
     rows.push(("vision", format!("tracking mode ({} posed)", v.track_posed), v.track_ms, "ms"));
@@ -88,12 +90,11 @@ pub fn run(args: Args) -> Result<()> {
     rows.push(("vision", "pose error, detection mode".into(), v.detect_translation_rms_m * 1e6, "µm RMS"));
     rows.push(("vision", "pose error, baseline".into(), v.baseline_translation_rms_m * 1e6, "µm RMS"));
     rows.push(("vision", "accuracy gain over the baseline (translation, rotation)".into(), gain_t.min(gain_r), "x (min)"));
-    let _ = pose_distance; // (pose errors come from bench_figures)
 
     tracing::info!("calibration benchmark");
     let c = jointfree_calib::bench::run(7)?;
     for (k, val) in c.entries() {
-        out.insert(k.into(), json!(val));
+        put(&mut out, k, val);
     }
     rows.push(("calib", "solve, 64 poses x 6 legs".into(), c.calib_solve_ms, "ms"));
     rows.push(("calib", "solve with pose covariances (coupled GLS)".into(), c.calib_solve_coupled_ms, "ms"));
@@ -104,10 +105,10 @@ pub fn run(args: Args) -> Result<()> {
     tracing::info!("closed-loop benchmark");
     drop(renderer);
     let l = crate::servo_loop::bench_loop(&s, args.loop_frames.max(10), false)?;
-    out.insert("loop_hz".into(), json!(l.loop_hz));
-    out.insert("loop_render_ms".into(), json!(l.render_ms));
-    out.insert("loop_vision_ms".into(), json!(l.vision_ms));
-    out.insert("loop_control_us".into(), json!(l.control_us));
+    put(&mut out, "loop_hz", l.loop_hz);
+    put(&mut out, "loop_render_ms", l.render_ms);
+    put(&mut out, "loop_vision_ms", l.vision_ms);
+    put(&mut out, "loop_control_us", l.control_us);
     rows.push(("loop", "closed loop, pattern-only render + tracking".into(), l.loop_hz, "Hz"));
     rows.push(("loop", "  of which render".into(), l.render_ms, "ms"));
     rows.push(("loop", "  of which vision".into(), l.vision_ms, "ms"));
@@ -117,10 +118,10 @@ pub fn run(args: Args) -> Result<()> {
     let mut clean = s.clone();
     clean.image = jointfree_scene::scenario::ImageSpec { read_noise: 0.0, full_well: 0.0, blur_sigma: 0.0, vignetting: 0.0, ..s.image.clone() };
     let nf = crate::servo_loop::bench_loop(&clean, args.loop_frames.max(10), false)?;
-    out.insert("loop_noise_free_hz".into(), json!(nf.loop_hz));
+    put(&mut out, "loop_noise_free_hz", nf.loop_hz);
     rows.push(("loop", "closed loop, pattern-only render without sensor noise".into(), nf.loop_hz, "Hz"));
     let full = crate::servo_loop::bench_loop(&s, (args.loop_frames / 3).max(10), true)?;
-    out.insert("loop_full_scene_hz".into(), json!(full.loop_hz));
+    put(&mut out, "loop_full_scene_hz", full.loop_hz);
     rows.push(("loop", "closed loop, full-scene render + tracking".into(), full.loop_hz, "Hz"));
     out.insert("adapter".into(), Value::String(r.adapter.clone()));
 
