@@ -9,8 +9,8 @@ mod common;
 use common::*;
 use jointfree_render::{PatternLook, Renderer};
 use jointfree_scene::{Pattern, Scenario};
-use jointfree_vision::{locate_pattern, Tracker, VisionError, VisionParams};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use jointfree_vision::{locate_pattern, VisionError, VisionParams};
+use nalgebra::{Translation3, Vector3};
 
 fn renderer(s: &Scenario) -> Renderer {
     Renderer::new(&s.camera_model()).unwrap_or_else(|e| panic!("no GPU adapter for the vision acceptance tests (lavapipe is expected here): {e}"))
@@ -103,10 +103,7 @@ fn rendered_with_30_percent_hidden_stays_within_2x_the_bound() {
             let est = match locate_pattern(&f.image, &cam, &pat, &VisionParams::default()) {
                 Ok(e) => e,
                 Err(VisionError::Ambiguous { .. }) if marker_hidden => {
-                    let prev = Translation3::new(0.001, -0.001, 0.002) * pose * Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_scaled_axis(Vector3::new(0.004, -0.003, 0.01)));
-                    let mut t = Tracker::new(cam, pat.clone(), VisionParams::default());
-                    t.set_pose(prev);
-                    t.update(&f.image).unwrap_or_else(|e| panic!("{}: pose {k}: tracking with the marker hidden: {e}", s.name))
+                    track_from_near(&f.image, &cam, &pat, pose).unwrap_or_else(|e| panic!("{}: pose {k}: tracking with the marker hidden: {e}", s.name))
                 }
                 Err(e) => panic!("{}: pose {k}, hidden {hidden:?}: {e}", s.name),
             };

@@ -13,7 +13,7 @@ use jointfree_scene::{GrayImage, Scenario};
 use jointfree_vision::synthetic::{render_ideal, to_image, SyntheticParams};
 use jointfree_vision::geometry::centroid_crb;
 use jointfree_vision::{locate_pattern, CentroidMethod, Mode, Tracker, VisionError, VisionParams};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Translation3, Vector3};
 
 fn look(s: &Scenario) -> SyntheticParams {
     SyntheticParams { plate_level: s.pattern.plate_level, dot_level: s.pattern.dot_level, noise_sigma: s.image.read_noise, ..Default::default() }
@@ -161,10 +161,7 @@ fn thirty_percent_hidden_stays_within_2x_the_bound() {
                 Err(VisionError::Ambiguous { .. }) if marker_hidden => {
                     ambiguous += 1;
                     // Tracking knows the rotation from the previous frame.
-                    let prev = Translation3::new(0.001, -0.001, 0.002) * pose * Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_scaled_axis(Vector3::new(0.004, -0.003, 0.01)));
-                    let mut t = Tracker::new(cam, pat.clone(), VisionParams::default());
-                    t.set_pose(prev);
-                    t.update(&img).unwrap_or_else(|e| panic!("{}: pose {k}: tracking with the marker hidden: {e}", s.name))
+                    track_from_near(&img, &cam, &pat, pose).unwrap_or_else(|e| panic!("{}: pose {k}: tracking with the marker hidden: {e}", s.name))
                 }
                 Err(e) => panic!("{}: pose {k}, hidden {hidden:?}: {e}", s.name),
             };

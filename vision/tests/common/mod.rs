@@ -92,3 +92,13 @@ impl Efficiency {
 pub fn ids_of(est: &PoseEstimate) -> Vec<usize> {
     est.dots.iter().map(|d| d.id).collect()
 }
+
+/// Tracking from a prior pose a little off `truth` (1-2 mm, 10 mrad): what
+/// resolves a symmetric pattern whose marker is hidden, as the previous
+/// frame would.
+pub fn track_from_near(image: &jointfree_scene::GrayImage, camera: &Camera, pattern: &Pattern, truth: &Isometry3<f64>) -> Result<PoseEstimate, jointfree_vision::VisionError> {
+    let prev = Translation3::new(0.001, -0.001, 0.002) * truth * Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_scaled_axis(Vector3::new(0.004, -0.003, 0.01)));
+    let mut t = jointfree_vision::Tracker::new(*camera, pattern.clone(), jointfree_vision::VisionParams::default());
+    t.set_pose(prev);
+    t.update(image)
+}
