@@ -152,6 +152,29 @@ impl Sums {
     }
 }
 
+/// `x.floor() as i64` without the libm call the baseline x86-64 target
+/// makes for `floor` (these run for every row of every pass).
+#[inline]
+fn ifloor(x: f64) -> i64 {
+    let i = x as i64;
+    if (i as f64) > x {
+        i.saturating_sub(1)
+    } else {
+        i
+    }
+}
+
+/// `x.ceil() as i64`, as [`ifloor`].
+#[inline]
+fn iceil(x: f64) -> i64 {
+    let i = x as i64;
+    if (i as f64) < x {
+        i.saturating_add(1)
+    } else {
+        i
+    }
+}
+
 /// Integer x range of a row where the Mahalanobis radius (relative to the
 /// boundary) is at most `s`.
 #[inline]
@@ -211,7 +234,7 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
         let ext = s_ring_out * 2.0;
         let hx = ext * ell.moments[(0, 0)].sqrt() + 1.0;
         let hy = ext * ell.moments[(1, 1)].sqrt() + 1.0;
-        let (y0, y1) = ((cy - hy).floor() as i64, (cy + hy).ceil() as i64);
+        let (y0, y1) = (ifloor(cy - hy), iceil(cy + hy));
         if (cx - hx) < 0.0 || (cy - hy) < 0.0 || cx + hx > (w - 1) as f64 || cy + hy > (h - 1) as f64 {
             return None;
         }
@@ -221,10 +244,13 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
             refit_ring = false;
             // Background plane from the ring (a second pass, clipped, when
             // the ring is noisier than the dot: something else intrudes).
-            let (plane0, res0) = ring_fit(data, w, &inv, cx, cy, y0, y1, s_ring_in, s_ring_out, None)?;
-            ring_clipped = clipped_fraction(data, w, &inv, cx, cy, y0, y1, s_ring_in, s_ring_out, image.max_value);
+            let ring = plane_sums(data, w, &inv, cx, cy, y0, y1, s_ring_in, s_ring_out, None, image.max_value);
+            let (plane0, res0) = solve_plane(&ring)?;
+            ring_clipped = ring.clipped as f64 / ring.n.max(1.0);
             let (mut plane, mut res2) = (plane0, res0);
-            let (vf, mf) = interior_level(data, w, &inv, cx, cy, y0, y1, if s_fg > 0.3 { s_fg } else { 0.3 });
+            // One pass over the interior gives its level and spread and its plane.
+            let interior = plane_sums(data, w, &inv, cx, cy, y0, y1, 0.0, if s_fg > 0.3 { s_fg } else { 0.3 }, None, image.max_value);
+            let (vf, mf) = interior.level();
             if res0 > 2.5 * vf.max(0.25) {
                 let clip = 3.5 * vf.max(0.25).sqrt();
                 if let Some((p1, r1)) = ring_fit(data, w, &inv, cx, cy, y0, y1, s_ring_in, s_ring_out, Some((plane0, clip))) {
@@ -239,7 +265,7 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
             fg_grad = (0.0, 0.0);
             let mut var_f = vf;
             if s_fg > 0.3 {
-                if let Some((fp, fr)) = ring_fit(data, w, &inv, cx, cy, y0, y1, 0.0, s_fg, None) {
+                if let Some((fp, fr)) = solve_plane(&interior) {
                     fg = fp[0];
                     fg_grad = (fp[1], fp[2]);
                     var_f = fr;
@@ -268,14 +294,14 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
         for y in y0..=y1 {
             let dy = y as f64 - cy;
             let Some((xo0, xo1)) = span(&inv, cx, dy, s_reg_out) else { continue };
-            let xa = (xo0.ceil() as i64).max(0);
-            let xb = (xo1.floor() as i64).min(w - 1);
+            let xa = iceil(xo0).max(0);
+            let xb = ifloor(xo1).min(w - 1);
             let row = &data[(y * w) as usize..((y + 1) * w) as usize];
             let (mut ia, mut ib) = (1i64, 0i64);
             if band_like && s_band_in > 0.0 {
                 if let Some((xi0, xi1)) = span(&inv, cx, dy, s_band_in) {
-                    ia = (xi0.ceil() as i64).max(xa);
-                    ib = (xi1.floor() as i64).min(xb);
+                    ia = iceil(xi0).max(xa);
+                    ib = ifloor(xi1).min(xb);
                     if ib >= ia {
                         m.add_span(ia as f64 - cx, ib - ia + 1, dy);
                     }
@@ -429,56 +455,77 @@ fn edge_fit(image: &GrayImage, ell: &Ellipse, pol: f64, f_at: &dyn Fn(f64, f64) 
     let inv = ell.moments.try_inverse()?;
     let (_, b_ax) = ell.semi_axes();
     let (w, h) = (image.width as i64, image.height as i64);
-    let mut c = ell.center;
-    let reach = 1.3;
+    let c0 = ell.center;
+    let mut c = c0;
+    // The pixels the edge can cross while the centre moves by up to
+    // MARGIN, with their background and contrast, gathered once in the
+    // order the sums need: only pixels the edge crosses (coverage
+    // derivative non-zero, within 0.71 px of it) add to the sums, and the
+    // fit is rejected beyond a 0.5 px move anyway.
+    const MARGIN: f64 = 0.6;
+    let reach = 1.3 + MARGIN;
+    let s_in = 1.0 - reach / b_ax;
+    let s_out = 1.0 + reach / b_ax;
+    let hy = 2.0 * s_out * ell.moments[(1, 1)].sqrt() + 1.0;
+    let y0 = ifloor(c.y - hy).max(0);
+    let y1 = iceil(c.y + hy).min(h - 1);
+    // (dx, dy) from c0, background, contrast, grey level.
+    let mut px: Vec<[f64; 5]> = Vec::with_capacity(1024);
+    for y in y0..=y1 {
+        let dy = y as f64 - c0.y;
+        let Some((xo0, xo1)) = span(&inv, c0.x, dy, s_out) else { continue };
+        let inner = if s_in > 0.0 { span(&inv, c0.x, dy, s_in) } else { None };
+        let xa = iceil(xo0).max(0);
+        let xb = ifloor(xo1).min(w - 1);
+        let (ia, ib) = inner.map(|(i0, i1)| (ifloor(i0) + 1, iceil(i1) - 1)).unwrap_or((1, 0));
+        let segs = if ib >= ia { [(xa, ia - 1), (ib + 1, xb)] } else { [(xa, xb), (1, 0)] };
+        for x in segs.into_iter().flat_map(|(a, b)| a..=b) {
+            let dx = x as f64 - c0.x;
+            // First-order distance to the edge (it changes by at most about
+            // the centre's move): farther pixels never reach the edge.
+            let gx = inv[(0, 0)] * dx + inv[(0, 1)] * dy;
+            let gy = inv[(1, 0)] * dx + inv[(1, 1)] * dy;
+            let g = 2.0 * (gx * gx + gy * gy).sqrt();
+            if g > 0.0 && ((dx * gx + dy * gy - 4.0) / g).abs() > 0.7072 + MARGIN + 0.2 {
+                continue;
+            }
+            let bgv = b_at(x as f64, y as f64);
+            let k = f_at(x as f64, y as f64) - bgv;
+            px.push([dx, dy, bgv, k, image.data[(y * w + x) as usize] as f64]);
+        }
+    }
     let mut info = Matrix2::zeros();
     for _ in 0..4 {
-        let s_in = 1.0 - reach / b_ax;
-        let s_out = 1.0 + reach / b_ax;
-        let hy = 2.0 * s_out * ell.moments[(1, 1)].sqrt() + 1.0;
-        let y0 = ((c.y - hy).floor() as i64).max(0);
-        let y1 = ((c.y + hy).ceil() as i64).min(h - 1);
+        let (ox, oy) = (c.x - c0.x, c.y - c0.y);
         let mut jtj = Matrix2::zeros();
         let mut jtr = nalgebra::Vector2::zeros();
-        for y in y0..=y1 {
-            let dy = y as f64 - c.y;
-            let Some((xo0, xo1)) = span(&inv, c.x, dy, s_out) else { continue };
-            let inner = if s_in > 0.0 { span(&inv, c.x, dy, s_in) } else { None };
-            let xa = (xo0.ceil() as i64).max(0);
-            let xb = (xo1.floor() as i64).min(w - 1);
-            let (ia, ib) = inner.map(|(i0, i1)| (i0.floor() as i64 + 1, i1.ceil() as i64 - 1)).unwrap_or((1, 0));
-            let segs = if ib >= ia { [(xa, ia - 1), (ib + 1, xb)] } else { [(xa, xb), (1, 0)] };
-            for x in segs.into_iter().flat_map(|(a, b)| a..=b) {
-                let dx = x as f64 - c.x;
-                let gx = inv[(0, 0)] * dx + inv[(0, 1)] * dy;
-                let gy = inv[(1, 0)] * dx + inv[(1, 1)] * dy;
-                let gn = (gx * gx + gy * gy).sqrt();
-                if gn <= 0.0 {
-                    continue;
-                }
-                let g = 2.0 * gn;
-                let d = (dx * gx + dy * gy - 4.0) / g;
-                let (nx, ny) = (gx / gn, gy / gn);
-                let (f, df) = pixel_coverage(d, nx.abs(), ny.abs());
-                if df == 0.0 && (d.abs() > 1.0) {
-                    continue;
-                }
-                let bgv = b_at(x as f64, y as f64);
-                let k = f_at(x as f64, y as f64) - bgv;
-                let v = image.data[(y * w + x) as usize] as f64;
-                let r = v - (bgv + k * f);
-                // d(model)/d(centre): moving the centre by δ moves the edge
-                // by n·δ towards the pixel, i.e. t grows by n·δ.
-                let j = nalgebra::Vector2::new(nx, ny) * (k * df);
-                jtj += j * j.transpose();
-                jtr += j * r;
+        for &[dx0, dy0, bgv, k, v] in &px {
+            let (dx, dy) = (dx0 - ox, dy0 - oy);
+            let gx = inv[(0, 0)] * dx + inv[(0, 1)] * dy;
+            let gy = inv[(1, 0)] * dx + inv[(1, 1)] * dy;
+            let gn = (gx * gx + gy * gy).sqrt();
+            if gn <= 0.0 {
+                continue;
             }
+            let g = 2.0 * gn;
+            let d = (dx * gx + dy * gy - 4.0) / g;
+            let (nx, ny) = (gx / gn, gy / gn);
+            let (f, df) = pixel_coverage(d, nx.abs(), ny.abs());
+            if df == 0.0 {
+                continue;
+            }
+            let r = v - (bgv + k * f);
+            // d(model)/d(centre): moving the centre by δ moves the edge
+            // by n·δ towards the pixel, i.e. t grows by n·δ.
+            let j = nalgebra::Vector2::new(nx, ny) * (k * df);
+            jtj += j * j.transpose();
+            jtr += j * r;
         }
         let _ = pol;
         let step = jtj.try_inverse()? * jtr;
         c += step;
         info = jtj;
-        if step.norm() < 1e-4 {
+        if step.norm() < 1e-4 || (c - c0).norm() > MARGIN {
             break;
         }
     }
@@ -486,24 +533,36 @@ fn edge_fit(image: &GrayImage, ell: &Ellipse, pol: f64, f_at: &dyn Fn(f64, f64) 
 }
 
 /// Calls `f(dx, dy, value)` for every pixel between the Mahalanobis radii
-/// `s_in` and `s_out` about (cx, cy), rows y0..=y1, clamped to the image.
+/// `s_in` (0 or less: none) and `s_out` about (cx, cy), rows y0..=y1,
+/// clamped to the image.
 #[allow(clippy::too_many_arguments)]
 fn ring_pixels(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64, y1: i64, s_in: f64, s_out: f64, mut f: impl FnMut(f64, f64, u16)) {
+    ring_segments(data, w, inv, cx, cy, y0, y1, s_in, s_out, |dy, a, row| {
+        for (i, &v) in row.iter().enumerate() {
+            f((a + i as i64) as f64 - cx, dy, v);
+        }
+    });
+}
+
+/// The same pixels as [`ring_pixels`], a row segment at a time:
+/// `f(dy, first x, pixels)`, segments non-empty, in the same order.
+#[allow(clippy::too_many_arguments)]
+fn ring_segments(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64, y1: i64, s_in: f64, s_out: f64, mut f: impl FnMut(f64, i64, &[u16])) {
     for y in y0..=y1 {
         let dy = y as f64 - cy;
         let Some((xo0, xo1)) = span(inv, cx, dy, s_out) else { continue };
-        let xa = (xo0.ceil() as i64).max(0);
-        let xb = (xo1.floor() as i64).min(w - 1);
-        let (ia, ib) = match span(inv, cx, dy, s_in) {
-            Some((i0, i1)) if i1.floor() >= i0.ceil() => (i0.ceil() as i64, i1.floor() as i64),
+        let xa = iceil(xo0).max(0);
+        let xb = ifloor(xo1).min(w - 1);
+        let (ia, ib) = match if s_in > 0.0 { span(inv, cx, dy, s_in) } else { None } {
+            Some((i0, i1)) if ifloor(i1) >= iceil(i0) => (iceil(i0), ifloor(i1)),
             _ => (xb + 1, xb),
         };
         let row = &data[(y * w) as usize..((y + 1) * w) as usize];
         // Left of the inner span, then right of it (or the whole row when
         // the inner ellipse does not reach this row).
         for (a, b) in [(xa, (ia - 1).min(xb)), ((ib + 1).max(xa), xb)] {
-            for x in a..=b {
-                f(x as f64 - cx, dy, row[x as usize]);
+            if a <= b {
+                f(dy, a, &row[a as usize..=b as usize]);
             }
             if ia > ib {
                 break;
@@ -512,31 +571,100 @@ fn ring_pixels(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i
     }
 }
 
-/// Least-squares plane `v = p0 + p1 dx + p2 dy` over the ring between the
-/// Mahalanobis radii `s_in` and `s_out`; with `clip`, pixels further than it
-/// from the given plane are left out. Returns the plane and the residual variance.
+/// Sums over the pixels between the Mahalanobis radii `s_in` (0: none)
+/// and `s_out` for a least-squares plane, and the count of clipped pixels
+/// (0 or full scale) among all of them.
+#[derive(Debug, Clone, Copy, Default)]
+struct PlaneSums {
+    n: f64,
+    sx: f64,
+    sy: f64,
+    sxx: f64,
+    sxy: f64,
+    syy: f64,
+    sv: f64,
+    svx: f64,
+    svy: f64,
+    svv: f64,
+    clipped: usize,
+}
+
+impl PlaneSums {
+    /// Mean and variance of the grey levels (variance 0 and the sum as the
+    /// mean when fewer than 2 pixels).
+    fn level(&self) -> (f64, f64) {
+        if self.n < 2.0 {
+            return (0.0, self.sv);
+        }
+        let m = self.sv / self.n;
+        (((self.svv - self.sv * m) / (self.n - 1.0)).max(0.0), m)
+    }
+}
+
+/// With `clip`, pixels further than it from the given plane are left out
+/// of the plane sums (the clipped count covers every pixel).
 #[allow(clippy::too_many_arguments)]
-fn ring_fit(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64, y1: i64, s_in: f64, s_out: f64, clip: Option<(Vector3<f64>, f64)>) -> Option<(Vector3<f64>, f64)> {
-    let (mut n, mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
-    let (mut sv, mut svx, mut svy, mut svv) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
-    ring_pixels(data, w, inv, cx, cy, y0, y1, s_in, s_out, |dx, dy, v| {
-        let v = v as f64;
+fn plane_sums(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64, y1: i64, s_in: f64, s_out: f64, clip: Option<(Vector3<f64>, f64)>, max: u16) -> PlaneSums {
+    let mut s = PlaneSums::default();
+    if clip.is_none() {
+        // Unclipped, each segment's geometry sums are closed forms and its
+        // grey-level sums exact integers: the per-pixel work is three
+        // integer sums and a compare (this runs on every dot every frame).
+        ring_segments(data, w, inv, cx, cy, y0, y1, s_in, s_out, |dy, a, row| {
+            let (mut s0, mut s1, mut s2, mut clipped) = (0u64, 0u64, 0u64, 0usize);
+            for (i, &raw) in row.iter().enumerate() {
+                let v = raw as u64;
+                s0 += v;
+                s1 += v * i as u64;
+                s2 += v * v;
+                clipped += (raw == 0 || raw >= max) as usize;
+            }
+            let n = row.len() as f64;
+            let ua = a as f64 - cx;
+            let sum_dx = n * ua + n * (n - 1.0) / 2.0;
+            s.n += n;
+            s.sx += sum_dx;
+            s.sy += n * dy;
+            s.sxx += n * ua * ua + ua * n * (n - 1.0) + (n - 1.0) * n * (2.0 * n - 1.0) / 6.0;
+            s.sxy += sum_dx * dy;
+            s.syy += n * dy * dy;
+            let (s0, s1) = (s0 as f64, s1 as f64);
+            s.sv += s0;
+            s.svx += s1 + ua * s0;
+            s.svy += dy * s0;
+            s.svv += s2 as f64;
+            s.clipped += clipped;
+        });
+        return s;
+    }
+    ring_pixels(data, w, inv, cx, cy, y0, y1, s_in, s_out, |dx, dy, raw| {
+        if raw == 0 || raw >= max {
+            s.clipped += 1;
+        }
+        let v = raw as f64;
         if let Some((p, c)) = clip {
             if (v - (p[0] + p[1] * dx + p[2] * dy)).abs() > c {
                 return;
             }
         }
-        n += 1.0;
-        sx += dx;
-        sy += dy;
-        sxx += dx * dx;
-        sxy += dx * dy;
-        syy += dy * dy;
-        sv += v;
-        svx += v * dx;
-        svy += v * dy;
-        svv += v * v;
+        s.n += 1.0;
+        s.sx += dx;
+        s.sy += dy;
+        s.sxx += dx * dx;
+        s.sxy += dx * dy;
+        s.syy += dy * dy;
+        s.sv += v;
+        s.svx += v * dx;
+        s.svy += v * dy;
+        s.svv += v * v;
     });
+    s
+}
+
+/// Least-squares plane `v = p0 + p1 dx + p2 dy` from its sums, and the
+/// residual variance.
+fn solve_plane(s: &PlaneSums) -> Option<(Vector3<f64>, f64)> {
+    let PlaneSums { n, sx, sy, sxx, sxy, syy, sv, svx, svy, svv, .. } = *s;
     if n < 8.0 {
         return None;
     }
@@ -557,41 +685,10 @@ fn ring_fit(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64,
     Some((p, var))
 }
 
-/// Fraction of the ring's pixels at 0 or full scale.
+/// The plane fit over a ring of pixels, optionally clipped.
 #[allow(clippy::too_many_arguments)]
-fn clipped_fraction(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64, y1: i64, s_in: f64, s_out: f64, max: u16) -> f64 {
-    let (mut n, mut c) = (0usize, 0usize);
-    ring_pixels(data, w, inv, cx, cy, y0, y1, s_in, s_out, |_, _, v| {
-        n += 1;
-        if v == 0 || v >= max {
-            c += 1;
-        }
-    });
-    c as f64 / n.max(1) as f64
-}
-
-/// Mean and variance of the grey levels inside the Mahalanobis radius `s`.
-#[allow(clippy::too_many_arguments)]
-fn interior_level(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64, y1: i64, s: f64) -> (f64, f64) {
-    let (mut sf, mut sff, mut nf) = (0.0f64, 0.0f64, 0usize);
-    for y in y0..=y1 {
-        let dy = y as f64 - cy;
-        let Some((xi0, xi1)) = span(inv, cx, dy, s) else { continue };
-        let xa = (xi0.ceil() as i64).max(0);
-        let xb = (xi1.floor() as i64).min(w - 1);
-        let row = &data[(y * w) as usize..((y + 1) * w) as usize];
-        for x in xa..=xb {
-            let v = row[x as usize] as f64;
-            sf += v;
-            sff += v * v;
-            nf += 1;
-        }
-    }
-    if nf < 2 {
-        return (0.0, sf);
-    }
-    let m = sf / nf as f64;
-    (((sff - sf * m) / (nf - 1) as f64).max(0.0), m)
+fn ring_fit(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64, y1: i64, s_in: f64, s_out: f64, clip: Option<(Vector3<f64>, f64)>) -> Option<(Vector3<f64>, f64)> {
+    solve_plane(&plane_sums(data, w, inv, cx, cy, y0, y1, s_in, s_out, clip, u16::MAX))
 }
 
 /// How far beyond the pixels a sharp edge would cross the dot's edge still
@@ -608,15 +705,15 @@ fn edge_extent(data: &[u16], w: i64, h: i64, inv: &Matrix2<f64>, cx: f64, cy: f6
     let s_out = 1.0 + reach / b_ax;
     let s_in = 1.0 - reach / b_ax;
     let hy = 2.0 * s_out * inv.try_inverse().map(|m| m[(1, 1)].sqrt()).unwrap_or(b_ax) + 1.0;
-    let y0 = ((cy - hy).floor() as i64).max(0);
-    let y1 = ((cy + hy).ceil() as i64).min(h - 1);
+    let y0 = ifloor(cy - hy).max(0);
+    let y1 = iceil(cy + hy).min(h - 1);
     for y in y0..=y1 {
         let dy = y as f64 - cy;
         let Some((xo0, xo1)) = span(inv, cx, dy, s_out) else { continue };
         let inner = if s_in > 0.0 { span(inv, cx, dy, s_in) } else { None };
-        let xa = (xo0.ceil() as i64).max(0);
-        let xb = (xo1.floor() as i64).min(w - 1);
-        let (ia, ib) = inner.map(|(i0, i1)| (i0.floor() as i64 + 1, i1.ceil() as i64 - 1)).unwrap_or((1, 0));
+        let xa = iceil(xo0).max(0);
+        let xb = ifloor(xo1).min(w - 1);
+        let (ia, ib) = inner.map(|(i0, i1)| (ifloor(i0) + 1, iceil(i1) - 1)).unwrap_or((1, 0));
         let segs = if ib >= ia { [(xa, ia - 1), (ib + 1, xb)] } else { [(xa, xb), (1, 0)] };
         for x in segs.into_iter().flat_map(|(a, b)| a..=b) {
             let dx = x as f64 - cx;
@@ -628,14 +725,15 @@ fn edge_extent(data: &[u16], w: i64, h: i64, inv: &Matrix2<f64>, cx: f64, cy: f6
             }
             let d = (dx * gx + dy * gy - 4.0) / g;
             let half = (gx.abs() + gy.abs()) / g;
-            let k = ((d.abs() - half) / STEP).floor();
-            if k < 0.0 || k >= BINS as f64 {
+            let q = (d.abs() - half) / STEP;
+            if !(q >= 0.0 && q < BINS as f64) {
                 continue;
             }
+            let k = q as usize;
             let bgv = b_at(x as f64, y as f64);
             let c = pol * (data[(y * w + x) as usize] as f64 - bgv) / (pol * (f_at(x as f64, y as f64) - bgv)).max(1e-9);
-            sum[k as usize] += if d > 0.0 { c } else { 1.0 - c };
-            cnt[k as usize] += 1;
+            sum[k] += if d > 0.0 { c } else { 1.0 - c };
+            cnt[k] += 1;
         }
     }
     for k in 0..BINS {

@@ -96,9 +96,7 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
     for cy in 0..ch {
         let row = &image.data[(cy * d + row_off) * w..(cy * d + row_off) * w + cw * d];
         let out = &mut coarse[cy * cw..(cy + 1) * cw];
-        for (o, chunk) in out.iter_mut().zip(row.chunks_exact(d)) {
-            *o = chunk.iter().map(|&v| v as u32).sum::<u32>();
-        }
+        coarse_row(row, out, d);
     }
     // Integral image (integers: exact and fast) for the local mean.
     let iw = cw + 1;
@@ -126,12 +124,23 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
         let (r0, r1) = (&integral[y0 * iw..(y0 + 1) * iw], &integral[y1 * iw..(y1 + 1) * iw]);
         let crow = &coarse[y * cw..(y + 1) * cw];
         let mrow = &mut mask[y * cw..(y + 1) * cw];
-        for x in 0..cw {
-            let x0 = x.saturating_sub(half);
-            let x1 = (x + half + 1).min(cw);
+        let test = |x: usize, x0: usize, x1: usize| {
             let boxsum = (r1[x1] + r0[x0]) as i64 - (r0[x1] + r1[x0]) as i64;
             let area = ((y1 - y0) * (x1 - x0)) as i64;
-            mrow[x] = pol * (crow[x] as i64 * area - boxsum) > thr * area;
+            pol * (crow[x] as i64 * area - boxsum) > thr * area
+        };
+        // The window is clipped only near the borders; in between its area
+        // is constant and the loop runs without clamping (the hot loop).
+        let (lo, hi) = (half.min(cw), cw.saturating_sub(half + 1).max(half.min(cw)));
+        for x in (0..lo).chain(hi..cw) {
+            mrow[x] = test(x, x.saturating_sub(half), (x + half + 1).min(cw));
+        }
+        let area = ((y1 - y0) * (2 * half + 1)) as i64;
+        let (ta, span) = (thr * area, 2 * half + 1);
+        for (x, m) in mrow.iter_mut().enumerate().take(hi).skip(lo) {
+            let x0 = x - half;
+            let boxsum = (r1[x0 + span] + r0[x0]) as i64 - (r0[x0 + span] + r1[x0]) as i64;
+            *m = pol * (crow[x] as i64 * area - boxsum) > ta;
         }
     }
     let comps = components(&mask, cw, ch);
@@ -183,6 +192,34 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
     sig.sort_by(f64::total_cmp);
     diag.noise_sigma = sig.get(sig.len() / 2).copied().unwrap_or(0.0);
     Ok(Detection { dots: kept, diagnostics: diag })
+}
+
+/// One row of the coarse image: sums of `d` adjacent pixels (the common
+/// decimations unrolled: the generic loop was most of the detection's
+/// fixed cost).
+fn coarse_row(row: &[u16], out: &mut [u32], d: usize) {
+    match d {
+        4 => {
+            for (o, c) in out.iter_mut().zip(row.chunks_exact(4)) {
+                *o = c[0] as u32 + c[1] as u32 + c[2] as u32 + c[3] as u32;
+            }
+        }
+        2 => {
+            for (o, c) in out.iter_mut().zip(row.chunks_exact(2)) {
+                *o = c[0] as u32 + c[1] as u32;
+            }
+        }
+        1 => {
+            for (o, &v) in out.iter_mut().zip(row) {
+                *o = v as u32;
+            }
+        }
+        _ => {
+            for (o, chunk) in out.iter_mut().zip(row.chunks_exact(d)) {
+                *o = chunk.iter().map(|&v| v as u32).sum::<u32>();
+            }
+        }
+    }
 }
 
 fn plausible(r: &RefinedDot, params: &DotParams) -> bool {

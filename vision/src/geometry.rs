@@ -48,17 +48,67 @@ pub struct DiscProjection {
     pub moments: Matrix2<f64>,
 }
 
-/// Boundary samples used for [`project_disc`]; the polygon's radius is set
-/// so that its area equals the disc's, which makes the centroid and area
-/// exact to well below 1e-4 px for dots of any size here.
-pub const DISC_SAMPLES: usize = 64;
+/// Boundary samples of [`project_disc`]. The area, centroid and moments
+/// are Green's-theorem integrals of the smooth, periodic image of the
+/// circle, so the trapezoid rule on it converges geometrically: 16 samples
+/// agree with a 16384-gon to 1e-9 px here (tested), where a polygon
+/// needed 64 vertices for 1e-4 px. This runs for every dot at every
+/// bias-correction round of every frame.
+pub const DISC_SAMPLES: usize = 16;
 
 /// Projects one dot's disc at `camera_from_pattern`; `None` when any part
 /// of it is behind the camera.
 pub fn project_disc(camera: &Camera, camera_from_pattern: &Isometry3<f64>, dot: &Dot) -> Option<DiscProjection> {
-    project_disc_n(camera, camera_from_pattern, dot, DISC_SAMPLES)
+    let origin = camera_from_pattern * Point3::new(dot.x, dot.y, 0.0);
+    let center = camera.project(&origin)?;
+    let rot = camera_from_pattern.rotation.to_rotation_matrix();
+    let rm = rot.matrix();
+    let ex = rm.column(0) * dot.r;
+    let ey = rm.column(1) * dot.r;
+    let step = std::f64::consts::TAU / DISC_SAMPLES as f64;
+    let (c, s) = (step.cos(), step.sin());
+    let (mut ca, mut sa) = (1.0f64, 0.0f64);
+    // Sums of x y' - y x', x² y', y² x', x³ y', y³ x', x² y y' over the
+    // boundary (x, y relative to the centre's image, ' = d/dθ).
+    let (mut a2, mut mx2, mut my2, mut ixx3, mut iyy3, mut ixy2) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for _ in 0..DISC_SAMPLES {
+        let p = origin + ex * ca + ey * sa;
+        let tangent = ey * ca - ex * sa;
+        let (q, j) = project_with_jacobian(camera, &p)?;
+        let dq = j * tangent;
+        let (x, y) = (q.x - center.x, q.y - center.y);
+        let (xd, yd) = (dq.x, dq.y);
+        a2 += x * yd - y * xd;
+        mx2 += x * x * yd;
+        my2 += y * y * xd;
+        ixx3 += x * x * x * yd;
+        iyy3 += y * y * y * xd;
+        ixy2 += x * x * y * yd;
+        let nc = ca * c - sa * s;
+        sa = sa * c + ca * s;
+        ca = nc;
+    }
+    // ∮ of each, by the trapezoid rule; signed by the boundary's orientation.
+    let area = 0.5 * a2 * step;
+    if !(area.abs() >= 1e-12) {
+        return None;
+    }
+    let mx = 0.5 * mx2 * step / area;
+    let my = -0.5 * my2 * step / area;
+    let sxx = ixx3 * step / (3.0 * area) - mx * mx;
+    let syy = -iyy3 * step / (3.0 * area) - my * my;
+    let sxy = 0.5 * ixy2 * step / area - mx * my;
+    Some(DiscProjection {
+        center,
+        centroid: center + Vector2::new(mx, my),
+        area: area.abs(),
+        moments: Matrix2::new(sxx, sxy, sxy, syy),
+    })
 }
 
+/// The same from an equal-area polygon of `n` vertices: the independent
+/// reference the tests check [`project_disc`] against.
+#[cfg(test)]
 pub(crate) fn project_disc_n(camera: &Camera, camera_from_pattern: &Isometry3<f64>, dot: &Dot, n: usize) -> Option<DiscProjection> {
     let center = camera.project(&(camera_from_pattern * Point3::new(dot.x, dot.y, 0.0)))?;
     let step = 2.0 * std::f64::consts::PI / n as f64;
@@ -71,8 +121,7 @@ pub(crate) fn project_disc_n(camera: &Camera, camera_from_pattern: &Isometry3<f6
     let ex = rm.column(0) * rp;
     let ey = rm.column(1) * rp;
     let (mut ca, mut sa) = (1.0f64, 0.0f64);
-    let mut pts: [Vector2<f64>; 256] = [Vector2::zeros(); 256];
-    let n = n.min(256);
+    let mut pts: Vec<Vector2<f64>> = vec![Vector2::zeros(); n];
     for pt in pts.iter_mut().take(n) {
         let p = origin + ex * ca + ey * sa;
         let q = camera.project(&p)?;
@@ -237,10 +286,16 @@ mod tests {
         let c = cam();
         let pose = pose_from_vectors(Vector3::new(0.08, 0.05, 0.8), Vector3::new(0.6, 0.3, 0.1));
         let dot = Dot { x: 0.04, y: -0.02, r: 0.01 };
-        let fine = project_disc_n(&c, &pose, &dot, 256).expect("fine");
         let std = project_disc(&c, &pose, &dot).expect("std");
-        assert!((fine.centroid - std.centroid).norm() < 2e-5, "{} vs {}", fine.centroid, std.centroid);
-        assert!((fine.area - std.area).abs() < 1e-3 * fine.area);
+        // Against a 16384-gon (its own error is below 1e-9 px here), for
+        // this tilted, distorted dot and a large one near the image corner.
+        for (pose, dot) in [(pose, dot), (pose_from_vectors(Vector3::new(0.25, 0.2, 0.6), Vector3::new(-0.7, 0.5, 0.3)), Dot { x: 0.03, y: 0.02, r: 0.02 })] {
+            let fine = project_disc_n(&c, &pose, &dot, 16384).expect("fine");
+            let fast = project_disc(&c, &pose, &dot).expect("fast");
+            assert!((fine.centroid - fast.centroid).norm() < 1e-8, "{} vs {}", fine.centroid, fast.centroid);
+            assert!((fine.area - fast.area).abs() < 1e-9 * fine.area, "{} vs {}", fine.area, fast.area);
+            assert!((fine.moments - fast.moments).norm() < 1e-8 * fine.moments.norm(), "{} vs {}", fine.moments, fast.moments);
+        }
         // The perspective bias of a tilted 1 cm dot at 0.8 m is well above 0.01 px.
         assert!((std.centroid - std.center).norm() > 0.01);
         // Without tilt, dot on the axis: no bias.
