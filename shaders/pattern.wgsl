@@ -53,10 +53,27 @@ struct DotGpu {
 @group(0) @binding(0) var<uniform> frame: Frame;
 @group(0) @binding(1) var<storage, read> dots: array<DotGpu>;
 
+// The dot's data rides along as flat varyings: on lavapipe a fragment's
+// storage-buffer load is a per-lane gather (it cannot know that every
+// fragment of the quad reads the same dot), a flat input is a broadcast.
 struct VOut {
     @builtin(position) pos: vec4<f32>,
-    @location(0) @interpolate(flat) id: u32,
+    @location(0) @interpolate(flat) h0: vec4<f32>,
+    @location(1) @interpolate(flat) h1: vec4<f32>,
+    @location(2) @interpolate(flat) h2: vec4<f32>,
+    @location(3) @interpolate(flat) refs: vec4<f32>,
+    @location(4) @interpolate(flat) nref: vec4<f32>,
 };
+
+fn dot_of(in: VOut) -> DotGpu {
+    var d: DotGpu;
+    d.h0 = in.h0;
+    d.h1 = in.h1;
+    d.h2 = in.h2;
+    d.refs = in.refs;
+    d.nref = in.nref;
+    return d;
+}
 
 @vertex
 fn vs_main(@builtin(vertex_index) vi: u32, @builtin(instance_index) ii: u32) -> VOut {
@@ -73,7 +90,11 @@ fn vs_main(@builtin(vertex_index) vi: u32, @builtin(instance_index) ii: u32) -> 
     }
     var out: VOut;
     out.pos = vec4<f32>(fb.x * sx - 1.0, 1.0 - fb.y * frame.ndc_scale.y, 0.0, 1.0);
-    out.id = ii;
+    out.h0 = d.h0;
+    out.h1 = d.h1;
+    out.h2 = d.h2;
+    out.refs = d.refs;
+    out.nref = d.nref;
     return out;
 }
 
@@ -147,8 +168,7 @@ struct Cover {
 };
 
 // Coverage of this fragment's pixel by dot `id`; value < 0: nothing here.
-fn coverage(pos: vec2<f32>, id: u32) -> Cover {
-    let d = dots[id];
+fn coverage(pos: vec2<f32>, d: DotGpu) -> Cover {
     var res: Cover;
     res.value = -1.0;
     let q0 = pos - vec2<f32>(0.5, 0.5) - d.refs.xy;
@@ -200,8 +220,40 @@ fn coverage(pos: vec2<f32>, id: u32) -> Cover {
     return res;
 }
 
-fn level(c: f32, id: u32) -> f32 {
-    let delta = dots[id].nref.z;
+// coverage() without the cells: 0 or 1 for a pixel wholly out or in, -1
+// for one the edge crosses (exactly coverage()'s classification).
+fn edge_pixel(pos: vec2<f32>, d: DotGpu) -> f32 {
+    let q0 = pos - vec2<f32>(0.5, 0.5) - d.refs.xy;
+    let w0 = w_of(q0, d);
+    let h = homog(w0, d);
+    if (h.z <= 0.0) {
+        return 0.0;
+    }
+    let p = h.xy / h.z;
+    let a0 = (d.h0.xy - p.x * d.h2.xy) / h.z;
+    let a1 = (d.h1.xy - p.y * d.h2.xy) / h.z;
+    var jp = transpose(mat2x2<f32>(a0, a1));
+    if (NEWTON > 0u) {
+        let jd = distort_jacobian(d.nref.xy + w0);
+        let det = jd[0].x * jd[1].y - jd[1].x * jd[0].y;
+        let inv = mat2x2<f32>(vec2<f32>(jd[1].y, -jd[0].y), vec2<f32>(-jd[1].x, jd[0].x)) * (1.0 / det);
+        jp = jp * inv * mat2x2<f32>(vec2<f32>(frame.inv_f.x, 0.0), vec2<f32>(0.0, frame.inv_f.y));
+    }
+    let r = length(p);
+    let dir = select(vec2<f32>(1.0, 0.0), p / r, r > 1e-12);
+    let grad = transpose(jp) * dir;
+    let s = (r - 1.0) / length(grad);
+    if (s > 0.75) {
+        return 0.0;
+    }
+    if (s < -0.75) {
+        return 1.0;
+    }
+    return -1.0;
+}
+
+fn level(c: f32, d: DotGpu) -> f32 {
+    let delta = d.nref.z;
     if (BLEND) {
         return delta * c;
     }
@@ -214,14 +266,30 @@ fn level(c: f32, id: u32) -> f32 {
 // packed fragment: the renderer checks).
 @fragment
 fn fs_direct(in: VOut) -> @location(0) vec4<u32> {
+    let d = dot_of(in);
     var c = vec4<f32>(0.0);
+    // Pixels whole in or out first; then only the edge pixels, one after
+    // another: a SIMD lane runs as many cell loops as it has edge pixels
+    // (not one per pixel index that any lane needs).
+    var edges = 0u;
     for (var k = 0u; k < 4u; k = k + 1u) {
-        c[k] = max(coverage(vec2<f32>(floor(in.pos.x) * 4.0 + f32(k) + 0.5, in.pos.y), in.id).value, 0.0);
+        let e = edge_pixel(vec2<f32>(floor(in.pos.x) * 4.0 + f32(k) + 0.5, in.pos.y), d);
+        if (e < 0.0) {
+            edges = edges | (1u << k);
+        } else {
+            c[k] = e;
+        }
+    }
+    while (edges != 0u) {
+        let k = countTrailingZeros(edges);
+        edges = edges & (edges - 1u);
+        let v = max(coverage(vec2<f32>(floor(in.pos.x) * 4.0 + f32(k) + 0.5, in.pos.y), d).value, 0.0);
+        c = select(c, vec4<f32>(v), vec4<u32>(0u, 1u, 2u, 3u) == vec4<u32>(k));
     }
     if (all(c <= vec4<f32>(0.0))) {
         discard;
     }
-    let v = frame.misc.x + dots[in.id].nref.z * c;
+    let v = frame.misc.x + d.nref.z * c;
     let x0 = floor(in.pos.x) * 4.0 + 0.5;
     return vec4<u32>(sensor(v.x, vec2<f32>(x0, in.pos.y)), sensor(v.y, vec2<f32>(x0 + 1.0, in.pos.y)),
                      sensor(v.z, vec2<f32>(x0 + 2.0, in.pos.y)), sensor(v.w, vec2<f32>(x0 + 3.0, in.pos.y)));
@@ -229,11 +297,12 @@ fn fs_direct(in: VOut) -> @location(0) vec4<u32> {
 
 @fragment
 fn fs_main(in: VOut) -> @location(0) vec4<f32> {
-    let c = coverage(in.pos.xy, in.id);
+    let d = dot_of(in);
+    let c = coverage(in.pos.xy, d);
     if (c.value <= 0.0) {
         discard;
     }
-    return vec4<f32>(level(c.value, in.id), 0.0, 0.0, 1.0);
+    return vec4<f32>(level(c.value, d), 0.0, 0.0, 1.0);
 }
 
 struct DepthOut {
@@ -246,12 +315,13 @@ struct DepthOut {
 // depth test against the plate itself but not against a leg.
 @fragment
 fn fs_depth(in: VOut) -> DepthOut {
-    let c = coverage(in.pos.xy, in.id);
+    let d = dot_of(in);
+    let c = coverage(in.pos.xy, d);
     if (c.value <= 0.0) {
         discard;
     }
     var out: DepthOut;
-    out.color = vec4<f32>(level(c.value, in.id), 0.0, 0.0, 1.0);
+    out.color = vec4<f32>(level(c.value, d), 0.0, 0.0, 1.0);
     out.depth = clamp(frame.dist2.y - frame.dist2.z * c.inv_z - frame.dist2.w, 0.0, 1.0);
     return out;
 }

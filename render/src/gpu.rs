@@ -12,7 +12,6 @@ use crate::{shaders, PatternLook, RenderError, RobotLook};
 
 const TARGET_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R32Float;
 const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
-const PACKED_FLOAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Float;
 /// Depth range of the scene, metres (z_ndc = A − B / Z).
 pub(crate) const NEAR: f64 = 0.05;
 pub(crate) const FAR: f64 = 50.0;
@@ -63,6 +62,12 @@ pub struct Renderer {
     mesh_pipeline: wgpu::RenderPipeline,
     /// Pipelines that depend on the sensor's switches, made on first use.
     keyed: HashMap<(SensorKey, &'static str), wgpu::RenderPipeline>,
+    /// Compute effect pipelines (blur + sensor), made on first use.
+    post_pl: wgpu::PipelineLayout,
+    post_pipelines: HashMap<SensorKey, wgpu::ComputePipeline>,
+    post_bind: wgpu::BindGroup,
+    /// The packed integer image the compute effects write.
+    post_buf: wgpu::Buffer,
     frame_buf: wgpu::Buffer,
     sensor_buf: wgpu::Buffer,
     sensor_bind: wgpu::BindGroup,
@@ -73,10 +78,8 @@ pub struct Renderer {
     mesh_buf: wgpu::Buffer,
     mesh_capacity: usize,
     target_view: wgpu::TextureView,
-    blurred_view: wgpu::TextureView,
     depth_view: wgpu::TextureView,
     fx_bind_raw: wgpu::BindGroup,
-    fx_bind_blurred: wgpu::BindGroup,
     out8: wgpu::Texture,
     out16: wgpu::Texture,
     read_buf: wgpu::Buffer,
@@ -163,6 +166,19 @@ struct SensorGpu {
     plate: f32,
     pad: [f32; 3],
 }
+/// Where a frame's packed integers are before the read-back: the output
+/// texture (render passes) or the compute effects' buffer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Packed {
+    Texture,
+    Buffer,
+}
+
+/// Rows per invocation and invocations per workgroup of the compute
+/// effects (as STRIP and workgroup_size in effects.wgsl).
+const POST_STRIP: u32 = 64;
+const POST_GROUP: u32 = 64;
+
 /// Bytes per row of a texture copy: padded to wgpu's 256-byte alignment.
 fn padded_row(width: u32, bytes_per_pixel: u32) -> u32 {
     (width * bytes_per_pixel).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT) * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT
@@ -279,9 +295,38 @@ impl Renderer {
             label: Some("dots"),
             entries: &[uniform_entry(0, vf), storage_entry(1, vf)],
         });
+        let vfc = vf | wgpu::ShaderStages::COMPUTE;
         let sensor_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("sensor"),
-            entries: &[uniform_entry(0, vf)],
+            entries: &[uniform_entry(0, vfc)],
+        });
+        let cs = wgpu::ShaderStages::COMPUTE;
+        let post_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("post"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: cs,
+                    ty: wgpu::BindingType::Texture {
+                        sample_type: wgpu::TextureSampleType::Float { filterable: false },
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                        multisampled: false,
+                    },
+                    count: None,
+                },
+                uniform_entry(1, cs),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 2,
+                    visibility: cs,
+                    ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Storage { read_only: false }, has_dynamic_offset: false, min_binding_size: None },
+                    count: None,
+                },
+            ],
+        });
+        let post_pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("post"),
+            bind_group_layouts: &[Some(&post_layout), Some(&sensor_layout)],
+            immediate_size: 0,
         });
         let fx_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("effects"),
@@ -329,12 +374,10 @@ impl Renderer {
         let depth = texture("depth", DEPTH_FORMAT, wgpu::TextureUsages::RENDER_ATTACHMENT, w);
         // Packed targets: 4 horizontal pixels a texel (see effects.wgsl).
         let pw = packed_width(w);
-        let blurred = texture("blurred", PACKED_FLOAT, sampled_target, pw);
         let copied_target = wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC;
         let out8 = texture("out8", wgpu::TextureFormat::Rgba8Uint, copied_target, pw);
         let out16 = texture("out16", wgpu::TextureFormat::Rgba16Uint, copied_target, pw);
         let target_view = target.create_view(&Default::default());
-        let blurred_view = blurred.create_view(&Default::default());
         let depth_view = depth.create_view(&Default::default());
         let buffer = |label: &str, size: u64, usage| device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size, usage, mapped_at_creation: false });
         let read_buf = buffer("read-back", padded_row(pw, 8) as u64 * h as u64, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
@@ -363,7 +406,16 @@ impl Renderer {
             })
         };
         let fx_bind_raw = fx_bind(&target_view);
-        let fx_bind_blurred = fx_bind(&blurred_view);
+        let post_buf = buffer("post", pw as u64 * 8 * h as u64, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC);
+        let post_bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("post"),
+            layout: &post_layout,
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: wgpu::BindingResource::TextureView(&target_view) },
+                wgpu::BindGroupEntry { binding: 1, resource: weights_buf.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 2, resource: post_buf.as_entire_binding() },
+            ],
+        });
 
         let mesh_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
             label: Some("mesh"),
@@ -413,6 +465,10 @@ impl Renderer {
             fx_pl,
             dot_layout,
             keyed: HashMap::new(),
+            post_pl,
+            post_pipelines: HashMap::new(),
+            post_bind,
+            post_buf,
             frame_buf,
             sensor_buf,
             sensor_bind,
@@ -423,10 +479,8 @@ impl Renderer {
             mesh_buf,
             mesh_capacity,
             target_view,
-            blurred_view,
             depth_view,
             fx_bind_raw,
-            fx_bind_blurred,
             out8,
             out16,
             read_buf,
@@ -553,6 +607,7 @@ impl Renderer {
         self.upload_sensor(image, look.plate_level, frame_index);
         let mut encoder = self.device.create_command_encoder(&Default::default());
         let direct = key.radius == 0 && !footprints_overlap(&instances);
+        let mut src = Packed::Texture;
         if direct {
             let out_view = self.out(key).create_view(&Default::default());
             let noisy = key.shot || key.read || key.vignette;
@@ -581,9 +636,9 @@ impl Renderer {
                 pass.draw(0..4, 0..instances.len() as u32);
             }
             drop(pass);
-            self.effects(&mut encoder, image);
+            src = self.effects(&mut encoder, image);
         }
-        let img = self.read_back(encoder, key)?;
+        let img = self.read_back(encoder, key, src)?;
         let truth = FrameTruth { camera_from_pattern: *camera_from_pattern, dots: dot_truth(&self.camera, &look.pattern, camera_from_pattern) };
         Ok(RenderedFrame { image: img, truth })
     }
@@ -632,8 +687,8 @@ impl Renderer {
                 pass.draw(0..4, 0..instances.len() as u32);
             }
         }
-        self.effects(&mut encoder, image);
-        let img = self.read_back(encoder, SensorKey::of(image))?;
+        let src = self.effects(&mut encoder, image);
+        let img = self.read_back(encoder, SensorKey::of(image), src)?;
         let mut dots = dot_truth(&self.camera, &look.pattern, camera_from_pattern);
         let hidden = crate::robot::occluded_dots(&look.pattern, robot, camera_from_pattern);
         for (d, h) in dots.iter_mut().zip(hidden) {
@@ -672,8 +727,8 @@ impl Renderer {
     }
 
     /// Blur (if any) and the sensor over the float irradiance, into the
-    /// integer output.
-    fn effects(&mut self, encoder: &mut wgpu::CommandEncoder, image: &ImageSpec) {
+    /// packed integer buffer (one compute pass).
+    fn effects(&mut self, encoder: &mut wgpu::CommandEncoder, image: &ImageSpec) -> Packed {
         let key = SensorKey::of(image);
         if key.radius > 0 {
             let r = key.radius as i64;
@@ -681,33 +736,62 @@ impl Renderer {
             let sum: f64 = raw.iter().sum();
             let weights: Vec<f32> = raw.iter().map(|v| (v / sum) as f32).collect();
             self.queue.write_buffer(&self.weights_buf, 0, bytemuck::cast_slice(&weights));
-            let blur_h = self.keyed_pipeline(false, "blur_h", key, PACKED_FLOAT);
-            let mut pass = begin(encoder, &self.blurred_view, 0.0, None);
-            pass.set_pipeline(&blur_h);
-            pass.set_bind_group(0, &self.fx_bind_raw, &[]);
-            pass.set_bind_group(1, &self.sensor_bind, &[]);
-            pass.draw(0..3, 0..1);
         }
-        let finish = self.keyed_pipeline(false, "finish", key, key.format());
-        let out_view = self.out(key).create_view(&Default::default());
-        let mut pass = begin(encoder, &out_view, 0.0, None);
-        pass.set_pipeline(&finish);
-        pass.set_bind_group(0, if key.radius > 0 { &self.fx_bind_blurred } else { &self.fx_bind_raw }, &[]);
+        let pipeline = self.post_pipeline(key);
+        let mut pass = encoder.begin_compute_pass(&Default::default());
+        pass.set_pipeline(&pipeline);
+        pass.set_bind_group(0, &self.post_bind, &[]);
         pass.set_bind_group(1, &self.sensor_bind, &[]);
-        pass.draw(0..3, 0..1);
+        pass.dispatch_workgroups(packed_width(self.camera.width).div_ceil(POST_GROUP), self.camera.height.div_ceil(POST_STRIP), 1);
+        Packed::Buffer
+    }
+
+    fn post_pipeline(&mut self, key: SensorKey) -> wgpu::ComputePipeline {
+        if let Some(p) = self.post_pipelines.get(&key) {
+            return p.clone();
+        }
+        let flag = |b: bool| if b { 1.0 } else { 0.0 };
+        let constants = [
+            ("SHOT", flag(key.shot)),
+            ("READ", flag(key.read)),
+            ("VIGNETTE", flag(key.vignette)),
+            ("RADIUS", key.radius as f64),
+            ("STRIP", POST_STRIP as f64),
+            ("SIXTEEN", flag(key.sixteen)),
+        ];
+        let p = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("post"),
+            layout: Some(&self.post_pl),
+            module: &self.fx_module,
+            entry_point: Some("post"),
+            compilation_options: wgpu::PipelineCompilationOptions { constants: &constants, ..Default::default() },
+            cache: None,
+        });
+        self.post_pipelines.insert(key, p.clone());
+        p
     }
 
     /// Copies the integer output to the mapped buffer and reads it.
-    pub(crate) fn read_back(&mut self, mut encoder: wgpu::CommandEncoder, key: SensorKey) -> Result<GrayImage, RenderError> {
+    fn read_back(&mut self, mut encoder: wgpu::CommandEncoder, key: SensorKey, src: Packed) -> Result<GrayImage, RenderError> {
         let (w, h) = (self.camera.width, self.camera.height);
         let bpp = if key.sixteen { 2 } else { 1 };
         let pw = packed_width(w);
-        let row = padded_row(pw, 4 * bpp);
-        encoder.copy_texture_to_buffer(
-            wgpu::TexelCopyTextureInfo { texture: self.out(key), mip_level: 0, origin: wgpu::Origin3d::ZERO, aspect: wgpu::TextureAspect::All },
-            wgpu::TexelCopyBufferInfo { buffer: &self.read_buf, layout: wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(row), rows_per_image: Some(h) } },
-            wgpu::Extent3d { width: pw, height: h, depth_or_array_layers: 1 },
-        );
+        let row = match src {
+            Packed::Texture => {
+                let row = padded_row(pw, 4 * bpp);
+                encoder.copy_texture_to_buffer(
+                    wgpu::TexelCopyTextureInfo { texture: self.out(key), mip_level: 0, origin: wgpu::Origin3d::ZERO, aspect: wgpu::TextureAspect::All },
+                    wgpu::TexelCopyBufferInfo { buffer: &self.read_buf, layout: wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(row), rows_per_image: Some(h) } },
+                    wgpu::Extent3d { width: pw, height: h, depth_or_array_layers: 1 },
+                );
+                row
+            }
+            Packed::Buffer => {
+                let row = pw * 4 * bpp;
+                encoder.copy_buffer_to_buffer(&self.post_buf, 0, &self.read_buf, 0, row as u64 * h as u64);
+                row
+            }
+        };
         self.queue.submit([encoder.finish()]);
         let bytes = row as u64 * h as u64;
         let slice = self.read_buf.slice(0..bytes);
@@ -746,8 +830,8 @@ impl Renderer {
     /// benchmark's baseline (which draws the irradiance itself).
     pub(crate) fn finish_frame(&mut self, mut encoder: wgpu::CommandEncoder, image: &ImageSpec, frame_index: u64) -> Result<GrayImage, RenderError> {
         self.upload_sensor(image, 0.0, frame_index);
-        self.effects(&mut encoder, image);
-        self.read_back(encoder, SensorKey::of(image))
+        let src = self.effects(&mut encoder, image);
+        self.read_back(encoder, SensorKey::of(image), src)
     }
 
     fn upload_dots(&mut self, instances: &[DotGpu], look: &PatternLook) {

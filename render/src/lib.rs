@@ -46,12 +46,13 @@
 //!   nothing), then the dot quads write the final integers over it;
 //! - general (blur, touching footprints, or the scene): the float
 //!   irradiance is drawn (dots added by blending; the scene's meshes with
-//!   depth, the dots depth-tested on the plate so legs hide them), then a
-//!   horizontal blur pass and a `finish` pass (vertical blur + sensor).
+//!   depth, the dots depth-tested on the plate so legs hide them), then one
+//!   compute pass (separable blur + sensor) writes packed integers into a
+//!   storage buffer that is copied straight to the read-back buffer.
 //!
-//! Full-frame passes handle 4 horizontal pixels per fragment, which shares
-//! the blur's reads between neighbours; the output is RGBA-integer of a
-//! quarter of the width, whose memory is the grey image's.
+//! Full-frame work handles 4 horizontal pixels at a time (one packed word
+//! of the grey image), which shares the blur's reads between neighbours;
+//! the outputs' memory is the grey image's.
 
 mod bench;
 mod error;
