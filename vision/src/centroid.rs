@@ -406,7 +406,9 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
         // The edge fit finishes an EdgeModel centre; the centroid needs full convergence.
         let sharp_model = params.method == CentroidMethod::EdgeModel && extra < 0.25;
         let tol = if sharp_model { 2e-2 } else { 1e-5 };
-        let settled = if params.edge_extra_px.is_none() { it >= 2 } else { it >= 1 };
+        // With the edge width given (tracking), a sharp dot whose first pass
+        // barely moved needs no second: the edge fit takes it from there.
+        let settled = if params.edge_extra_px.is_none() { it >= 2 } else { it >= 1 || sharp_model };
         if settled && shift < tol {
             break;
         }
@@ -525,7 +527,7 @@ fn edge_fit(image: &GrayImage, ell: &Ellipse, pol: f64, f_at: &dyn Fn(f64, f64) 
         let step = jtj.try_inverse()? * jtr;
         c += step;
         info = jtj;
-        if step.norm() < 1e-4 || (c - c0).norm() > MARGIN {
+        if step.norm() < 1e-3 || (c - c0).norm() > MARGIN {
             break;
         }
     }

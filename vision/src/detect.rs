@@ -90,25 +90,14 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
     if cw < 4 || ch < 4 {
         return Err(VisionError::TooFewDots { found: 0, needed: crate::MIN_DOTS });
     }
-    // Coarse image: the sum of d pixels along the middle row of each d x d block.
-    let mut coarse = vec![0u32; cw * ch];
+    // Coarse image: the sum of d pixels along the middle row of each d x d
+    // block. (Buffers are filled, never zeroed first: zeroing them cost a
+    // sixth of the detection.)
+    let mut coarse: Vec<u32> = Vec::with_capacity(cw * ch);
     let row_off = d / 2;
     for cy in 0..ch {
         let row = &image.data[(cy * d + row_off) * w..(cy * d + row_off) * w + cw * d];
-        let out = &mut coarse[cy * cw..(cy + 1) * cw];
-        coarse_row(row, out, d);
-    }
-    // Integral image (integers: exact and fast) for the local mean.
-    let iw = cw + 1;
-    let mut integral = vec![0u64; iw * (ch + 1)];
-    for y in 0..ch {
-        let mut acc = 0u64;
-        let (prev, cur) = integral.split_at_mut((y + 1) * iw);
-        let prev = &prev[y * iw..];
-        for x in 0..cw {
-            acc += coarse[y * cw + x] as u64;
-            cur[x + 1] = prev[x + 1] + acc;
-        }
+        coarse_row(row, &mut coarse, d);
     }
     let half = ((params.window_fraction * w as f64 / d as f64) / 2.0).max(3.0) as usize;
     let pol: i64 = match params.polarity {
@@ -117,31 +106,49 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
     };
     // pol (v - mean) > thr  <=>  pol (v area - box) > thr area, in coarse sums.
     let thr = (0.5 * params.centroid.min_contrast * image.max_value as f64 * d as f64).round() as i64;
-    let mut mask = vec![false; cw * ch];
+    // The local box sums (exact integers) from running column sums over the
+    // window's rows and, per row, their prefix sums: the memory of one row.
+    let mut col = vec![0u64; cw];
+    for r in 0..(half + 1).min(ch) {
+        for (c, &v) in col.iter_mut().zip(&coarse[r * cw..(r + 1) * cw]) {
+            *c += v as u64;
+        }
+    }
+    let mut pre = vec![0u64; cw + 1];
+    let mut mask: Vec<bool> = Vec::with_capacity(cw * ch);
     for y in 0..ch {
-        let y0 = y.saturating_sub(half);
-        let y1 = (y + half + 1).min(ch);
-        let (r0, r1) = (&integral[y0 * iw..(y0 + 1) * iw], &integral[y1 * iw..(y1 + 1) * iw]);
+        if y > 0 {
+            if y + half < ch {
+                for (c, &v) in col.iter_mut().zip(&coarse[(y + half) * cw..(y + half + 1) * cw]) {
+                    *c += v as u64;
+                }
+            }
+            if y > half {
+                for (c, &v) in col.iter_mut().zip(&coarse[(y - half - 1) * cw..(y - half) * cw]) {
+                    *c -= v as u64;
+                }
+            }
+        }
+        let mut acc = 0u64;
+        for (p, &c) in pre[1..].iter_mut().zip(&col) {
+            acc += c;
+            *p = acc;
+        }
+        let rows = ((y + half + 1).min(ch) - y.saturating_sub(half)) as i64;
         let crow = &coarse[y * cw..(y + 1) * cw];
-        let mrow = &mut mask[y * cw..(y + 1) * cw];
         let test = |x: usize, x0: usize, x1: usize| {
-            let boxsum = (r1[x1] + r0[x0]) as i64 - (r0[x1] + r1[x0]) as i64;
-            let area = ((y1 - y0) * (x1 - x0)) as i64;
-            pol * (crow[x] as i64 * area - boxsum) > thr * area
+            let area = rows * (x1 - x0) as i64;
+            pol * (crow[x] as i64 * area - (pre[x1] - pre[x0]) as i64) > thr * area
         };
         // The window is clipped only near the borders; in between its area
         // is constant and the loop runs without clamping (the hot loop).
         let (lo, hi) = (half.min(cw), cw.saturating_sub(half + 1).max(half.min(cw)));
-        for x in (0..lo).chain(hi..cw) {
-            mrow[x] = test(x, x.saturating_sub(half), (x + half + 1).min(cw));
-        }
-        let area = ((y1 - y0) * (2 * half + 1)) as i64;
-        let (ta, span) = (thr * area, 2 * half + 1);
-        for (x, m) in mrow.iter_mut().enumerate().take(hi).skip(lo) {
-            let x0 = x - half;
-            let boxsum = (r1[x0 + span] + r0[x0]) as i64 - (r0[x0 + span] + r1[x0]) as i64;
-            *m = pol * (crow[x] as i64 * area - boxsum) > ta;
-        }
+        let span = 2 * half + 1;
+        let area = rows * span as i64;
+        let ta = thr * area;
+        mask.extend((0..lo).map(|x| test(x, 0, (x + half + 1).min(cw))));
+        mask.extend((lo..hi).map(|x| pol * (crow[x] as i64 * area - (pre[x - half + span] - pre[x - half]) as i64) > ta));
+        mask.extend((hi..cw).map(|x| test(x, x.saturating_sub(half), cw.min(x + half + 1))));
     }
     let comps = components(&mask, cw, ch);
     let mut diag = DetectionDiagnostics { decimation: d as u32, components: comps.len(), ..Default::default() };
@@ -197,28 +204,12 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
 /// One row of the coarse image: sums of `d` adjacent pixels (the common
 /// decimations unrolled: the generic loop was most of the detection's
 /// fixed cost).
-fn coarse_row(row: &[u16], out: &mut [u32], d: usize) {
+fn coarse_row(row: &[u16], out: &mut Vec<u32>, d: usize) {
     match d {
-        4 => {
-            for (o, c) in out.iter_mut().zip(row.chunks_exact(4)) {
-                *o = c[0] as u32 + c[1] as u32 + c[2] as u32 + c[3] as u32;
-            }
-        }
-        2 => {
-            for (o, c) in out.iter_mut().zip(row.chunks_exact(2)) {
-                *o = c[0] as u32 + c[1] as u32;
-            }
-        }
-        1 => {
-            for (o, &v) in out.iter_mut().zip(row) {
-                *o = v as u32;
-            }
-        }
-        _ => {
-            for (o, chunk) in out.iter_mut().zip(row.chunks_exact(d)) {
-                *o = chunk.iter().map(|&v| v as u32).sum::<u32>();
-            }
-        }
+        4 => out.extend(row.chunks_exact(4).map(|c| c[0] as u32 + c[1] as u32 + c[2] as u32 + c[3] as u32)),
+        2 => out.extend(row.chunks_exact(2).map(|c| c[0] as u32 + c[1] as u32)),
+        1 => out.extend(row.iter().map(|&v| v as u32)),
+        _ => out.extend(row.chunks_exact(d).map(|c| c.iter().map(|&v| v as u32).sum::<u32>())),
     }
 }
 
