@@ -698,12 +698,41 @@ fn ring_fit(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64,
 /// coverage deficit is below 1 %.
 #[allow(clippy::too_many_arguments)]
 fn edge_extent(data: &[u16], w: i64, h: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, b_ax: f64, pol: f64, f_at: &dyn Fn(f64, f64) -> f64, b_at: &dyn Fn(f64, f64) -> f64) -> f64 {
-    const BINS: usize = 16;
-    const STEP: f64 = 0.5;
+    // A sharp edge settles in the first steps: look there first, over a
+    // quarter of the pixels, and further only when it does not.
+    edge_extent_bins(data, w, h, inv, cx, cy, b_ax, pol, f_at, b_at, 4)
+        .or_else(|| edge_extent_bins(data, w, h, inv, cx, cy, b_ax, pol, f_at, b_at, EXTENT_BINS))
+        .unwrap_or(EXTENT_BINS as f64 * EXTENT_STEP)
+}
+
+const EXTENT_BINS: usize = 16;
+const EXTENT_STEP: f64 = 0.5;
+
+/// [`edge_extent`] over the first `bins` steps; `None` when none passes.
+#[allow(clippy::too_many_arguments)]
+fn edge_extent_bins(
+    data: &[u16],
+    w: i64,
+    h: i64,
+    inv: &Matrix2<f64>,
+    cx: f64,
+    cy: f64,
+    b_ax: f64,
+    pol: f64,
+    f_at: &dyn Fn(f64, f64) -> f64,
+    b_at: &dyn Fn(f64, f64) -> f64,
+    bins: usize,
+) -> Option<f64> {
+    const BINS: usize = EXTENT_BINS;
+    const STEP: f64 = EXTENT_STEP;
     let base = 0.7072;
     let mut sum = [0.0f64; BINS];
     let mut cnt = [0usize; BINS];
-    let reach = base + STEP * BINS as f64;
+    let bins = bins.min(BINS);
+    // The region is in Mahalanobis radius and the bins in first-order
+    // distance, which differ away from the edge: a partial pass reaches
+    // 1.5 px further than its last bin so that every bin it reports is whole.
+    let reach = base + STEP * bins as f64 + if bins < BINS { 1.5 } else { 0.0 };
     let s_out = 1.0 + reach / b_ax;
     let s_in = 1.0 - reach / b_ax;
     let hy = 2.0 * s_out * inv.try_inverse().map(|m| m[(1, 1)].sqrt()).unwrap_or(b_ax) + 1.0;
@@ -728,7 +757,7 @@ fn edge_extent(data: &[u16], w: i64, h: i64, inv: &Matrix2<f64>, cx: f64, cy: f6
             let d = (dx * gx + dy * gy - 4.0) / g;
             let half = (gx.abs() + gy.abs()) / g;
             let q = (d.abs() - half) / STEP;
-            if !(q >= 0.0 && q < BINS as f64) {
+            if !(q >= 0.0 && q < bins as f64) {
                 continue;
             }
             let k = q as usize;
@@ -738,12 +767,7 @@ fn edge_extent(data: &[u16], w: i64, h: i64, inv: &Matrix2<f64>, cx: f64, cy: f6
             cnt[k] += 1;
         }
     }
-    for k in 0..BINS {
-        if cnt[k] >= 4 && sum[k] / (cnt[k] as f64) < 0.01 {
-            return k as f64 * STEP;
-        }
-    }
-    BINS as f64 * STEP
+    (0..bins).find(|&k| cnt[k] >= 4 && sum[k] / (cnt[k] as f64) < 0.01).map(|k| k as f64 * STEP)
 }
 
 #[cfg(test)]

@@ -115,7 +115,7 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
         }
     }
     let mut pre = vec![0u64; cw + 1];
-    let mut mask: Vec<bool> = Vec::with_capacity(cw * ch);
+    let mut mask: Vec<u8> = Vec::with_capacity(cw * ch);
     for y in 0..ch {
         if y > 0 {
             if y + half < ch {
@@ -138,7 +138,7 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
         let crow = &coarse[y * cw..(y + 1) * cw];
         let test = |x: usize, x0: usize, x1: usize| {
             let area = rows * (x1 - x0) as i64;
-            pol * (crow[x] as i64 * area - (pre[x1] - pre[x0]) as i64) > thr * area
+            (pol * (crow[x] as i64 * area - (pre[x1] - pre[x0]) as i64) > thr * area) as u8
         };
         // The window is clipped only near the borders; in between its area
         // is constant and the loop runs without clamping (the hot loop).
@@ -147,7 +147,16 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
         let area = rows * span as i64;
         let ta = thr * area;
         mask.extend((0..lo).map(|x| test(x, 0, (x + half + 1).min(cw))));
-        mask.extend((lo..hi).map(|x| pol * (crow[x] as i64 * area - (pre[x - half + span] - pre[x - half]) as i64) > ta));
+        // pol (c area - box) > ta, with the sign taken out of the loop.
+        if hi <= lo {
+            // A window wider than the image: no unclipped pixels.
+        } else if pol > 0 {
+            let (c_in, p_hi, p_lo) = (&crow[lo..hi], &pre[lo - half + span..hi - half + span], &pre[lo - half..hi - half]);
+            mask.extend(c_in.iter().zip(p_hi).zip(p_lo).map(|((&c, &a), &b)| (c as i64 * area - (a - b) as i64 > ta) as u8));
+        } else {
+            let (c_in, p_hi, p_lo) = (&crow[lo..hi], &pre[lo - half + span..hi - half + span], &pre[lo - half..hi - half]);
+            mask.extend(c_in.iter().zip(p_hi).zip(p_lo).map(|((&c, &a), &b)| ((a - b) as i64 - c as i64 * area > ta) as u8));
+        }
         mask.extend((hi..cw).map(|x| test(x, x.saturating_sub(half), cw.min(x + half + 1))));
     }
     let comps = components(&mask, cw, ch);
@@ -233,8 +242,9 @@ pub(crate) struct Component {
     pub y1: usize,
 }
 
-/// 8-connected components of a mask by runs and union-find, with moments.
-pub(crate) fn components(mask: &[bool], w: usize, h: usize) -> Vec<Component> {
+/// 8-connected components of a mask (1: set, 0: not) by runs and
+/// union-find, with moments.
+pub(crate) fn components(mask: &[u8], w: usize, h: usize) -> Vec<Component> {
     struct Run {
         y: usize,
         x0: usize,
@@ -256,12 +266,22 @@ pub(crate) fn components(mask: &[bool], w: usize, h: usize) -> Vec<Component> {
         let cur_start = runs.len();
         let mut x = 0;
         while x < w {
-            if !row[x] {
+            // Most of the mask is empty: skip it eight pixels at a time.
+            while let Some(word) = row.get(x..x + 8) {
+                if word.iter().any(|&b| b != 0) {
+                    break;
+                }
+                x += 8;
+            }
+            if x >= w {
+                break;
+            }
+            if row[x] == 0 {
                 x += 1;
                 continue;
             }
             let x0 = x;
-            while x < w && row[x] {
+            while x < w && row[x] != 0 {
                 x += 1;
             }
             let x1 = x - 1;
@@ -316,15 +336,15 @@ mod tests {
     #[test]
     fn components_count_shapes_and_moments() {
         let (w, h) = (20, 10);
-        let mut m = vec![false; w * h];
+        let mut m = vec![0u8; w * h];
         for y in 2..5 {
             for x in 3..7 {
-                m[y * w + x] = true;
+                m[y * w + x] = 1;
             }
         }
         // A diagonal chain: 8-connected, one component.
         for k in 0..4 {
-            m[(5 + k) * w + 12 + k] = true;
+            m[(5 + k) * w + 12 + k] = 1;
         }
         let c = components(&m, w, h);
         assert_eq!(c.len(), 2);

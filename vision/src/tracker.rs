@@ -101,7 +101,12 @@ fn detect_and_pose(image: &GrayImage, camera: &Camera, pattern: &Pattern, prior:
             let id = identify(&det.dots, camera, pattern, prior, &params.identify)?;
             let est = estimate_pose(&id.dots, camera, pattern, prior, &params.pose)?;
             let dots = complete(&est, &det.dots, camera, pattern, params);
-            let mut est = if dots.len() >= crate::MIN_DOTS && dots != est.dots {
+            // The same measurements as posed (complete() rebuilds them, so
+            // compare what a fit depends on): no second fit.
+            let mut posed: Vec<(usize, nalgebra::Point2<f64>)> = est.dots.iter().map(|d| (d.id, d.centroid)).collect();
+            posed.sort_by_key(|p| p.0);
+            let unchanged = posed.len() == dots.len() && posed.iter().zip(&dots).all(|(p, d)| p.0 == d.id && p.1 == d.centroid);
+            let mut est = if dots.len() >= crate::MIN_DOTS && !unchanged {
                 estimate_pose(&dots, camera, pattern, Some(&est.camera_from_pattern), &params.pose)?
             } else if dots.len() < crate::MIN_DOTS {
                 return Err(VisionError::TooFewIdentified { identified: dots.len(), needed: crate::MIN_DOTS, found });
