@@ -697,10 +697,10 @@ fn ring_fit(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64,
 /// shows, px: the first 0.5 px step, inside and outside together, whose mean
 /// coverage deficit is below 1 %.
 #[allow(clippy::too_many_arguments)]
-fn edge_extent(data: &[u16], w: i64, h: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, b_ax: f64, pol: f64, f_at: &dyn Fn(f64, f64) -> f64, b_at: &dyn Fn(f64, f64) -> f64) -> f64 {
+fn edge_extent(data: &[u16], w: i64, h: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, b_ax: f64, pol: f64, f_at: &impl Fn(f64, f64) -> f64, b_at: &impl Fn(f64, f64) -> f64) -> f64 {
     // A sharp edge settles in the first steps: look there first, over a
     // quarter of the pixels, and further only when it does not.
-    edge_extent_bins(data, w, h, inv, cx, cy, b_ax, pol, f_at, b_at, 4)
+    edge_extent_bins(data, w, h, inv, cx, cy, b_ax, pol, f_at, b_at, 2)
         .or_else(|| edge_extent_bins(data, w, h, inv, cx, cy, b_ax, pol, f_at, b_at, EXTENT_BINS))
         .unwrap_or(EXTENT_BINS as f64 * EXTENT_STEP)
 }
@@ -719,8 +719,8 @@ fn edge_extent_bins(
     cy: f64,
     b_ax: f64,
     pol: f64,
-    f_at: &dyn Fn(f64, f64) -> f64,
-    b_at: &dyn Fn(f64, f64) -> f64,
+    f_at: &impl Fn(f64, f64) -> f64,
+    b_at: &impl Fn(f64, f64) -> f64,
     bins: usize,
 ) -> Option<f64> {
     const BINS: usize = EXTENT_BINS;
