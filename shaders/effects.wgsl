@@ -20,7 +20,9 @@ struct Weights {
     w: array<vec4<f32>, 64>,
 };
 
-@group(0) @binding(0) var src: texture_2d<f32>;
+// The float irradiance, read as a storage image (its loads cost far less
+// than a sampled texture's texel fetches on lavapipe).
+@group(0) @binding(0) var src: texture_storage_2d<r32float, read>;
 @group(0) @binding(1) var<uniform> kernel: Weights;
 
 fn weight(k: u32) -> f32 {
@@ -56,7 +58,7 @@ override SIXTEEN: bool = false;
 @group(0) @binding(2) var<storage, read_write> packed_out: array<u32>;
 
 fn texel(p: vec2<i32>) -> f32 {
-    return textureLoad(src, p, 0).x;
+    return textureLoad(src, p).x;
 }
 
 // The horizontal half for the 4 pixels from x0 + RADIUS of row y (input i

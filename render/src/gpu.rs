@@ -79,7 +79,7 @@ pub struct Renderer {
     mesh_capacity: usize,
     target_view: wgpu::TextureView,
     depth_view: wgpu::TextureView,
-    fx_bind_raw: wgpu::BindGroup,
+    fx_bind: wgpu::BindGroup,
     out8: wgpu::Texture,
     out16: wgpu::Texture,
     read_buf: wgpu::Buffer,
@@ -304,14 +304,12 @@ impl Renderer {
         let post_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("post"),
             entries: &[
+                // Read as a storage image: on lavapipe its loads cost far less
+                // than a sampled texture's texel fetches.
                 wgpu::BindGroupLayoutEntry {
                     binding: 0,
                     visibility: cs,
-                    ty: wgpu::BindingType::Texture {
-                        sample_type: wgpu::TextureSampleType::Float { filterable: false },
-                        view_dimension: wgpu::TextureViewDimension::D2,
-                        multisampled: false,
-                    },
+                    ty: wgpu::BindingType::StorageTexture { access: wgpu::StorageTextureAccess::ReadOnly, format: TARGET_FORMAT, view_dimension: wgpu::TextureViewDimension::D2 },
                     count: None,
                 },
                 uniform_entry(1, cs),
@@ -328,22 +326,9 @@ impl Renderer {
             bind_group_layouts: &[Some(&post_layout), Some(&sensor_layout)],
             immediate_size: 0,
         });
-        let fx_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("effects"),
-            entries: &[
-                wgpu::BindGroupLayoutEntry {
-                    binding: 0,
-                    visibility: vf,
-                    ty: wgpu::BindingType::Texture {
-                        sample_type: wgpu::TextureSampleType::Float { filterable: false },
-                        view_dimension: wgpu::TextureViewDimension::D2,
-                        multisampled: false,
-                    },
-                    count: None,
-                },
-                uniform_entry(1, vf),
-            ],
-        });
+        // The plate pass reads nothing of group 0 (the layout only keeps the
+        // group numbers of effects.wgsl).
+        let fx_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some("effects"), entries: &[uniform_entry(1, vf)] });
         let dot_pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("dots"),
             bind_group_layouts: &[Some(&dot_layout), Some(&sensor_layout)],
@@ -369,7 +354,7 @@ impl Renderer {
                 view_formats: &[],
             })
         };
-        let sampled_target = wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING;
+        let sampled_target = wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::STORAGE_BINDING;
         let target = texture("irradiance", TARGET_FORMAT, sampled_target, w);
         let depth = texture("depth", DEPTH_FORMAT, wgpu::TextureUsages::RENDER_ATTACHMENT, w);
         // Packed targets: 4 horizontal pixels a texel (see effects.wgsl).
@@ -395,17 +380,11 @@ impl Renderer {
             layout: &sensor_layout,
             entries: &[wgpu::BindGroupEntry { binding: 0, resource: sensor_buf.as_entire_binding() }],
         });
-        let fx_bind = |src: &wgpu::TextureView| {
-            device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("effects"),
-                layout: &fx_layout,
-                entries: &[
-                    wgpu::BindGroupEntry { binding: 0, resource: wgpu::BindingResource::TextureView(src) },
-                    wgpu::BindGroupEntry { binding: 1, resource: weights_buf.as_entire_binding() },
-                ],
-            })
-        };
-        let fx_bind_raw = fx_bind(&target_view);
+        let fx_bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("effects"),
+            layout: &fx_layout,
+            entries: &[wgpu::BindGroupEntry { binding: 1, resource: weights_buf.as_entire_binding() }],
+        });
         let post_buf = buffer("post", pw as u64 * 8 * h as u64, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC);
         let post_bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("post"),
@@ -480,7 +459,7 @@ impl Renderer {
             mesh_capacity,
             target_view,
             depth_view,
-            fx_bind_raw,
+            fx_bind,
             out8,
             out16,
             read_buf,
@@ -619,7 +598,7 @@ impl Renderer {
             pass.set_bind_group(1, &self.sensor_bind, &[]);
             if noisy {
                 pass.set_pipeline(&plate);
-                pass.set_bind_group(0, &self.fx_bind_raw, &[]);
+                pass.set_bind_group(0, &self.fx_bind, &[]);
                 pass.draw(0..3, 0..1);
             }
             if !instances.is_empty() {
