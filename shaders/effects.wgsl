@@ -62,8 +62,9 @@ fn texel(p: vec2<i32>) -> f32 {
 }
 
 // The horizontal half for the 4 pixels from x0 + RADIUS of row y (input i
-// feeds output j through tap i - j); RADIUS = 0: the raw irradiance.
-fn blur_row(x0: i32, y: i32, w: i32) -> vec4<f32> {
+// feeds output j through tap i - j); RADIUS = 0: the raw irradiance. wk:
+// the kernel's weights.
+fn blur_row(wk: ptr<function, array<f32, 121>>, x0: i32, y: i32, w: i32) -> vec4<f32> {
     if (RADIUS == 0u) {
         return vec4<f32>(texel(vec2<i32>(min(x0, w), y)), texel(vec2<i32>(min(x0 + 1, w), y)),
                          texel(vec2<i32>(min(x0 + 2, w), y)), texel(vec2<i32>(min(x0 + 3, w), y)));
@@ -72,10 +73,10 @@ fn blur_row(x0: i32, y: i32, w: i32) -> vec4<f32> {
     var acc = vec4<f32>(0.0);
     for (var i = 0u; i < taps + 4u; i = i + 1u) {
         let v = texel(vec2<i32>(clamp(x0 + i32(i), 0, w), y));
-        if (i <= taps) { acc.x = acc.x + weight(i) * v; }
-        if (i >= 1u && i - 1u <= taps) { acc.y = acc.y + weight(i - 1u) * v; }
-        if (i >= 2u && i - 2u <= taps) { acc.z = acc.z + weight(i - 2u) * v; }
-        if (i >= 3u) { acc.w = acc.w + weight(i - 3u) * v; }
+        if (i <= taps) { acc.x = acc.x + (*wk)[i] * v; }
+        if (i >= 1u && i - 1u <= taps) { acc.y = acc.y + (*wk)[i - 1u] * v; }
+        if (i >= 2u && i - 2u <= taps) { acc.z = acc.z + (*wk)[i - 2u] * v; }
+        if (i >= 3u) { acc.w = acc.w + (*wk)[i - 3u] * v; }
     }
     return acc;
 }
@@ -91,20 +92,27 @@ fn post(@builtin(global_invocation_id) gid: vec3<u32>) {
     let w = i32(sensor_params.width) - 1;
     let r = i32(RADIUS);
     let x0 = i32(gid.x) * 4 - r;
+    // The sensor's parameters and the weights, loaded once: lavapipe would
+    // reload a uniform after every storage write (which might alias it).
+    let sp = sensor_params;
+    var wk: array<f32, 121>;
+    for (var k = 0u; k <= 2u * RADIUS; k = k + 1u) {
+        wk[k] = weight(k);
+    }
     // ring[k]: the horizontal half of row y - RADIUS + k (clamped); 121:
     // the largest kernel (blur_sigma <= 20 px, RADIUS <= 60).
     var ring: array<vec4<f32>, 121>;
     for (var k = 0u; k < 2u * RADIUS; k = k + 1u) {
-        ring[k] = blur_row(x0, clamp(y0 - r + i32(k), 0, h - 1), w);
+        ring[k] = blur_row(&wk, x0, clamp(y0 - r + i32(k), 0, h - 1), w);
     }
     let y1 = min(y0 + i32(STRIP), h);
     for (var y = y0; y < y1; y = y + 1) {
-        ring[2u * RADIUS] = blur_row(x0, min(y + r, h - 1), w);
+        ring[2u * RADIUS] = blur_row(&wk, x0, min(y + r, h - 1), w);
         var v = ring[0];
         if (RADIUS > 0u) {
             v = vec4<f32>(0.0);
             for (var k = 0u; k <= 2u * RADIUS; k = k + 1u) {
-                v = v + weight(k) * ring[k];
+                v = v + wk[k] * ring[k];
             }
             for (var k = 0u; k < 2u * RADIUS; k = k + 1u) {
                 ring[k] = ring[k + 1u];
@@ -112,8 +120,8 @@ fn post(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
         let fx = f32(gid.x * 4u) + 0.5;
         let fy = f32(y) + 0.5;
-        let q = vec4<u32>(sensor(v.x, vec2<f32>(fx, fy)), sensor(v.y, vec2<f32>(fx + 1.0, fy)),
-                          sensor(v.z, vec2<f32>(fx + 2.0, fy)), sensor(v.w, vec2<f32>(fx + 3.0, fy)));
+        let q = vec4<u32>(sensor_with(sp, v.x, vec2<f32>(fx, fy)), sensor_with(sp, v.y, vec2<f32>(fx + 1.0, fy)),
+                          sensor_with(sp, v.z, vec2<f32>(fx + 2.0, fy)), sensor_with(sp, v.w, vec2<f32>(fx + 3.0, fy)));
         let i = u32(y) * pw + gid.x;
         if (SIXTEEN) {
             packed_out[2u * i] = q.x | (q.y << 16u);

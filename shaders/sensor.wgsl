@@ -65,7 +65,13 @@ fn fast_cis(v: f32) -> vec2<f32> {
 
 // `frag` is the fragment position (pixel centre + 0.5, wgpu convention).
 fn sensor(irradiance: f32, frag: vec2<f32>) -> u32 {
-    let s = sensor_params;
+    return sensor_with(sensor_params, irradiance, frag);
+}
+
+// sensor() with the parameters already loaded: a caller that loops over
+// pixels loads them once (on lavapipe a uniform is reloaded after every
+// storage write, which might alias it).
+fn sensor_with(s: Sensor, irradiance: f32, frag: vec2<f32>) -> u32 {
     var v = irradiance * s.exposure;
     if (VIGNETTE) {
         let d = frag - vec2<f32>(0.5, 0.5) - s.center;
