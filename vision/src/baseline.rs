@@ -57,6 +57,7 @@ pub fn baseline_dots(image: &GrayImage, polarity: Polarity) -> Result<Vec<Refine
                 noise_sigma: 0.0,
                 ring_residual: 0.0,
                 edge_extra_px: 0.0,
+                noise_correlation_area: 1.0,
                 iterations: 0,
             }
         })

@@ -110,8 +110,18 @@ pub struct RefinedDot {
     pub ring_residual: f64,
     /// Half-width the edge band needed beyond a sharp edge, px (0: sharp).
     pub edge_extra_px: f64,
+    /// Pixels over which the image noise is correlated (1: white noise),
+    /// from the background ring's neighbour differences; the covariance
+    /// includes it (an image smoothed after its noise, a demosaiced one).
+    pub noise_correlation_area: f64,
     pub iterations: usize,
 }
+
+/// The edge-width search's reach, px: a dot whose edge is still spread
+/// there is too blurred to measure ([`RefinedDot::edge_extra_px`] equals
+/// it) and detection rejects it.
+pub const MAX_EDGE_SPREAD_PX: f64 = EXTENT_BINS as f64 * EXTENT_STEP;
+
 
 struct Sums {
     n: f64,
@@ -208,6 +218,7 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
     // The dot's level may vary across it too (a highlight, vignetting): a plane.
     let mut fg_grad = (0.0f64, 0.0f64);
     let mut sigma2 = 0.0;
+    let mut corr_area = 1.0;
     let mut ring_res = 0.0;
     let mut result = None;
     // Until the edge profile is measured, a wide band keeps the first passes stable.
@@ -244,12 +255,13 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
             refit_ring = false;
             // Background plane from the ring (a second pass, clipped, when
             // the ring is noisier than the dot: something else intrudes).
-            let ring = plane_sums(data, w, &inv, cx, cy, y0, y1, s_ring_in, s_ring_out, None, image.max_value);
+            let ring = plane_sums(data, w, &inv, cx, cy, y0, y1, s_ring_in, s_ring_out, None, image.max_value, true);
             let (plane0, res0) = solve_plane(&ring)?;
             ring_clipped = ring.clipped as f64 / ring.n.max(1.0);
+            corr_area = ring.correlation_area(res0);
             let (mut plane, mut res2) = (plane0, res0);
             // One pass over the interior gives its level and spread and its plane.
-            let interior = plane_sums(data, w, &inv, cx, cy, y0, y1, 0.0, if s_fg > 0.3 { s_fg } else { 0.3 }, None, image.max_value);
+            let interior = plane_sums(data, w, &inv, cx, cy, y0, y1, 0.0, if s_fg > 0.3 { s_fg } else { 0.3 }, None, image.max_value, false);
             let (vf, mf) = interior.level();
             if res0 > 2.5 * vf.max(0.25) {
                 let clip = 3.5 * vf.max(0.25).sqrt();
@@ -378,7 +390,7 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
             return None;
         }
         // Noise covariance of the centroid: only the measured pixels carry noise.
-        let sc2 = sigma2 / (contrast * contrast);
+        let sc2 = sigma2 * corr_area / (contrast * contrast);
         let bn = band_sums.n.max(1.0);
         let bx = band_sums.sx;
         let by = band_sums.sy;
@@ -401,6 +413,7 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
             noise_sigma: sigma2.sqrt(),
             ring_residual: ring_res,
             edge_extra_px: extra,
+            noise_correlation_area: corr_area,
             iterations: it + 1,
         });
         // The edge fit finishes an EdgeModel centre; the centroid needs full convergence.
@@ -417,7 +430,7 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
     if params.method == CentroidMethod::EdgeModel && extra < 0.25 {
         let b_at = |x: f64, y: f64| bg[0] + bg[1] * (x - bg_origin.x) + bg[2] * (y - bg_origin.y);
         let f_at = |x: f64, y: f64| fg + fg_grad.0 * (x - bg_origin.x) + fg_grad.1 * (y - bg_origin.y);
-        if let Some((c, cov)) = edge_fit(image, &Ellipse { center: r.centroid, moments: r.moments }, pol, &f_at, &b_at, sigma2) {
+        if let Some((c, cov)) = edge_fit(image, &Ellipse { center: r.centroid, moments: r.moments }, pol, &f_at, &b_at, sigma2 * corr_area) {
             if (c - r.centroid).norm() < 0.5 {
                 r.centroid = c;
                 r.covariance = cov;
@@ -589,9 +602,34 @@ struct PlaneSums {
     svy: f64,
     svv: f64,
     clipped: usize,
+    /// Horizontal neighbour pairs, the sum of their differences and of
+    /// their squares (the unclipped pass only).
+    pairs: f64,
+    sd: f64,
+    sdd: f64,
 }
 
 impl PlaneSums {
+    /// The noise's correlation area, pixels (1: white), given the
+    /// residual variance `var` of the plane fitted to these pixels.
+    /// Neighbour differences cancel the plane (its x slope is their mean,
+    /// its y slope cancels within a row): Var(d) = 2 σ² (1 - ρ). For noise
+    /// smoothed by a Gaussian, ρ = exp(-1 / 4s²) and the correlation area
+    /// is 4π s² = -π / ln ρ; it multiplies the variance of any smooth
+    /// weighted sum of the pixels, as a centroid is.
+    fn correlation_area(&self, var: f64) -> f64 {
+        if !(self.pairs >= 16.0 && var > 0.0) {
+            return 1.0;
+        }
+        let md = self.sd / self.pairs;
+        let var_d = (self.sdd / self.pairs - md * md).max(0.0);
+        let rho = (1.0 - var_d / (2.0 * var)).min(0.995);
+        if rho <= (-std::f64::consts::PI).exp() {
+            return 1.0;
+        }
+        (-std::f64::consts::PI / rho.ln()).max(1.0)
+    }
+
     /// Mean and variance of the grey levels (variance 0 and the sum as the
     /// mean when fewer than 2 pixels).
     fn level(&self) -> (f64, f64) {
@@ -603,23 +641,43 @@ impl PlaneSums {
     }
 }
 
+/// Σv, Σv·i, Σv², (with LAG) the neighbour products Σ v_i v_(i+1), and the
+/// count of clipped pixels of one row segment: exact integers.
+#[inline]
+fn segment_sums<const LAG: bool>(row: &[u16], max: u16) -> (u64, u64, u64, u64, usize) {
+    let (mut s0, mut s1, mut s2, mut lag, mut clipped) = (0u64, 0u64, 0u64, 0u64, 0usize);
+    let mut prev = 0u64;
+    for (i, &raw) in row.iter().enumerate() {
+        let v = raw as u64;
+        s0 += v;
+        s1 += v * i as u64;
+        s2 += v * v;
+        if LAG {
+            lag += prev * v;
+            prev = v;
+        }
+        clipped += (raw == 0 || raw >= max) as usize;
+    }
+    (s0, s1, s2, lag, clipped)
+}
+
 /// With `clip`, pixels further than it from the given plane are left out
-/// of the plane sums (the clipped count covers every pixel).
+/// of the plane sums (the clipped count covers every pixel); with `pairs`
+/// (unclipped only) the neighbour differences are summed too.
 #[allow(clippy::too_many_arguments)]
-fn plane_sums(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64, y1: i64, s_in: f64, s_out: f64, clip: Option<(Vector3<f64>, f64)>, max: u16) -> PlaneSums {
+fn plane_sums(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64, y1: i64, s_in: f64, s_out: f64, clip: Option<(Vector3<f64>, f64)>, max: u16, pairs: bool) -> PlaneSums {
     let mut s = PlaneSums::default();
     if clip.is_none() {
         // Unclipped, each segment's geometry sums are closed forms and its
         // grey-level sums exact integers: the per-pixel work is three
         // integer sums and a compare (this runs on every dot every frame).
         ring_segments(data, w, inv, cx, cy, y0, y1, s_in, s_out, |dy, a, row| {
-            let (mut s0, mut s1, mut s2, mut clipped) = (0u64, 0u64, 0u64, 0usize);
-            for (i, &raw) in row.iter().enumerate() {
-                let v = raw as u64;
-                s0 += v;
-                s1 += v * i as u64;
-                s2 += v * v;
-                clipped += (raw == 0 || raw >= max) as usize;
+            let (s0, s1, s2, lag, clipped) = if pairs { segment_sums::<true>(row, max) } else { segment_sums::<false>(row, max) };
+            if pairs {
+                let (first, last) = (row[0] as u64, row[row.len() - 1] as u64);
+                s.pairs += (row.len() - 1) as f64;
+                s.sd += last as f64 - first as f64;
+                s.sdd += (2 * s2 - first * first - last * last - 2 * lag) as f64;
             }
             let n = row.len() as f64;
             let ua = a as f64 - cx;
@@ -690,7 +748,7 @@ fn solve_plane(s: &PlaneSums) -> Option<(Vector3<f64>, f64)> {
 /// The plane fit over a ring of pixels, optionally clipped.
 #[allow(clippy::too_many_arguments)]
 fn ring_fit(data: &[u16], w: i64, inv: &Matrix2<f64>, cx: f64, cy: f64, y0: i64, y1: i64, s_in: f64, s_out: f64, clip: Option<(Vector3<f64>, f64)>) -> Option<(Vector3<f64>, f64)> {
-    solve_plane(&plane_sums(data, w, inv, cx, cy, y0, y1, s_in, s_out, clip, u16::MAX))
+    solve_plane(&plane_sums(data, w, inv, cx, cy, y0, y1, s_in, s_out, clip, u16::MAX, false))
 }
 
 /// How far beyond the pixels a sharp edge would cross the dot's edge still

@@ -5,7 +5,7 @@
 use jointfree_scene::{GrayImage, Polarity};
 use nalgebra::{Matrix2, Point2};
 
-use crate::centroid::{refine_dot, CentroidParams, Ellipse, RefinedDot};
+use crate::centroid::{refine_dot, CentroidParams, Ellipse, RefinedDot, MAX_EDGE_SPREAD_PX};
 use crate::VisionError;
 
 /// Parameters of [`detect_dots`].
@@ -57,6 +57,9 @@ pub struct DetectionDiagnostics {
     pub candidates: usize,
     /// Candidates the sub-pixel refinement rejected.
     pub rejected: usize,
+    /// Of those, dots whose edge is spread beyond [`MAX_EDGE_SPREAD_PX`]
+    /// (an image out of focus).
+    pub blurred: usize,
     /// Median of the dots' measured pixel noise σ, grey levels.
     pub noise_sigma: f64,
 }
@@ -192,6 +195,12 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
             moments: mom * (df * df),
         };
         match refine_dot(image, &init, params.polarity, df + 1.0, &params.centroid) {
+            // Its edge profile never settled: no centroid model holds, so
+            // no centroid (a pose from it was off by many σ).
+            Some(r) if r.edge_extra_px >= MAX_EDGE_SPREAD_PX => {
+                diag.rejected += 1;
+                diag.blurred += 1;
+            }
             Some(r) if plausible(&r, params) => dots.push(r),
             _ => diag.rejected += 1,
         }

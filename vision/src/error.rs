@@ -10,6 +10,8 @@ pub enum VisionError {
     ImageData { expected: usize, found: usize },
     #[error("only {found} dots found, a pose needs {needed}")]
     TooFewDots { found: usize, needed: usize },
+    #[error("image too blurred: the edges of {blurred} dots spread beyond {spread_px} px, where no sub-pixel centroid holds (only {found} dots measured, a pose needs {needed}); refocus the camera")]
+    TooBlurred { blurred: usize, spread_px: f64, found: usize, needed: usize },
     #[error("only {identified} dots identified, a pose needs {needed} ({found} dots found)")]
     TooFewIdentified { identified: usize, needed: usize, found: usize },
     #[error("pattern not found: {found} dots found, no arrangement of them matches the pattern")]

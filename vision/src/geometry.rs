@@ -90,7 +90,7 @@ pub fn project_disc(camera: &Camera, camera_from_pattern: &Isometry3<f64>, dot: 
     }
     // ∮ of each, by the trapezoid rule; signed by the boundary's orientation.
     let area = 0.5 * a2 * step;
-    if !(area.abs() >= 1e-12) {
+    if area.is_nan() || area.abs() < 1e-12 {
         return None;
     }
     let mx = 0.5 * mx2 * step / area;

@@ -54,7 +54,7 @@ mod pose;
 pub mod synthetic;
 mod tracker;
 
-pub use centroid::{refine_dot, CentroidMethod, CentroidParams, Ellipse, RefinedDot};
+pub use centroid::{refine_dot, CentroidMethod, CentroidParams, Ellipse, RefinedDot, MAX_EDGE_SPREAD_PX};
 pub use detect::{detect_dots, Detection, DetectionDiagnostics, DotParams};
 pub use error::VisionError;
 pub use geometry::{project_disc, DiscProjection};

@@ -97,6 +97,9 @@ fn detect_and_pose(image: &GrayImage, camera: &Camera, pattern: &Pattern, prior:
         dp.decimation = d;
         let det = detect_dots(image, &dp)?;
         let found = det.dots.len();
+        if found < crate::MIN_DOTS && det.diagnostics.blurred > 0 {
+            return Err(VisionError::TooBlurred { blurred: det.diagnostics.blurred, spread_px: crate::MAX_EDGE_SPREAD_PX, found, needed: crate::MIN_DOTS });
+        }
         let attempt = (|| {
             let id = identify(&det.dots, camera, pattern, prior, &params.identify)?;
             let est = estimate_pose(&id.dots, camera, pattern, prior, &params.pose)?;

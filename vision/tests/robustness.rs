@@ -147,11 +147,12 @@ fn damaged_images_give_a_pose_within_5_sigma_or_an_error() {
     exercise(&["undamaged", "one dot hidden", "marker hidden", "2-6 dots hidden", "spurious blobs", "highlight", "low contrast", "saturation", "partly out of frame"]);
 }
 
-/// Found by this test and not yet fixed in vision: a 5 px Gaussian blur
-/// biases the centroids past what the covariance reports (5.7σ, 0.9 mm on
-/// one of the four poses). Run with `--ignored` to see where vision stands.
+/// Blur applied after the sensor noise (1, 2.5 and 5 px): it leaves the
+/// noise correlated over many pixels, which vision measures from the
+/// background ring and carries into the covariance; at 5 px the edges
+/// spread beyond what the centroid model measures and vision refuses
+/// ("image too blurred"). Before both, a 5 px blur gave a pose 5.7σ off.
 #[test]
-#[ignore = "vision: a 5 px blur gives a pose 5.7σ from the truth by its own covariance (see /work/brief/FAULTS.md)"]
 fn heavy_blur_gives_a_pose_within_5_sigma_or_an_error() {
     exercise(&["undamaged", "heavy blur"]);
 }
@@ -266,7 +267,7 @@ fn exercise(kinds: &[&str]) {
             check("highlight", false, &img, &truth, &mut tallies);
         }
         // Heavy blur.
-        for sigma in if want("heavy blur") { vec![2.5, 5.0] } else { vec![] } {
+        for sigma in if want("heavy blur") { vec![1.0, 2.5, 5.0] } else { vec![] } {
             let img = gaussian_blur(&f.image, sigma);
             check("heavy blur", false, &img, &truth, &mut tallies);
         }
