@@ -239,6 +239,12 @@ fn gauss_newton(camera: &Camera, pattern: &Pattern, dots: &[IdentifiedDot], w: &
             lambda *= 10.0;
             continue;
         };
+        // Converged: what the step could still gain (δᵀg) is at the
+        // rounding of χ². Without this test a converged fit spent its
+        // remaining iterations raising λ on rounding-noise rejections.
+        if delta.dot(&g) <= 1e-12 * chi2 || delta.norm() < 1e-13 {
+            break;
+        }
         let cand = exp_twist(&delta) * pose;
         match eval(&cand, true) {
             Some((c2, h2, g2)) if c2 <= chi2 => {
