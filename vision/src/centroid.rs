@@ -500,8 +500,10 @@ fn edge_fit(image: &GrayImage, ell: &Ellipse, pol: f64, f_at: &dyn Fn(f64, f64) 
             // the centre's move): farther pixels never reach the edge.
             let gx = inv[(0, 0)] * dx + inv[(0, 1)] * dy;
             let gy = inv[(1, 0)] * dx + inv[(1, 1)] * dy;
-            let g = 2.0 * (gx * gx + gy * gy).sqrt();
-            if g > 0.0 && ((dx * gx + dy * gy - 4.0) / g).abs() > 0.7072 + MARGIN + 0.2 {
+            // |q - 4| / g > reach, squared: no root or division per pixel.
+            let (q4, g2) = (dx * gx + dy * gy - 4.0, 4.0 * (gx * gx + gy * gy));
+            const REACH: f64 = 0.7072 + MARGIN + 0.2;
+            if g2 > 0.0 && q4 * q4 > REACH * REACH * g2 {
                 continue;
             }
             let bgv = b_at(x as f64, y as f64);
@@ -522,9 +524,9 @@ fn edge_fit(image: &GrayImage, ell: &Ellipse, pol: f64, f_at: &dyn Fn(f64, f64) 
             if gn <= 0.0 {
                 continue;
             }
-            let g = 2.0 * gn;
-            let d = (dx * gx + dy * gy - 4.0) / g;
-            let (nx, ny) = (gx / gn, gy / gn);
+            let inv_gn = 1.0 / gn;
+            let d = (dx * gx + dy * gy - 4.0) * (0.5 * inv_gn);
+            let (nx, ny) = (gx * inv_gn, gy * inv_gn);
             let (f, df) = pixel_coverage(d, nx.abs(), ny.abs());
             if df == 0.0 {
                 continue;
