@@ -25,7 +25,10 @@
 //!   plane fitted to a ring of plate around it ([`CentroidMethod`]: the
 //!   maximum-likelihood edge fit on sharp images, the edge-band coverage
 //!   centroid on blurred ones; both measured against the grey-weighted and
-//!   binary centroids and the Cramér-Rao bound in the tests).
+//!   binary centroids and the Cramér-Rao bound in the tests). Each
+//!   centroid's covariance carries the noise's correlation area measured
+//!   on the ring; a dot whose edge is still spread at
+//!   [`MAX_EDGE_SPREAD_PX`] is refused (an image out of focus).
 //! - [`identify`]: dots → which pattern dot each one is (any coplanar
 //!   pattern without rotational symmetry; missing dots, extra blobs, any
 //!   in-plane rotation), verified by a homography and dot sizes.
