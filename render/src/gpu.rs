@@ -617,9 +617,94 @@ impl Renderer {
             drop(pass);
             src = self.effects(&mut encoder, image);
         }
-        let img = self.read_back(encoder, key, src)?;
+        // A uniform plate (a clear) with the dots drawn over it: only the
+        // dots' quads need reading back.
+        let sparse = direct && !(key.shot || key.read || key.vignette);
+        let img = if sparse {
+            let fill = plate_value(look.plate_level, image, key.max_value()) as u16;
+            self.read_back_quads(encoder, key, &instances, fill)?
+        } else {
+            self.read_back(encoder, key, src)?
+        };
         let truth = FrameTruth { camera_from_pattern: *camera_from_pattern, dots: dot_truth(&self.camera, &look.pattern, camera_from_pattern) };
         Ok(RenderedFrame { image: img, truth })
+    }
+
+    /// Reads back only the packed texels around each dot's quad, over an
+    /// image filled with the plate value the target was cleared to: the
+    /// same image as [`Self::read_back`] of the whole frame, without the
+    /// full-frame copy and conversion that were most of a clean frame's
+    /// cost. Falls back to the whole frame when the quads are too large.
+    fn read_back_quads(&mut self, mut encoder: wgpu::CommandEncoder, key: SensorKey, instances: &[DotGpu], fill: u16) -> Result<GrayImage, RenderError> {
+        let (w, h) = (self.camera.width, self.camera.height);
+        let bpp = if key.sixteen { 2u32 } else { 1 };
+        let pw = packed_width(w);
+        // Texel rects [x0, x1) x [y0, y1), a texel beyond what the quad can
+        // shade on every side (reading cleared texels is harmless).
+        let rects: Vec<(u32, u32, u32, u32)> = instances
+            .iter()
+            .filter_map(|d| {
+                let [x0, y0, x1, y1] = d.bbox.map(|v| v as f64);
+                let tx0 = (((x0 + 0.5) / 4.0).floor() - 1.0).clamp(0.0, pw as f64) as u32;
+                let tx1 = (((x1 + 0.5) / 4.0).ceil() + 1.0).clamp(0.0, pw as f64) as u32;
+                let ty0 = (y0.floor() - 1.0).clamp(0.0, h as f64) as u32;
+                let ty1 = (y1.ceil() + 2.0).clamp(0.0, h as f64) as u32;
+                (tx1 > tx0 && ty1 > ty0).then_some((tx0, ty0, tx1, ty1))
+            })
+            .collect();
+        let row_bytes = |r: &(u32, u32, u32, u32)| padded_row(r.2 - r.0, 4 * bpp);
+        let total: u64 = rects.iter().map(|r| row_bytes(r) as u64 * (r.3 - r.1) as u64).sum();
+        if total > self.read_buf.size() / 2 {
+            return self.read_back(encoder, key, Packed::Texture);
+        }
+        let mut offsets = Vec::with_capacity(rects.len());
+        let mut offset = 0u64;
+        for r in &rects {
+            let row = row_bytes(r);
+            encoder.copy_texture_to_buffer(
+                wgpu::TexelCopyTextureInfo { texture: self.out(key), mip_level: 0, origin: wgpu::Origin3d { x: r.0, y: r.1, z: 0 }, aspect: wgpu::TextureAspect::All },
+                wgpu::TexelCopyBufferInfo { buffer: &self.read_buf, layout: wgpu::TexelCopyBufferLayout { offset, bytes_per_row: Some(row), rows_per_image: Some(r.3 - r.1) } },
+                wgpu::Extent3d { width: r.2 - r.0, height: r.3 - r.1, depth_or_array_layers: 1 },
+            );
+            offsets.push(offset);
+            offset += row as u64 * (r.3 - r.1) as u64;
+        }
+        self.queue.submit([encoder.finish()]);
+        let mut data = vec![fill; w as usize * h as usize];
+        if offset == 0 {
+            return Ok(GrayImage { width: w, height: h, max_value: key.max_value(), data });
+        }
+        let slice = self.read_buf.slice(0..offset);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        let err = |e: &dyn std::fmt::Display| RenderError::Readback { reason: e.to_string() };
+        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| err(&e))?;
+        rx.recv().map_err(|e| err(&e))?.map_err(|e| err(&e))?;
+        {
+            let view = slice.get_mapped_range().map_err(|e| err(&e))?;
+            for (r, &off) in rects.iter().zip(&offsets) {
+                let row = row_bytes(r) as usize;
+                // Pixels of the rect inside the image (the last texel may pass its edge).
+                let (px0, px1) = ((r.0 * 4) as usize, ((r.2 * 4).min(w)) as usize);
+                for (k, y) in (r.1..r.3).enumerate() {
+                    let line = &view[off as usize + k * row..][..(px1 - px0) * bpp as usize];
+                    let out = &mut data[y as usize * w as usize + px0..y as usize * w as usize + px1];
+                    if key.sixteen {
+                        for (o, b) in out.iter_mut().zip(line.chunks_exact(2)) {
+                            *o = u16::from_ne_bytes([b[0], b[1]]);
+                        }
+                    } else {
+                        for (o, &b) in out.iter_mut().zip(line) {
+                            *o = b as u16;
+                        }
+                    }
+                }
+            }
+        }
+        self.read_buf.unmap();
+        Ok(GrayImage { width: w, height: h, max_value: key.max_value(), data })
     }
 
     /// Base, legs, platform and pattern plate with depth: legs hide dots, and
