@@ -674,16 +674,7 @@ impl Renderer {
         if offset == 0 {
             return Ok(GrayImage { width: w, height: h, max_value: key.max_value(), data });
         }
-        let slice = self.read_buf.slice(0..offset);
-        let (tx, rx) = std::sync::mpsc::channel();
-        slice.map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        let err = |e: &dyn std::fmt::Display| RenderError::Readback { reason: e.to_string() };
-        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| err(&e))?;
-        rx.recv().map_err(|e| err(&e))?.map_err(|e| err(&e))?;
-        {
-            let view = slice.get_mapped_range().map_err(|e| err(&e))?;
+        self.with_mapped(offset, |view| {
             for (r, &off) in rects.iter().zip(&offsets) {
                 let row = row_bytes(r) as usize;
                 // Pixels of the rect inside the image (the last texel may pass its edge).
@@ -702,8 +693,7 @@ impl Renderer {
                     }
                 }
             }
-        }
-        self.read_buf.unmap();
+        })?;
         Ok(GrayImage { width: w, height: h, max_value: key.max_value(), data })
     }
 
@@ -857,18 +847,8 @@ impl Renderer {
             }
         };
         self.queue.submit([encoder.finish()]);
-        let bytes = row as u64 * h as u64;
-        let slice = self.read_buf.slice(0..bytes);
-        let (tx, rx) = std::sync::mpsc::channel();
-        slice.map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        let err = |e: &dyn std::fmt::Display| RenderError::Readback { reason: e.to_string() };
-        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| err(&e))?;
-        rx.recv().map_err(|e| err(&e))?.map_err(|e| err(&e))?;
-        let mut data = Vec::with_capacity(w as usize * h as usize);
-        {
-            let view = slice.get_mapped_range().map_err(|e| err(&e))?;
+        let data = self.with_mapped(row as u64 * h as u64, |view| {
+            let mut data = Vec::with_capacity(w as usize * h as usize);
             for line in view.chunks_exact(row as usize) {
                 let line = &line[..(w * bpp) as usize];
                 if key.sixteen {
@@ -877,9 +857,28 @@ impl Renderer {
                     data.extend(line.iter().map(|&b| b as u16));
                 }
             }
-        }
-        self.read_buf.unmap();
+            data
+        })?;
         Ok(GrayImage { width: w, height: h, max_value: key.max_value(), data })
+    }
+
+    /// Waits for the submitted work, maps the first `bytes` of the
+    /// read-back buffer, hands them to `f` and unmaps.
+    fn with_mapped<T>(&self, bytes: u64, f: impl FnOnce(&[u8]) -> T) -> Result<T, RenderError> {
+        let slice = self.read_buf.slice(0..bytes);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        let err = |e: &dyn std::fmt::Display| RenderError::Readback { reason: e.to_string() };
+        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| err(&e))?;
+        rx.recv().map_err(|e| err(&e))?.map_err(|e| err(&e))?;
+        let out = {
+            let view = slice.get_mapped_range().map_err(|e| err(&e))?;
+            f(&view)
+        };
+        self.read_buf.unmap();
+        Ok(out)
     }
 
     pub(crate) fn device_queue(&self) -> (&wgpu::Device, &wgpu::Queue) {
