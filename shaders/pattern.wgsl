@@ -167,16 +167,26 @@ struct Cover {
     inv_z: f32,
 };
 
-// Coverage of this fragment's pixel by dot `id`; value < 0: nothing here.
-fn coverage(pos: vec2<f32>, d: DotGpu) -> Cover {
-    var res: Cover;
-    res.value = -1.0;
-    let q0 = pos - vec2<f32>(0.5, 0.5) - d.refs.xy;
-    let w0 = w_of(q0, d);
+// Where a pixel sits against dot `d`'s edge: z of the homography (<= 0:
+// behind the camera), the pixel offset q0, the Jacobian jp of the disc
+// coordinates by the pixel, and s, the first-order signed distance to the
+// edge in pixels (negative inside). Shared by coverage() and edge_pixel(),
+// so that their classifications are the same by construction.
+struct EdgeFrame {
+    z: f32,
+    q0: vec2<f32>,
+    jp: mat2x2<f32>,
+    s: f32,
+};
+
+fn edge_frame(pos: vec2<f32>, d: DotGpu) -> EdgeFrame {
+    var e: EdgeFrame;
+    e.q0 = pos - vec2<f32>(0.5, 0.5) - d.refs.xy;
+    let w0 = w_of(e.q0, d);
     let h = homog(w0, d);
-    res.inv_z = h.z;
+    e.z = h.z;
     if (h.z <= 0.0) {
-        return res;
+        return e;
     }
     let p = h.xy / h.z;
     // dp/dw of the homography, then dw/dq through the lens.
@@ -189,18 +199,33 @@ fn coverage(pos: vec2<f32>, d: DotGpu) -> Cover {
         let inv = mat2x2<f32>(vec2<f32>(jd[1].y, -jd[0].y), vec2<f32>(-jd[1].x, jd[0].x)) * (1.0 / det);
         jp = jp * inv * mat2x2<f32>(vec2<f32>(frame.inv_f.x, 0.0), vec2<f32>(0.0, frame.inv_f.y));
     }
+    e.jp = jp;
     let r = length(p);
     let dir = select(vec2<f32>(1.0, 0.0), p / r, r > 1e-12);
     // Gradient of g = |p| - 1 with respect to the pixel: J^T dir.
     let grad = transpose(jp) * dir;
-    let s = (r - 1.0) / length(grad);
-    if (s > 0.75) {
+    e.s = (r - 1.0) / length(grad);
+    return e;
+}
+
+// Coverage of this fragment's pixel by dot `id`; value < 0: nothing here.
+fn coverage(pos: vec2<f32>, d: DotGpu) -> Cover {
+    var res: Cover;
+    res.value = -1.0;
+    let e = edge_frame(pos, d);
+    res.inv_z = e.z;
+    if (e.z <= 0.0) {
         return res;
     }
-    if (s < -0.75) {
+    if (e.s > 0.75) {
+        return res;
+    }
+    if (e.s < -0.75) {
         res.value = 1.0;
         return res;
     }
+    let q0 = e.q0;
+    let jp = e.jp;
     let inv_sub = 1.0 / f32(SUB);
     var acc = 0.0;
     for (var j = 0u; j < SUB; j = j + 1u) {
@@ -223,30 +248,11 @@ fn coverage(pos: vec2<f32>, d: DotGpu) -> Cover {
 // coverage() without the cells: 0 or 1 for a pixel wholly out or in, -1
 // for one the edge crosses (exactly coverage()'s classification).
 fn edge_pixel(pos: vec2<f32>, d: DotGpu) -> f32 {
-    let q0 = pos - vec2<f32>(0.5, 0.5) - d.refs.xy;
-    let w0 = w_of(q0, d);
-    let h = homog(w0, d);
-    if (h.z <= 0.0) {
+    let e = edge_frame(pos, d);
+    if (e.z <= 0.0 || e.s > 0.75) {
         return 0.0;
     }
-    let p = h.xy / h.z;
-    let a0 = (d.h0.xy - p.x * d.h2.xy) / h.z;
-    let a1 = (d.h1.xy - p.y * d.h2.xy) / h.z;
-    var jp = transpose(mat2x2<f32>(a0, a1));
-    if (NEWTON > 0u) {
-        let jd = distort_jacobian(d.nref.xy + w0);
-        let det = jd[0].x * jd[1].y - jd[1].x * jd[0].y;
-        let inv = mat2x2<f32>(vec2<f32>(jd[1].y, -jd[0].y), vec2<f32>(-jd[1].x, jd[0].x)) * (1.0 / det);
-        jp = jp * inv * mat2x2<f32>(vec2<f32>(frame.inv_f.x, 0.0), vec2<f32>(0.0, frame.inv_f.y));
-    }
-    let r = length(p);
-    let dir = select(vec2<f32>(1.0, 0.0), p / r, r > 1e-12);
-    let grad = transpose(jp) * dir;
-    let s = (r - 1.0) / length(grad);
-    if (s > 0.75) {
-        return 0.0;
-    }
-    if (s < -0.75) {
+    if (e.s < -0.75) {
         return 1.0;
     }
     return -1.0;
