@@ -151,14 +151,14 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
         let ta = thr * area;
         mask.extend((0..lo).map(|x| test(x, 0, (x + half + 1).min(cw))));
         // pol (c area - box) > ta, with the sign taken out of the loop.
-        if hi <= lo {
-            // A window wider than the image: no unclipped pixels.
-        } else if pol > 0 {
-            let (c_in, p_hi, p_lo) = (&crow[lo..hi], &pre[lo - half + span..hi - half + span], &pre[lo - half..hi - half]);
-            mask.extend(c_in.iter().zip(p_hi).zip(p_lo).map(|((&c, &a), &b)| (c as i64 * area - (a - b) as i64 > ta) as u8));
-        } else {
-            let (c_in, p_hi, p_lo) = (&crow[lo..hi], &pre[lo - half + span..hi - half + span], &pre[lo - half..hi - half]);
-            mask.extend(c_in.iter().zip(p_hi).zip(p_lo).map(|((&c, &a), &b)| ((a - b) as i64 - c as i64 * area > ta) as u8));
+        // (Empty when the window is wider than the image.)
+        if hi > lo {
+            let unclipped = crow[lo..hi].iter().zip(&pre[lo - half + span..hi - half + span]).zip(&pre[lo - half..hi - half]);
+            if pol > 0 {
+                mask.extend(unclipped.map(|((&c, &a), &b)| (c as i64 * area - (a - b) as i64 > ta) as u8));
+            } else {
+                mask.extend(unclipped.map(|((&c, &a), &b)| ((a - b) as i64 - c as i64 * area > ta) as u8));
+            }
         }
         mask.extend((hi..cw).map(|x| test(x, x.saturating_sub(half), cw.min(x + half + 1))));
     }
