@@ -3,12 +3,14 @@
 // word of the grey image, whose memory layout the outputs have):
 //   plate: fragment pass, the plate with its sensor noise (the pattern's
 //          fast path then draws the dot quads over it);
-//   post:  compute pass, the separable Gaussian (or none) and the sensor
-//          over the float irradiance, into a storage buffer of packed
-//          integers that is copied straight to the read-back buffer.
-// On lavapipe what costs is each texture read of the whole frame, and a
-// fragment pass's render target and the texture copy after it: one compute
-// pass reads each input texel (4 + 2 RADIUS) / 4 times and nothing else.
+//   post:  fragment pass, the separable Gaussian (or none) and the sensor
+//          over the float irradiance; each fragment makes 4 pixels of
+//          ROWS consecutive rows, one row per colour attachment, which the
+//          read-back copies interleaved.
+// On lavapipe what costs is each texture read of the whole frame and each
+// store: a fragment reads each input texel (ROWS + 2 RADIUS) (4 + 2 RADIUS)
+// / (4 ROWS) times, and its outputs are written as vectors (a compute
+// shader's storage writes are a scalar loop over the SIMD lanes).
 
 // Half-width of the blur kernel, pixels; 0: no blur (a loop bound: a
 // pipeline constant).
@@ -48,15 +50,6 @@ fn plate(@builtin(position) pos: vec4<f32>) -> @location(0) vec4<u32> {
                      sensor(v, pixel_frag(pos.xy, 2u)), sensor(v, pixel_frag(pos.xy, 3u)));
 }
 
-// Each invocation walks down a strip of STRIP rows of one packed column,
-// keeping the last 2 RADIUS + 1 horizontally blurred rows in registers (the
-// ring's indices are constant once the loops over RADIUS are unrolled).
-override STRIP: u32 = 64u;
-// 16-bit output (two words per 4 pixels) instead of 8-bit (one word).
-override SIXTEEN: bool = false;
-
-@group(0) @binding(2) var<storage, read_write> packed_out: array<u32>;
-
 fn texel(p: vec2<i32>) -> f32 {
     return textureLoad(src, p).x;
 }
@@ -81,53 +74,106 @@ fn blur_row(wk: ptr<function, array<f32, 121>>, x0: i32, y: i32, w: i32) -> vec4
     return acc;
 }
 
-@compute @workgroup_size(64)
-fn post(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let pw = (sensor_params.width + 3u) / 4u;
-    let h = i32(sensor_params.height);
-    let y0 = i32(gid.y * STRIP);
-    if (gid.x >= pw || y0 >= h) {
-        return;
-    }
-    let w = i32(sensor_params.width) - 1;
+// What a fragment carries down its strip, besides the ring and weights: the
+// sensor's parameters (loaded once), its packed column and that column's
+// first input pixel, the last column and row.
+struct Strip {
+    sp: Sensor,
+    gx: u32,
+    x0: i32,
+    w: i32,
+    h: i32,
+};
+
+// Output row y of the strip: its vertical half and the sensor. ring[k]: the
+// horizontal half of row y - RADIUS + k (clamped); 121: the largest kernel
+// (blur_sigma <= 20 px, RADIUS <= 60).
+fn strip_row(ring: ptr<function, array<vec4<f32>, 121>>, wk: ptr<function, array<f32, 121>>, st: Strip, y: i32) -> vec4<u32> {
     let r = i32(RADIUS);
-    let x0 = i32(gid.x) * 4 - r;
-    // The sensor's parameters and the weights, loaded once: lavapipe would
-    // reload a uniform after every storage write (which might alias it).
+    (*ring)[2u * RADIUS] = blur_row(wk, st.x0, min(y + r, st.h), st.w);
+    var v = (*ring)[0];
+    if (RADIUS > 0u) {
+        v = vec4<f32>(0.0);
+        for (var k = 0u; k <= 2u * RADIUS; k = k + 1u) {
+            v = v + (*wk)[k] * (*ring)[k];
+        }
+        for (var k = 0u; k < 2u * RADIUS; k = k + 1u) {
+            (*ring)[k] = (*ring)[k + 1u];
+        }
+    }
+    let fx = f32(st.gx * 4u) + 0.5;
+    let fy = f32(y) + 0.5;
+    return vec4<u32>(sensor_with(st.sp, v.x, vec2<f32>(fx, fy)), sensor_with(st.sp, v.y, vec2<f32>(fx + 1.0, fy)),
+                     sensor_with(st.sp, v.z, vec2<f32>(fx + 2.0, fy)), sensor_with(st.sp, v.w, vec2<f32>(fx + 3.0, fy)));
+}
+
+// The strip of packed column pos.x from row rows * pos.y: the weights and
+// the first 2 RADIUS horizontal halves.
+fn strip_start(pos: vec4<f32>, rows: u32, wk: ptr<function, array<f32, 121>>, ring: ptr<function, array<vec4<f32>, 121>>) -> Strip {
     let sp = sensor_params;
-    var wk: array<f32, 121>;
+    let gx = u32(pos.x);
+    let st = Strip(sp, gx, i32(gx) * 4 - i32(RADIUS), i32(sp.width) - 1, i32(sp.height) - 1);
     for (var k = 0u; k <= 2u * RADIUS; k = k + 1u) {
-        wk[k] = weight(k);
+        (*wk)[k] = weight(k);
     }
-    // ring[k]: the horizontal half of row y - RADIUS + k (clamped); 121:
-    // the largest kernel (blur_sigma <= 20 px, RADIUS <= 60).
-    var ring: array<vec4<f32>, 121>;
+    let y0 = i32(u32(pos.y) * rows);
     for (var k = 0u; k < 2u * RADIUS; k = k + 1u) {
-        ring[k] = blur_row(&wk, x0, clamp(y0 - r + i32(k), 0, h - 1), w);
+        (*ring)[k] = blur_row(wk, st.x0, clamp(y0 - i32(RADIUS) + i32(k), 0, st.h), st.w);
     }
-    let y1 = min(y0 + i32(STRIP), h);
-    for (var y = y0; y < y1; y = y + 1) {
-        ring[2u * RADIUS] = blur_row(&wk, x0, min(y + r, h - 1), w);
-        var v = ring[0];
-        if (RADIUS > 0u) {
-            v = vec4<f32>(0.0);
-            for (var k = 0u; k <= 2u * RADIUS; k = k + 1u) {
-                v = v + wk[k] * ring[k];
-            }
-            for (var k = 0u; k < 2u * RADIUS; k = k + 1u) {
-                ring[k] = ring[k + 1u];
-            }
-        }
-        let fx = f32(gid.x * 4u) + 0.5;
-        let fy = f32(y) + 0.5;
-        let q = vec4<u32>(sensor_with(sp, v.x, vec2<f32>(fx, fy)), sensor_with(sp, v.y, vec2<f32>(fx + 1.0, fy)),
-                          sensor_with(sp, v.z, vec2<f32>(fx + 2.0, fy)), sensor_with(sp, v.w, vec2<f32>(fx + 3.0, fy)));
-        let i = u32(y) * pw + gid.x;
-        if (SIXTEEN) {
-            packed_out[2u * i] = q.x | (q.y << 16u);
-            packed_out[2u * i + 1u] = q.z | (q.w << 16u);
-        } else {
-            packed_out[i] = q.x | (q.y << 8u) | (q.z << 16u) | (q.w << 24u);
-        }
-    }
+    return st;
+}
+
+// The rows are calls, not a loop: WGSL cannot ask for unrolling, and in a
+// loop lavapipe masks every value the loop carries (a blend per register
+// per row). Rows past the image's last are made from clamped rows and
+// dropped by the read-back. 8 rows of 8-bit or 4 of 16-bit output: the
+// 32 bytes a fragment may write on any adapter.
+struct Rows8 {
+    @location(0) r0: vec4<u32>,
+    @location(1) r1: vec4<u32>,
+    @location(2) r2: vec4<u32>,
+    @location(3) r3: vec4<u32>,
+    @location(4) r4: vec4<u32>,
+    @location(5) r5: vec4<u32>,
+    @location(6) r6: vec4<u32>,
+    @location(7) r7: vec4<u32>,
+};
+
+@fragment
+fn post8(@builtin(position) pos: vec4<f32>) -> Rows8 {
+    var wk: array<f32, 121>;
+    var ring: array<vec4<f32>, 121>;
+    let st = strip_start(pos, 8u, &wk, &ring);
+    let y0 = i32(u32(pos.y) * 8u);
+    var out: Rows8;
+    out.r0 = strip_row(&ring, &wk, st, y0);
+    out.r1 = strip_row(&ring, &wk, st, y0 + 1);
+    out.r2 = strip_row(&ring, &wk, st, y0 + 2);
+    out.r3 = strip_row(&ring, &wk, st, y0 + 3);
+    out.r4 = strip_row(&ring, &wk, st, y0 + 4);
+    out.r5 = strip_row(&ring, &wk, st, y0 + 5);
+    out.r6 = strip_row(&ring, &wk, st, y0 + 6);
+    out.r7 = strip_row(&ring, &wk, st, y0 + 7);
+    return out;
+}
+
+struct Rows4 {
+    @location(0) r0: vec4<u32>,
+    @location(1) r1: vec4<u32>,
+    @location(2) r2: vec4<u32>,
+    @location(3) r3: vec4<u32>,
+};
+
+@fragment
+fn post4(@builtin(position) pos: vec4<f32>) -> Rows4 {
+    var wk: array<f32, 121>;
+    var ring: array<vec4<f32>, 121>;
+    let st = strip_start(pos, 4u, &wk, &ring);
+    let y0 = i32(u32(pos.y) * 4u);
+    var out: Rows4;
+    out.r0 = strip_row(&ring, &wk, st, y0);
+    out.r1 = strip_row(&ring, &wk, st, y0 + 1);
+    out.r2 = strip_row(&ring, &wk, st, y0 + 2);
+    out.r3 = strip_row(&ring, &wk, st, y0 + 3);
+    return out;
 }

@@ -62,12 +62,13 @@ pub struct Renderer {
     mesh_pipeline: wgpu::RenderPipeline,
     /// Pipelines that depend on the sensor's switches, made on first use.
     keyed: HashMap<(SensorKey, &'static str), wgpu::RenderPipeline>,
-    /// Compute effect pipelines (blur + sensor), made on first use.
+    /// Effect pipelines (blur + sensor), made on first use.
     post_pl: wgpu::PipelineLayout,
-    post_pipelines: HashMap<SensorKey, wgpu::ComputePipeline>,
+    post_pipelines: HashMap<SensorKey, wgpu::RenderPipeline>,
     post_bind: wgpu::BindGroup,
-    /// The packed integer image the compute effects write.
-    post_buf: wgpu::Buffer,
+    /// What the effects write: rows of 8-bit and of 16-bit output.
+    rows8: RowTargets,
+    rows16: RowTargets,
     frame_buf: wgpu::Buffer,
     sensor_buf: wgpu::Buffer,
     sensor_bind: wgpu::BindGroup,
@@ -167,17 +168,44 @@ struct SensorGpu {
     pad: [f32; 3],
 }
 /// Where a frame's packed integers are before the read-back: the output
-/// texture (render passes) or the compute effects' buffer.
+/// texture (the pattern's direct path) or the effects' row targets.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Packed {
     Texture,
-    Buffer,
+    Rows,
 }
 
-/// Rows per invocation and invocations per workgroup of the compute
-/// effects (as STRIP and workgroup_size in effects.wgsl).
-const POST_STRIP: u32 = 64;
-const POST_GROUP: u32 = 64;
+/// The effects pass's colour attachments: attachment k holds rows
+/// k, k + rows, k + 2 rows ... of the packed output (post8 / post4 in
+/// effects.wgsl), so that copies with a stride of `rows` image rows
+/// interleave them into the read-back buffer.
+#[derive(Debug)]
+struct RowTargets {
+    rows: u32,
+    textures: Vec<wgpu::Texture>,
+    views: Vec<wgpu::TextureView>,
+}
+
+impl RowTargets {
+    fn new(device: &wgpu::Device, format: wgpu::TextureFormat, rows: u32, packed_width: u32, height: u32) -> Self {
+        let textures: Vec<wgpu::Texture> = (0..rows)
+            .map(|_| {
+                device.create_texture(&wgpu::TextureDescriptor {
+                    label: Some("effect-rows"),
+                    size: wgpu::Extent3d { width: packed_width, height: height.div_ceil(rows), depth_or_array_layers: 1 },
+                    mip_level_count: 1,
+                    sample_count: 1,
+                    dimension: wgpu::TextureDimension::D2,
+                    format,
+                    usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
+                    view_formats: &[],
+                })
+            })
+            .collect();
+        let views = textures.iter().map(|t| t.create_view(&Default::default())).collect();
+        Self { rows, textures, views }
+    }
+}
 
 /// Bytes per row of a texture copy: padded to wgpu's 256-byte alignment.
 fn padded_row(width: u32, bytes_per_pixel: u32) -> u32 {
@@ -295,12 +323,11 @@ impl Renderer {
             label: Some("dots"),
             entries: &[uniform_entry(0, vf), storage_entry(1, vf)],
         });
-        let vfc = vf | wgpu::ShaderStages::COMPUTE;
         let sensor_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("sensor"),
-            entries: &[uniform_entry(0, vfc)],
+            entries: &[uniform_entry(0, vf)],
         });
-        let cs = wgpu::ShaderStages::COMPUTE;
+        let fs = wgpu::ShaderStages::FRAGMENT;
         let post_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("post"),
             entries: &[
@@ -308,17 +335,11 @@ impl Renderer {
                 // than a sampled texture's texel fetches.
                 wgpu::BindGroupLayoutEntry {
                     binding: 0,
-                    visibility: cs,
+                    visibility: fs,
                     ty: wgpu::BindingType::StorageTexture { access: wgpu::StorageTextureAccess::ReadOnly, format: TARGET_FORMAT, view_dimension: wgpu::TextureViewDimension::D2 },
                     count: None,
                 },
-                uniform_entry(1, cs),
-                wgpu::BindGroupLayoutEntry {
-                    binding: 2,
-                    visibility: cs,
-                    ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Storage { read_only: false }, has_dynamic_offset: false, min_binding_size: None },
-                    count: None,
-                },
+                uniform_entry(1, fs),
             ],
         });
         let post_pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
@@ -365,7 +386,8 @@ impl Renderer {
         let target_view = target.create_view(&Default::default());
         let depth_view = depth.create_view(&Default::default());
         let buffer = |label: &str, size: u64, usage| device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size, usage, mapped_at_creation: false });
-        let read_buf = buffer("read-back", padded_row(pw, 8) as u64 * h as u64, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
+        // Room for the effects' last strip of rows past the image's end.
+        let read_buf = buffer("read-back", padded_row(pw, 8) as u64 * (h + 7) as u64, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
         let uniform_usage = wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST;
         let frame_buf = buffer("frame", std::mem::size_of::<FrameGpu>() as u64, uniform_usage);
         let sensor_buf = buffer("sensor", std::mem::size_of::<SensorGpu>() as u64, uniform_usage);
@@ -385,14 +407,14 @@ impl Renderer {
             layout: &fx_layout,
             entries: &[wgpu::BindGroupEntry { binding: 1, resource: weights_buf.as_entire_binding() }],
         });
-        let post_buf = buffer("post", pw as u64 * 8 * h as u64, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC);
+        let rows8 = RowTargets::new(&device, wgpu::TextureFormat::Rgba8Uint, 8, pw, h);
+        let rows16 = RowTargets::new(&device, wgpu::TextureFormat::Rgba16Uint, 4, pw, h);
         let post_bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("post"),
             layout: &post_layout,
             entries: &[
                 wgpu::BindGroupEntry { binding: 0, resource: wgpu::BindingResource::TextureView(&target_view) },
                 wgpu::BindGroupEntry { binding: 1, resource: weights_buf.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 2, resource: post_buf.as_entire_binding() },
             ],
         });
 
@@ -447,7 +469,8 @@ impl Renderer {
             post_pl,
             post_pipelines: HashMap::new(),
             post_bind,
-            post_buf,
+            rows8,
+            rows16,
             frame_buf,
             sensor_buf,
             sensor_bind,
@@ -781,7 +804,7 @@ impl Renderer {
     }
 
     /// Blur (if any) and the sensor over the float irradiance, into the
-    /// packed integer buffer (one compute pass).
+    /// packed row targets (one fragment pass).
     fn effects(&mut self, encoder: &mut wgpu::CommandEncoder, image: &ImageSpec) -> Packed {
         let key = SensorKey::of(image);
         if key.radius > 0 {
@@ -792,33 +815,52 @@ impl Renderer {
             self.queue.write_buffer(&self.weights_buf, 0, bytemuck::cast_slice(&weights));
         }
         let pipeline = self.post_pipeline(key);
-        let mut pass = encoder.begin_compute_pass(&Default::default());
+        let targets = if key.sixteen { &self.rows16 } else { &self.rows8 };
+        let attachments: Vec<Option<wgpu::RenderPassColorAttachment>> = targets
+            .views
+            .iter()
+            .map(|view| {
+                Some(wgpu::RenderPassColorAttachment {
+                    view,
+                    depth_slice: None,
+                    resolve_target: None,
+                    ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color::BLACK), store: wgpu::StoreOp::Store },
+                })
+            })
+            .collect();
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("effects"),
+            color_attachments: &attachments,
+            depth_stencil_attachment: None,
+            timestamp_writes: None,
+            occlusion_query_set: None,
+            multiview_mask: None,
+        });
         pass.set_pipeline(&pipeline);
         pass.set_bind_group(0, &self.post_bind, &[]);
         pass.set_bind_group(1, &self.sensor_bind, &[]);
-        pass.dispatch_workgroups(packed_width(self.camera.width).div_ceil(POST_GROUP), self.camera.height.div_ceil(POST_STRIP), 1);
-        Packed::Buffer
+        pass.draw(0..3, 0..1);
+        Packed::Rows
     }
 
-    fn post_pipeline(&mut self, key: SensorKey) -> wgpu::ComputePipeline {
+    fn post_pipeline(&mut self, key: SensorKey) -> wgpu::RenderPipeline {
         if let Some(p) = self.post_pipelines.get(&key) {
             return p.clone();
         }
         let flag = |b: bool| if b { 1.0 } else { 0.0 };
-        let constants = [
-            ("SHOT", flag(key.shot)),
-            ("READ", flag(key.read)),
-            ("VIGNETTE", flag(key.vignette)),
-            ("RADIUS", key.radius as f64),
-            ("STRIP", POST_STRIP as f64),
-            ("SIXTEEN", flag(key.sixteen)),
-        ];
-        let p = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some("post"),
+        let constants = [("SHOT", flag(key.shot)), ("READ", flag(key.read)), ("VIGNETTE", flag(key.vignette)), ("RADIUS", key.radius as f64)];
+        let options = || wgpu::PipelineCompilationOptions { constants: &constants, ..Default::default() };
+        let (entry, rows) = if key.sixteen { ("post4", self.rows16.rows) } else { ("post8", self.rows8.rows) };
+        let targets = vec![Some(wgpu::ColorTargetState { format: key.format(), blend: None, write_mask: wgpu::ColorWrites::ALL }); rows as usize];
+        let p = self.device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some(entry),
             layout: Some(&self.post_pl),
-            module: &self.fx_module,
-            entry_point: Some("post"),
-            compilation_options: wgpu::PipelineCompilationOptions { constants: &constants, ..Default::default() },
+            vertex: wgpu::VertexState { module: &self.fx_module, entry_point: Some("vs_main"), compilation_options: options(), buffers: &[] },
+            primitive: wgpu::PrimitiveState::default(),
+            depth_stencil: None,
+            multisample: wgpu::MultisampleState::default(),
+            fragment: Some(wgpu::FragmentState { module: &self.fx_module, entry_point: Some(entry), compilation_options: options(), targets: &targets }),
+            multiview_mask: None,
             cache: None,
         });
         self.post_pipelines.insert(key, p.clone());
@@ -840,9 +882,21 @@ impl Renderer {
                 );
                 row
             }
-            Packed::Buffer => {
-                let row = pw * 4 * bpp;
-                encoder.copy_buffer_to_buffer(&self.post_buf, 0, &self.read_buf, 0, row as u64 * h as u64);
+            Packed::Rows => {
+                // Attachment k's row j is image row k + j rows.
+                let row = padded_row(pw, 4 * bpp);
+                let targets = if key.sixteen { &self.rows16 } else { &self.rows8 };
+                let n = targets.rows;
+                for (k, texture) in targets.textures.iter().enumerate() {
+                    encoder.copy_texture_to_buffer(
+                        wgpu::TexelCopyTextureInfo { texture, mip_level: 0, origin: wgpu::Origin3d::ZERO, aspect: wgpu::TextureAspect::All },
+                        wgpu::TexelCopyBufferInfo {
+                            buffer: &self.read_buf,
+                            layout: wgpu::TexelCopyBufferLayout { offset: k as u64 * row as u64, bytes_per_row: Some(n * row), rows_per_image: None },
+                        },
+                        wgpu::Extent3d { width: pw, height: h.div_ceil(n), depth_or_array_layers: 1 },
+                    );
+                }
                 row
             }
         };

@@ -47,8 +47,11 @@
 //! - general (blur, touching footprints, or the scene): the float
 //!   irradiance is drawn (dots added by blending; the scene's meshes with
 //!   depth, the dots depth-tested on the plate so legs hide them), then one
-//!   compute pass (separable blur + sensor) writes packed integers into a
-//!   storage buffer that is copied straight to the read-back buffer.
+//!   fragment pass (separable blur + sensor) writes packed integers, each
+//!   fragment 4 pixels of 8 rows (4 at 16 bits) into as many colour
+//!   attachments, which the read-back copies interleaved. Not a compute
+//!   pass: lavapipe writes a storage buffer one SIMD lane at a time, but a
+//!   fragment's outputs as vectors.
 //!
 //! Full-frame work handles 4 horizontal pixels at a time (one packed word
 //! of the grey image), which shares the blur's reads between neighbours;

@@ -253,7 +253,8 @@ impl MeshBuilder<'_> {
         let dir = axis.normalize();
         let (u, v) = basis(&dir);
         let sides = 16;
-        let rings = 8;
+        // Rings only where a distorted lens bends the leg's straight sides.
+        let rings = if self.camera.has_distortion() { 8 } else { 1 };
         // End caps close the rod, so that culling the far faces is exact.
         for (c, outward) in [(*a, -dir), (*b, dir)] {
             if Self::facing(&c, &outward) {
@@ -296,9 +297,10 @@ pub(crate) fn scene_mesh(camera: &Camera, look: &PatternLook, robot: &RobotLook,
         f64::INFINITY
     };
     let mut m = MeshBuilder { camera, max_r2, out: Vec::new() };
-    // The plate, tessellated so that the lens bends its edges.
+    // The plate, tessellated where a distorted lens bends its edges (an
+    // ideal lens keeps them straight: two triangles).
     let [x0, y0, x1, y1] = robot.plate;
-    let n = 16;
+    let n = if camera.has_distortion() { 16 } else { 1 };
     let normal = camera_from_pattern.rotation * Vector3::z();
     let at = |i: usize, j: usize| {
         let p = Point3::new(x0 + (x1 - x0) * i as f64 / n as f64, y0 + (y1 - y0) * j as f64 / n as f64, 0.0);

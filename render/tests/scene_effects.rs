@@ -5,7 +5,7 @@ mod common;
 use common::*;
 use jointfree_render::{PatternLook, RobotLook};
 use jointfree_scene::scenario::ImageSpec;
-use jointfree_scene::Scenario;
+use jointfree_scene::{Camera, Scenario};
 use nalgebra::Point3;
 
 #[test]
@@ -120,6 +120,140 @@ fn noise_has_the_specified_sigma_and_is_seeded_by_frame() {
         }
     }
     assert!((num / den).abs() < 0.02, "lag-1 correlation {}", num / den);
+}
+
+/// Mean, standard deviation, kurtosis and the fraction beyond 2 sigma of
+/// the plate pixels in the square (20, 20)-(220, 220).
+fn shape_stats(img: &jointfree_scene::GrayImage) -> (f64, f64, f64, f64) {
+    let vals: Vec<f64> = (20..220).flat_map(|y| (20..220).map(move |x| (x, y))).map(|(x, y)| img.get(x, y) as f64).collect();
+    let n = vals.len() as f64;
+    let mean = vals.iter().sum::<f64>() / n;
+    let m2 = vals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+    let m4 = vals.iter().map(|v| (v - mean).powi(4)).sum::<f64>() / n;
+    let sd = m2.sqrt();
+    let tail = vals.iter().filter(|v| (*v - mean).abs() > 2.0 * sd).count() as f64 / n;
+    (mean, sd, m4 / (m2 * m2), tail)
+}
+
+/// Correlation of the squared deviations of pixels (x, y) and (x + 1, y)
+/// for even (first) and odd (second) x: neighbours that shared a hash or a
+/// Box-Muller radius would show here, where a plain correlation is blind.
+fn square_correlations(img: &jointfree_scene::GrayImage, mean: f64) -> (f64, f64) {
+    let corr = |parity: u32| {
+        let (mut a, mut b, mut ab, mut aa, mut bb, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for y in 20..220 {
+            for x in (20..218).filter(|x| x % 2 == parity) {
+                let u = (img.get(x, y) as f64 - mean).powi(2);
+                let v = (img.get(x + 1, y) as f64 - mean).powi(2);
+                a += u;
+                b += v;
+                ab += u * v;
+                aa += u * u;
+                bb += v * v;
+                n += 1.0;
+            }
+        }
+        let cov = ab / n - a / n * b / n;
+        cov / ((aa / n - (a / n).powi(2)) * (bb / n - (b / n).powi(2))).sqrt()
+    };
+    (corr(0), corr(1))
+}
+
+#[test]
+fn shot_and_read_noise_add_in_variance_are_gaussian_and_clip_at_the_well() {
+    let cam = camera();
+    let mut r = renderer(&cam);
+    let l = look();
+    let p = tilted(1.0, 0.1, 0.3, [0.0, 0.0]);
+    // Below saturation shot and read noise add in variance: v / FW + read^2.
+    let spec = ImageSpec { read_noise: 4.0, full_well: 5000.0, bit_depth: 16, ..ImageSpec::default() };
+    let img = r.render_pattern(&l, &p, &spec, 3).expect("render").image;
+    let (mean, sd, kurtosis, tail) = shape_stats(&img);
+    let expected = (l.plate_level / 5000.0 + (4.0f64 / 255.0).powi(2)).sqrt() * 65535.0;
+    let (even, odd) = square_correlations(&img, mean);
+    eprintln!("shot + read: mean {:.5}, sd {sd:.1} (expected {expected:.1}), kurtosis {kurtosis:.3}, beyond 2 sd {tail:.4}, squares' correlation {even:.4} / {odd:.4}", mean / 65535.0);
+    assert!((mean / 65535.0 - l.plate_level).abs() < 1e-4, "mean {}", mean / 65535.0);
+    assert!((sd / expected - 1.0).abs() < 0.02, "sd {sd} vs {expected}");
+    // 40 000 normal samples: kurtosis 3 +- 0.025, tail 0.0455 +- 0.001.
+    assert!((kurtosis - 3.0).abs() < 0.12, "kurtosis {kurtosis}");
+    assert!((tail - 0.0455).abs() < 0.005, "fraction beyond 2 sd {tail}");
+    assert!(even.abs() < 0.03 && odd.abs() < 0.03, "squared deviations of neighbours correlate: {even} {odd}");
+
+    // Near saturation the well clips the shot noise, then the read noise
+    // adds: against a Monte Carlo of that model on the CPU.
+    let exposure = 0.97 / l.plate_level;
+    let (full_well, read_noise) = (2000.0, 3.0);
+    let spec = ImageSpec { read_noise, full_well, exposure, bit_depth: 16, ..ImageSpec::default() };
+    let img = r.render_pattern(&l, &p, &spec, 4).expect("render").image;
+    let (mean, sd, _, _) = shape_stats(&img);
+    let saturated = (20..220).flat_map(|y| (20..220).map(move |x| (x, y))).filter(|&(x, y)| img.get(x, y) == 65535).count() as f64 / 40000.0;
+    use rand::SeedableRng;
+    use rand_distr::Distribution;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let normal = rand_distr::StandardNormal;
+    let v = l.plate_level * exposure;
+    let samples: Vec<f64> = (0..400_000)
+        .map(|_| {
+            let n1: f64 = normal.sample(&mut rng);
+            let n2: f64 = normal.sample(&mut rng);
+            let e = (v + (v / full_well).sqrt() * n1).min(1.0) + read_noise / 255.0 * n2;
+            (e * 65535.0).round().clamp(0.0, 65535.0)
+        })
+        .collect();
+    let mc_mean = samples.iter().sum::<f64>() / samples.len() as f64;
+    let mc_sd = (samples.iter().map(|s| (s - mc_mean).powi(2)).sum::<f64>() / samples.len() as f64).sqrt();
+    let mc_saturated = samples.iter().filter(|&&s| s == 65535.0).count() as f64 / samples.len() as f64;
+    eprintln!("near the well: mean {mean:.1} sd {sd:.1} saturated {saturated:.4}; model {mc_mean:.1} {mc_sd:.1} {mc_saturated:.4}");
+    assert!((mean - mc_mean).abs() < 4.0 * mc_sd / 200.0, "mean {mean} vs model {mc_mean}");
+    assert!((sd / mc_sd - 1.0).abs() < 0.03, "sd {sd} vs model {mc_sd}");
+    assert!((saturated - mc_saturated).abs() < 0.01, "saturated fraction {saturated} vs model {mc_saturated}");
+}
+
+/// Separable Gaussian of `img` with the renderer's kernel (3 sigma,
+/// renormalised, edges clamped), on the CPU in f64.
+fn cpu_blur(img: &jointfree_scene::GrayImage, sigma: f64) -> Vec<f64> {
+    let r = (3.0 * sigma).ceil() as i64;
+    let raw: Vec<f64> = (-r..=r).map(|k| (-0.5 * (k as f64 / sigma).powi(2)).exp()).collect();
+    let sum: f64 = raw.iter().sum();
+    let wk: Vec<f64> = raw.iter().map(|v| v / sum).collect();
+    let (w, h) = (img.width as i64, img.height as i64);
+    let at = |x: i64, y: i64| img.data[(y.clamp(0, h - 1) * w + x.clamp(0, w - 1)) as usize] as f64;
+    let rows: Vec<f64> = (0..h).flat_map(|y| (0..w).map(move |x| (x, y))).map(|(x, y)| (-r..=r).map(|k| wk[(k + r) as usize] * at(x + k, y)).sum()).collect();
+    (0..h)
+        .flat_map(|y| (0..w).map(move |x| (x, y)))
+        .map(|(x, y)| (-r..=r).map(|k| wk[(k + r) as usize] * rows[((y + k).clamp(0, h - 1) * w + x) as usize]).sum())
+        .collect()
+}
+
+#[test]
+fn blur_matches_a_cpu_convolution_on_every_row_of_an_odd_sized_image() {
+    // 203 x 101: neither a whole number of packed words per row nor of the
+    // effects' 8- or 4-row strips; the dots reach the last rows.
+    let cam = Camera { width: 203, height: 101, fx: 300.0, fy: 300.0, cx: 101.2, cy: 50.3, distortion: [0.0; 5] };
+    let mut r = renderer(&cam);
+    let l = look();
+    let p = tilted(1.0, 0.2, 0.5, [0.0, 0.15]);
+    for bit_depth in [16, 8] {
+        let exact = ImageSpec { bit_depth, ..exact16() };
+        let sharp = r.render_pattern(&l, &p, &exact, 0).expect("render").image;
+        let blurred = r.render_pattern(&l, &p, &ImageSpec { blur_sigma: 1.2, ..exact }, 0).expect("render").image;
+        let expected = cpu_blur(&sharp, 1.2);
+        let (mut worst, mut at, mut changed) = (0.0f64, (0, 0), 0);
+        for y in 0..cam.height {
+            for x in 0..cam.width {
+                let i = (y * cam.width + x) as usize;
+                let d = (blurred.data[i] as f64 - expected[i]).abs();
+                if d > worst {
+                    (worst, at) = (d, (x, y));
+                }
+                changed += (blurred.data[i] != sharp.data[i]) as usize;
+            }
+        }
+        eprintln!("{bit_depth}-bit: blur vs CPU convolution of the sharp image: worst {worst:.2} levels at {at:?}; {changed} pixels changed");
+        // The sharp image's rounding (half a level) passes through the blur.
+        assert!(worst <= 1.0, "{bit_depth}-bit: blurred pixel {at:?} is {worst} levels off the CPU convolution");
+        assert!(changed > 500, "the blur changed only {changed} pixels");
+    }
 }
 
 #[test]
