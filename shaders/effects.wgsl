@@ -75,10 +75,11 @@ fn blur_row(wk: ptr<function, array<f32, 121>>, x0: i32, y: i32, w: i32) -> vec4
 }
 
 // What a fragment carries down its strip, besides the ring and weights: the
-// sensor's parameters (loaded once), its packed column and that column's
-// first input pixel, the last column and row.
+// sensor's parameters (loaded once), its first row, its packed column and
+// that column's first input pixel, the last column and row.
 struct Strip {
     sp: Sensor,
+    y0: i32,
     gx: u32,
     x0: i32,
     w: i32,
@@ -112,13 +113,12 @@ fn strip_row(ring: ptr<function, array<vec4<f32>, 121>>, wk: ptr<function, array
 fn strip_start(pos: vec4<f32>, rows: u32, wk: ptr<function, array<f32, 121>>, ring: ptr<function, array<vec4<f32>, 121>>) -> Strip {
     let sp = sensor_params;
     let gx = u32(pos.x);
-    let st = Strip(sp, gx, i32(gx) * 4 - i32(RADIUS), i32(sp.width) - 1, i32(sp.height) - 1);
+    let st = Strip(sp, i32(u32(pos.y) * rows), gx, i32(gx) * 4 - i32(RADIUS), i32(sp.width) - 1, i32(sp.height) - 1);
     for (var k = 0u; k <= 2u * RADIUS; k = k + 1u) {
         (*wk)[k] = weight(k);
     }
-    let y0 = i32(u32(pos.y) * rows);
     for (var k = 0u; k < 2u * RADIUS; k = k + 1u) {
-        (*ring)[k] = blur_row(wk, st.x0, clamp(y0 - i32(RADIUS) + i32(k), 0, st.h), st.w);
+        (*ring)[k] = blur_row(wk, st.x0, clamp(st.y0 - i32(RADIUS) + i32(k), 0, st.h), st.w);
     }
     return st;
 }
@@ -144,7 +144,7 @@ fn post8(@builtin(position) pos: vec4<f32>) -> Rows8 {
     var wk: array<f32, 121>;
     var ring: array<vec4<f32>, 121>;
     let st = strip_start(pos, 8u, &wk, &ring);
-    let y0 = i32(u32(pos.y) * 8u);
+    let y0 = st.y0;
     var out: Rows8;
     out.r0 = strip_row(&ring, &wk, st, y0);
     out.r1 = strip_row(&ring, &wk, st, y0 + 1);
@@ -169,7 +169,7 @@ fn post4(@builtin(position) pos: vec4<f32>) -> Rows4 {
     var wk: array<f32, 121>;
     var ring: array<vec4<f32>, 121>;
     let st = strip_start(pos, 4u, &wk, &ring);
-    let y0 = i32(u32(pos.y) * 4u);
+    let y0 = st.y0;
     var out: Rows4;
     out.r0 = strip_row(&ring, &wk, st, y0);
     out.r1 = strip_row(&ring, &wk, st, y0 + 1);

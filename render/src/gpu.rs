@@ -181,13 +181,15 @@ enum Packed {
 /// interleave them into the read-back buffer.
 #[derive(Debug)]
 struct RowTargets {
+    /// The fragment entry point that writes them.
+    entry: &'static str,
     rows: u32,
     textures: Vec<wgpu::Texture>,
     views: Vec<wgpu::TextureView>,
 }
 
 impl RowTargets {
-    fn new(device: &wgpu::Device, format: wgpu::TextureFormat, rows: u32, packed_width: u32, height: u32) -> Self {
+    fn new(device: &wgpu::Device, format: wgpu::TextureFormat, entry: &'static str, rows: u32, packed_width: u32, height: u32) -> Self {
         let textures: Vec<wgpu::Texture> = (0..rows)
             .map(|_| {
                 device.create_texture(&wgpu::TextureDescriptor {
@@ -203,7 +205,7 @@ impl RowTargets {
             })
             .collect();
         let views = textures.iter().map(|t| t.create_view(&Default::default())).collect();
-        Self { rows, textures, views }
+        Self { entry, rows, textures, views }
     }
 }
 
@@ -386,8 +388,11 @@ impl Renderer {
         let target_view = target.create_view(&Default::default());
         let depth_view = depth.create_view(&Default::default());
         let buffer = |label: &str, size: u64, usage| device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size, usage, mapped_at_creation: false });
+        let rows8 = RowTargets::new(&device, wgpu::TextureFormat::Rgba8Uint, "post8", 8, pw, h);
+        let rows16 = RowTargets::new(&device, wgpu::TextureFormat::Rgba16Uint, "post4", 4, pw, h);
         // Room for the effects' last strip of rows past the image's end.
-        let read_buf = buffer("read-back", padded_row(pw, 8) as u64 * (h + 7) as u64, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
+        let read_rows = [&rows8, &rows16].iter().map(|t| h.div_ceil(t.rows) * t.rows).max().unwrap_or(h);
+        let read_buf = buffer("read-back", padded_row(pw, 8) as u64 * read_rows as u64, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
         let uniform_usage = wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST;
         let frame_buf = buffer("frame", std::mem::size_of::<FrameGpu>() as u64, uniform_usage);
         let sensor_buf = buffer("sensor", std::mem::size_of::<SensorGpu>() as u64, uniform_usage);
@@ -407,8 +412,6 @@ impl Renderer {
             layout: &fx_layout,
             entries: &[wgpu::BindGroupEntry { binding: 1, resource: weights_buf.as_entire_binding() }],
         });
-        let rows8 = RowTargets::new(&device, wgpu::TextureFormat::Rgba8Uint, 8, pw, h);
-        let rows16 = RowTargets::new(&device, wgpu::TextureFormat::Rgba16Uint, 4, pw, h);
         let post_bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("post"),
             layout: &post_layout,
@@ -617,7 +620,7 @@ impl Renderer {
             let dots = self.keyed_pipeline(true, "fs_direct", key, key.format());
             // Without noise or vignetting the plate is one value: a clear.
             let clear = if noisy { 0.0 } else { plate_value(look.plate_level, image, key.max_value()) as f64 };
-            let mut pass = begin(&mut encoder, &out_view, clear, None);
+            let mut pass = begin(&mut encoder, &[&out_view], clear, None);
             pass.set_bind_group(1, &self.sensor_bind, &[]);
             if noisy {
                 pass.set_pipeline(&plate);
@@ -630,7 +633,7 @@ impl Renderer {
                 pass.draw(0..4, 0..instances.len() as u32);
             }
         } else {
-            let mut pass = begin(&mut encoder, &self.target_view, look.plate_level, None);
+            let mut pass = begin(&mut encoder, &[&self.target_view], look.plate_level, None);
             if !instances.is_empty() {
                 pass.set_pipeline(&self.dot_pipeline);
                 pass.set_bind_group(0, &self.dot_bind, &[]);
@@ -751,7 +754,7 @@ impl Renderer {
         }
         let mut encoder = self.device.create_command_encoder(&Default::default());
         {
-            let mut pass = begin(&mut encoder, &self.target_view, robot.background_level, Some(&self.depth_view));
+            let mut pass = begin(&mut encoder, &[&self.target_view], robot.background_level, Some(&self.depth_view));
             if !mesh.is_empty() {
                 pass.set_pipeline(&self.mesh_pipeline);
                 pass.set_vertex_buffer(0, self.mesh_buf.slice(..));
@@ -779,6 +782,14 @@ impl Renderer {
             &self.out16
         } else {
             &self.out8
+        }
+    }
+
+    fn rows(&self, key: SensorKey) -> &RowTargets {
+        if key.sixteen {
+            &self.rows16
+        } else {
+            &self.rows8
         }
     }
 
@@ -815,27 +826,8 @@ impl Renderer {
             self.queue.write_buffer(&self.weights_buf, 0, bytemuck::cast_slice(&weights));
         }
         let pipeline = self.post_pipeline(key);
-        let targets = if key.sixteen { &self.rows16 } else { &self.rows8 };
-        let attachments: Vec<Option<wgpu::RenderPassColorAttachment>> = targets
-            .views
-            .iter()
-            .map(|view| {
-                Some(wgpu::RenderPassColorAttachment {
-                    view,
-                    depth_slice: None,
-                    resolve_target: None,
-                    ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color::BLACK), store: wgpu::StoreOp::Store },
-                })
-            })
-            .collect();
-        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-            label: Some("effects"),
-            color_attachments: &attachments,
-            depth_stencil_attachment: None,
-            timestamp_writes: None,
-            occlusion_query_set: None,
-            multiview_mask: None,
-        });
+        let views: Vec<&wgpu::TextureView> = self.rows(key).views.iter().collect();
+        let mut pass = begin(encoder, &views, 0.0, None);
         pass.set_pipeline(&pipeline);
         pass.set_bind_group(0, &self.post_bind, &[]);
         pass.set_bind_group(1, &self.sensor_bind, &[]);
@@ -850,7 +842,7 @@ impl Renderer {
         let flag = |b: bool| if b { 1.0 } else { 0.0 };
         let constants = [("SHOT", flag(key.shot)), ("READ", flag(key.read)), ("VIGNETTE", flag(key.vignette)), ("RADIUS", key.radius as f64)];
         let options = || wgpu::PipelineCompilationOptions { constants: &constants, ..Default::default() };
-        let (entry, rows) = if key.sixteen { ("post4", self.rows16.rows) } else { ("post8", self.rows8.rows) };
+        let (entry, rows) = (self.rows(key).entry, self.rows(key).rows);
         let targets = vec![Some(wgpu::ColorTargetState { format: key.format(), blend: None, write_mask: wgpu::ColorWrites::ALL }); rows as usize];
         let p = self.device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
             label: Some(entry),
@@ -872,34 +864,23 @@ impl Renderer {
         let (w, h) = (self.camera.width, self.camera.height);
         let bpp = if key.sixteen { 2 } else { 1 };
         let pw = packed_width(w);
-        let row = match src {
-            Packed::Texture => {
-                let row = padded_row(pw, 4 * bpp);
-                encoder.copy_texture_to_buffer(
-                    wgpu::TexelCopyTextureInfo { texture: self.out(key), mip_level: 0, origin: wgpu::Origin3d::ZERO, aspect: wgpu::TextureAspect::All },
-                    wgpu::TexelCopyBufferInfo { buffer: &self.read_buf, layout: wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(row), rows_per_image: Some(h) } },
-                    wgpu::Extent3d { width: pw, height: h, depth_or_array_layers: 1 },
-                );
-                row
-            }
-            Packed::Rows => {
-                // Attachment k's row j is image row k + j rows.
-                let row = padded_row(pw, 4 * bpp);
-                let targets = if key.sixteen { &self.rows16 } else { &self.rows8 };
-                let n = targets.rows;
-                for (k, texture) in targets.textures.iter().enumerate() {
-                    encoder.copy_texture_to_buffer(
-                        wgpu::TexelCopyTextureInfo { texture, mip_level: 0, origin: wgpu::Origin3d::ZERO, aspect: wgpu::TextureAspect::All },
-                        wgpu::TexelCopyBufferInfo {
-                            buffer: &self.read_buf,
-                            layout: wgpu::TexelCopyBufferLayout { offset: k as u64 * row as u64, bytes_per_row: Some(n * row), rows_per_image: None },
-                        },
-                        wgpu::Extent3d { width: pw, height: h.div_ceil(n), depth_or_array_layers: 1 },
-                    );
-                }
-                row
-            }
+        let row = padded_row(pw, 4 * bpp);
+        // The effects' attachment k holds image rows k, k + n, ...: copies
+        // with a stride of n rows interleave them (n = 1: one whole texture).
+        let (textures, n) = match src {
+            Packed::Texture => (std::slice::from_ref(self.out(key)), 1),
+            Packed::Rows => (self.rows(key).textures.as_slice(), self.rows(key).rows),
         };
+        for (k, texture) in textures.iter().enumerate() {
+            encoder.copy_texture_to_buffer(
+                wgpu::TexelCopyTextureInfo { texture, mip_level: 0, origin: wgpu::Origin3d::ZERO, aspect: wgpu::TextureAspect::All },
+                wgpu::TexelCopyBufferInfo {
+                    buffer: &self.read_buf,
+                    layout: wgpu::TexelCopyBufferLayout { offset: k as u64 * row as u64, bytes_per_row: Some(n * row), rows_per_image: None },
+                },
+                wgpu::Extent3d { width: pw, height: h.div_ceil(n), depth_or_array_layers: 1 },
+            );
+        }
         self.queue.submit([encoder.finish()]);
         let data = self.with_mapped(row as u64 * h as u64, |view| {
             let mut data = Vec::with_capacity(w as usize * h as usize);
@@ -1053,16 +1034,24 @@ impl Renderer {
 }
 
 /// Starts a render pass that clears `view` to `clear`.
-fn begin<'a>(encoder: &'a mut wgpu::CommandEncoder, view: &'a wgpu::TextureView, clear: f64, depth: Option<&'a wgpu::TextureView>) -> wgpu::RenderPass<'a> {
+/// A render pass over colour targets `views`, each cleared to `clear`, and
+/// optionally a depth buffer cleared to the far plane.
+fn begin<'a>(encoder: &'a mut wgpu::CommandEncoder, views: &[&wgpu::TextureView], clear: f64, depth: Option<&'a wgpu::TextureView>) -> wgpu::RenderPass<'a> {
+    let attachments: Vec<Option<wgpu::RenderPassColorAttachment>> = views
+        .iter()
+        .map(|view| {
+            Some(wgpu::RenderPassColorAttachment {
+                view,
+                depth_slice: None,
+                resolve_target: None,
+                // Every channel: packed targets hold 4 pixels a texel.
+                ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color { r: clear, g: clear, b: clear, a: clear }), store: wgpu::StoreOp::Store },
+            })
+        })
+        .collect();
     encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
         label: None,
-        color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-            view,
-            depth_slice: None,
-            resolve_target: None,
-            // Every channel: packed targets hold 4 pixels a texel.
-            ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color { r: clear, g: clear, b: clear, a: clear }), store: wgpu::StoreOp::Store },
-        })],
+        color_attachments: &attachments,
         depth_stencil_attachment: depth.map(|view| wgpu::RenderPassDepthStencilAttachment {
             view,
             depth_ops: Some(wgpu::Operations { load: wgpu::LoadOp::Clear(1.0), store: wgpu::StoreOp::Discard }),

@@ -76,8 +76,13 @@ fn the_default_scene_renders_with_its_plate_and_all_dots() {
     assert!((f.image.get(2, 2) as f64 / 65535.0 - robot.background_level).abs() < 1e-3);
 }
 
+/// The pixels of the n x n square from (x0, y0).
+fn flat_values(img: &jointfree_scene::GrayImage, x0: u32, y0: u32, n: u32) -> Vec<f64> {
+    (y0..y0 + n).flat_map(|y| (x0..x0 + n).map(move |x| (x, y))).map(|(x, y)| img.get(x, y) as f64).collect()
+}
+
 fn flat_stats(img: &jointfree_scene::GrayImage, x0: u32, y0: u32, n: u32) -> (f64, f64) {
-    let vals: Vec<f64> = (y0..y0 + n).flat_map(|y| (x0..x0 + n).map(move |x| (x, y))).map(|(x, y)| img.get(x, y) as f64).collect();
+    let vals = flat_values(img, x0, y0, n);
     let mean = vals.iter().sum::<f64>() / vals.len() as f64;
     let var = vals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (vals.len() - 1) as f64;
     (mean, var.sqrt())
@@ -125,7 +130,7 @@ fn noise_has_the_specified_sigma_and_is_seeded_by_frame() {
 /// Mean, standard deviation, kurtosis and the fraction beyond 2 sigma of
 /// the plate pixels in the square (20, 20)-(220, 220).
 fn shape_stats(img: &jointfree_scene::GrayImage) -> (f64, f64, f64, f64) {
-    let vals: Vec<f64> = (20..220).flat_map(|y| (20..220).map(move |x| (x, y))).map(|(x, y)| img.get(x, y) as f64).collect();
+    let vals = flat_values(img, 20, 20, 200);
     let n = vals.len() as f64;
     let mean = vals.iter().sum::<f64>() / n;
     let m2 = vals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
@@ -186,7 +191,7 @@ fn shot_and_read_noise_add_in_variance_are_gaussian_and_clip_at_the_well() {
     let spec = ImageSpec { read_noise, full_well, exposure, bit_depth: 16, ..ImageSpec::default() };
     let img = r.render_pattern(&l, &p, &spec, 4).expect("render").image;
     let (mean, sd, _, _) = shape_stats(&img);
-    let saturated = (20..220).flat_map(|y| (20..220).map(move |x| (x, y))).filter(|&(x, y)| img.get(x, y) == 65535).count() as f64 / 40000.0;
+    let saturated = flat_values(&img, 20, 20, 200).iter().filter(|&&v| v == 65535.0).count() as f64 / 40000.0;
     use rand::SeedableRng;
     use rand_distr::Distribution;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
