@@ -38,16 +38,10 @@ fn vs_main(@builtin(vertex_index) vi: u32) -> @builtin(position) vec4<f32> {
     return vec4<f32>(x, y, 0.0, 1.0);
 }
 
-// Fragment position of pixel k of this packed fragment.
-fn pixel_frag(pos: vec2<f32>, k: u32) -> vec2<f32> {
-    return vec2<f32>(floor(pos.x) * 4.0 + f32(k) + 0.5, pos.y);
-}
-
 @fragment
 fn plate(@builtin(position) pos: vec4<f32>) -> @location(0) vec4<u32> {
-    let v = sensor_params.plate;
-    return vec4<u32>(sensor(v, pixel_frag(pos.xy, 0u)), sensor(v, pixel_frag(pos.xy, 1u)),
-                     sensor(v, pixel_frag(pos.xy, 2u)), sensor(v, pixel_frag(pos.xy, 3u)));
+    let sp = sensor_params;
+    return sensor4(sp, vec4<f32>(sp.plate), vec2<f32>(floor(pos.x) * 4.0 + 0.5, pos.y));
 }
 
 fn texel(p: vec2<i32>) -> f32 {
@@ -102,10 +96,7 @@ fn strip_row(ring: ptr<function, array<vec4<f32>, 121>>, wk: ptr<function, array
             (*ring)[k] = (*ring)[k + 1u];
         }
     }
-    let fx = f32(st.gx * 4u) + 0.5;
-    let fy = f32(y) + 0.5;
-    return vec4<u32>(sensor_with(st.sp, v.x, vec2<f32>(fx, fy)), sensor_with(st.sp, v.y, vec2<f32>(fx + 1.0, fy)),
-                     sensor_with(st.sp, v.z, vec2<f32>(fx + 2.0, fy)), sensor_with(st.sp, v.w, vec2<f32>(fx + 3.0, fy)));
+    return sensor4(st.sp, v, vec2<f32>(f32(st.gx * 4u) + 0.5, f32(y) + 0.5));
 }
 
 // The strip of packed column pos.x from row rows * pos.y: the weights and

@@ -297,8 +297,7 @@ fn fs_direct(in: VOut) -> @location(0) vec4<u32> {
     }
     let v = frame.misc.x + d.nref.z * c;
     let x0 = floor(in.pos.x) * 4.0 + 0.5;
-    return vec4<u32>(sensor(v.x, vec2<f32>(x0, in.pos.y)), sensor(v.y, vec2<f32>(x0 + 1.0, in.pos.y)),
-                     sensor(v.z, vec2<f32>(x0 + 2.0, in.pos.y)), sensor(v.w, vec2<f32>(x0 + 3.0, in.pos.y)));
+    return sensor4(sensor_params, v, vec2<f32>(x0, in.pos.y));
 }
 
 @fragment

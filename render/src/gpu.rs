@@ -93,18 +93,42 @@ pub(crate) struct SensorKey {
     shot: bool,
     read: bool,
     vignette: bool,
+    /// One Box-Muller for two pixels (sensor.wgsl's PAIRED).
+    paired: bool,
     radius: u32,
 }
 
+/// The largest unit normal sensor.wgsl draws: sqrt(−2 ln u) for its
+/// smallest 16-bit uniform, u = 2^−17 (4.8535), rounded up.
+const MAX_NORMAL: f64 = 4.86;
+
 impl SensorKey {
-    fn of(image: &ImageSpec) -> Self {
+    /// `peak`: the frame's brightest irradiance before the sensor (fraction
+    /// of full scale; the blur averages and vignetting darkens, so no pixel
+    /// exceeds it after exposure times `peak`).
+    fn of(image: &ImageSpec, peak: f64) -> Self {
+        let shot = image.full_well > 0.0;
+        let read = image.read_noise > 0.0;
+        // With both noises, the read noise may join the shot noise in one
+        // normal only where the well never fills before the read-out: the
+        // brightest pixel stays below full scale by more than its largest
+        // shot-noise draw.
+        let bright = image.exposure * peak;
+        let no_clip = !(shot && read) || bright + MAX_NORMAL * (bright / image.full_well).sqrt() < 1.0;
         Self {
             sixteen: image.bit_depth == 16,
-            shot: image.full_well > 0.0,
-            read: image.read_noise > 0.0,
+            shot,
+            read,
             vignette: image.vignetting > 0.0,
+            paired: (shot || read) && no_clip,
             radius: blur_radius(image.blur_sigma),
         }
+    }
+
+    /// sensor.wgsl's switches, as pipeline constants.
+    fn constants(&self) -> Vec<(&'static str, f64)> {
+        let flag = |b: bool| if b { 1.0 } else { 0.0 };
+        vec![("SHOT", flag(self.shot)), ("READ", flag(self.read)), ("VIGNETTE", flag(self.vignette)), ("PAIRED", flag(self.paired))]
     }
 
     fn format(&self) -> wgpu::TextureFormat {
@@ -161,7 +185,7 @@ struct SensorGpu {
     inv_corner2: f32,
     vignetting: f32,
     exposure: f32,
-    full_well: f32,
+    inv_full_well: f32,
     read_sigma: f32,
     max_value: f32,
     plate: f32,
@@ -490,7 +514,7 @@ impl Renderer {
             out16,
             read_buf,
         };
-        let key = SensorKey { sixteen: false, shot: false, read: false, vignette: false, radius: 0 };
+        let key = SensorKey { sixteen: false, shot: false, read: false, vignette: false, paired: false, radius: 0 };
         r.dot_pipeline = r.make_pipeline(true, "fs_main", key, TARGET_FORMAT, None);
         r.dot_depth_pipeline = r.make_pipeline(
             true,
@@ -514,7 +538,7 @@ impl Renderer {
         let c = &self.camera;
         let newton = if c.has_distortion() { self.options.newton_iterations.max(1) } else { 0 };
         let flag = |b: bool| if b { 1.0 } else { 0.0 };
-        let mut constants = vec![("SHOT", flag(key.shot)), ("READ", flag(key.read)), ("VIGNETTE", flag(key.vignette))];
+        let mut constants = key.constants();
         let packed = format != TARGET_FORMAT;
         if dots {
             constants.extend([("SUB", self.options.sub_cells as f64), ("NEWTON", newton as f64), ("BLEND", flag(self.blend)), ("PACKED", flag(packed))]);
@@ -608,8 +632,8 @@ impl Renderer {
         validate_image(image)?;
         let instances = self.dot_instances(look, camera_from_pattern);
         self.upload_dots(&instances, look);
-        let key = SensorKey::of(image);
-        self.upload_sensor(image, look.plate_level, frame_index);
+        let key = SensorKey::of(image, look.peak_level());
+        self.upload_sensor(image, key, look.plate_level, frame_index);
         let mut encoder = self.device.create_command_encoder(&Default::default());
         let direct = key.radius == 0 && !footprints_overlap(&instances);
         let mut src = Packed::Texture;
@@ -618,8 +642,9 @@ impl Renderer {
             let noisy = key.shot || key.read || key.vignette;
             let plate = self.keyed_pipeline(false, "plate", key, key.format());
             let dots = self.keyed_pipeline(true, "fs_direct", key, key.format());
-            // Without noise or vignetting the plate is one value: a clear.
-            let clear = if noisy { 0.0 } else { plate_value(look.plate_level, image, key.max_value()) as f64 };
+            // Without noise or vignetting the plate is one value: a clear;
+            // otherwise the plate pass writes every texel.
+            let clear = (!noisy).then(|| plate_value(look.plate_level, image, key.max_value()) as f64);
             let mut pass = begin(&mut encoder, &[&out_view], clear, None);
             pass.set_bind_group(1, &self.sensor_bind, &[]);
             if noisy {
@@ -633,7 +658,7 @@ impl Renderer {
                 pass.draw(0..4, 0..instances.len() as u32);
             }
         } else {
-            let mut pass = begin(&mut encoder, &[&self.target_view], look.plate_level, None);
+            let mut pass = begin(&mut encoder, &[&self.target_view], Some(look.plate_level), None);
             if !instances.is_empty() {
                 pass.set_pipeline(&self.dot_pipeline);
                 pass.set_bind_group(0, &self.dot_bind, &[]);
@@ -641,7 +666,7 @@ impl Renderer {
                 pass.draw(0..4, 0..instances.len() as u32);
             }
             drop(pass);
-            src = self.effects(&mut encoder, image);
+            src = self.effects(&mut encoder, image, key);
         }
         // A uniform plate (a clear) with the dots drawn over it: only the
         // dots' quads need reading back.
@@ -738,7 +763,8 @@ impl Renderer {
         robot.validate()?;
         let instances = self.dot_instances(look, camera_from_pattern);
         self.upload_dots(&instances, look);
-        self.upload_sensor(image, look.plate_level, frame_index);
+        let key = SensorKey::of(image, look.peak_level().max(robot.peak_level()));
+        self.upload_sensor(image, key, look.plate_level, frame_index);
         let mesh = scene_mesh(&self.camera, look, robot, camera_from_pattern);
         if mesh.len() > self.mesh_capacity {
             self.mesh_capacity = mesh.len().next_power_of_two();
@@ -754,7 +780,7 @@ impl Renderer {
         }
         let mut encoder = self.device.create_command_encoder(&Default::default());
         {
-            let mut pass = begin(&mut encoder, &[&self.target_view], robot.background_level, Some(&self.depth_view));
+            let mut pass = begin(&mut encoder, &[&self.target_view], Some(robot.background_level), Some(&self.depth_view));
             if !mesh.is_empty() {
                 pass.set_pipeline(&self.mesh_pipeline);
                 pass.set_vertex_buffer(0, self.mesh_buf.slice(..));
@@ -767,8 +793,8 @@ impl Renderer {
                 pass.draw(0..4, 0..instances.len() as u32);
             }
         }
-        let src = self.effects(&mut encoder, image);
-        let img = self.read_back(encoder, SensorKey::of(image), src)?;
+        let src = self.effects(&mut encoder, image, key);
+        let img = self.read_back(encoder, key, src)?;
         let mut dots = dot_truth(&self.camera, &look.pattern, camera_from_pattern);
         let hidden = crate::robot::occluded_dots(&look.pattern, robot, camera_from_pattern);
         for (d, h) in dots.iter_mut().zip(hidden) {
@@ -793,21 +819,21 @@ impl Renderer {
         }
     }
 
-    fn upload_sensor(&self, image: &ImageSpec, plate: f64, frame_index: u64) {
+    fn upload_sensor(&self, image: &ImageSpec, key: SensorKey, plate: f64, frame_index: u64) {
         let c = &self.camera;
         let (w, h) = (c.width, c.height);
         let corners = [(-0.5, -0.5), (w as f64 - 0.5, -0.5), (-0.5, h as f64 - 0.5), (w as f64 - 0.5, h as f64 - 0.5)];
         let corner2 = corners.iter().map(|&(x, y)| (x - c.cx).powi(2) + (y - c.cy).powi(2)).fold(0.0, f64::max);
-        let key = splitmix(splitmix(image.seed) ^ frame_index.wrapping_mul(0xD1B5_4A32_D192_ED03));
+        let noise_key = splitmix(splitmix(image.seed) ^ frame_index.wrapping_mul(0xD1B5_4A32_D192_ED03));
         let s = SensorGpu {
-            size_keys: [w, h, key as u32, (key >> 32) as u32],
+            size_keys: [w, h, noise_key as u32, (noise_key >> 32) as u32],
             center: [c.cx as f32, c.cy as f32],
             inv_corner2: (1.0 / corner2.max(1.0)) as f32,
             vignetting: image.vignetting as f32,
             exposure: image.exposure as f32,
-            full_well: image.full_well as f32,
+            inv_full_well: if image.full_well > 0.0 { (1.0 / image.full_well) as f32 } else { 0.0 },
             read_sigma: (image.read_noise / 255.0) as f32,
-            max_value: SensorKey::of(image).max_value() as f32,
+            max_value: key.max_value() as f32,
             plate: plate as f32,
             pad: [0.0; 3],
         };
@@ -816,8 +842,7 @@ impl Renderer {
 
     /// Blur (if any) and the sensor over the float irradiance, into the
     /// packed row targets (one fragment pass).
-    fn effects(&mut self, encoder: &mut wgpu::CommandEncoder, image: &ImageSpec) -> Packed {
-        let key = SensorKey::of(image);
+    fn effects(&mut self, encoder: &mut wgpu::CommandEncoder, image: &ImageSpec, key: SensorKey) -> Packed {
         if key.radius > 0 {
             let r = key.radius as i64;
             let raw: Vec<f64> = (-r..=r).map(|k| (-0.5 * (k as f64 / image.blur_sigma).powi(2)).exp()).collect();
@@ -827,7 +852,8 @@ impl Renderer {
         }
         let pipeline = self.post_pipeline(key);
         let views: Vec<&wgpu::TextureView> = self.rows(key).views.iter().collect();
-        let mut pass = begin(encoder, &views, 0.0, None);
+        // The triangle covers every texel: nothing to clear.
+        let mut pass = begin(encoder, &views, None, None);
         pass.set_pipeline(&pipeline);
         pass.set_bind_group(0, &self.post_bind, &[]);
         pass.set_bind_group(1, &self.sensor_bind, &[]);
@@ -839,8 +865,8 @@ impl Renderer {
         if let Some(p) = self.post_pipelines.get(&key) {
             return p.clone();
         }
-        let flag = |b: bool| if b { 1.0 } else { 0.0 };
-        let constants = [("SHOT", flag(key.shot)), ("READ", flag(key.read)), ("VIGNETTE", flag(key.vignette)), ("RADIUS", key.radius as f64)];
+        let mut constants = key.constants();
+        constants.push(("RADIUS", key.radius as f64));
         let options = || wgpu::PipelineCompilationOptions { constants: &constants, ..Default::default() };
         let (entry, rows) = (self.rows(key).entry, self.rows(key).rows);
         let targets = vec![Some(wgpu::ColorTargetState { format: key.format(), blend: None, write_mask: wgpu::ColorWrites::ALL }); rows as usize];
@@ -927,9 +953,11 @@ impl Renderer {
     /// The float irradiance through the effects and read-back, for the
     /// benchmark's baseline (which draws the irradiance itself).
     pub(crate) fn finish_frame(&mut self, mut encoder: wgpu::CommandEncoder, image: &ImageSpec, frame_index: u64) -> Result<GrayImage, RenderError> {
-        self.upload_sensor(image, 0.0, frame_index);
-        let src = self.effects(&mut encoder, image);
-        self.read_back(encoder, SensorKey::of(image), src)
+        // The baseline's levels are fractions of full scale.
+        let key = SensorKey::of(image, 1.0);
+        self.upload_sensor(image, key, 0.0, frame_index);
+        let src = self.effects(&mut encoder, image, key);
+        self.read_back(encoder, key, src)
     }
 
     fn upload_dots(&mut self, instances: &[DotGpu], look: &PatternLook) {
@@ -1033,10 +1061,11 @@ impl Renderer {
 
 }
 
-/// Starts a render pass that clears `view` to `clear`.
-/// A render pass over colour targets `views`, each cleared to `clear`, and
-/// optionally a depth buffer cleared to the far plane.
-fn begin<'a>(encoder: &'a mut wgpu::CommandEncoder, views: &[&wgpu::TextureView], clear: f64, depth: Option<&'a wgpu::TextureView>) -> wgpu::RenderPass<'a> {
+/// A render pass over colour targets `views`, each cleared to `clear` (None:
+/// kept, for a pass that overwrites every texel: on lavapipe a 1280x1024
+/// clear costs about 0.5 ms), and optionally a depth buffer cleared to the
+/// far plane.
+fn begin<'a>(encoder: &'a mut wgpu::CommandEncoder, views: &[&wgpu::TextureView], clear: Option<f64>, depth: Option<&'a wgpu::TextureView>) -> wgpu::RenderPass<'a> {
     let attachments: Vec<Option<wgpu::RenderPassColorAttachment>> = views
         .iter()
         .map(|view| {
@@ -1045,7 +1074,7 @@ fn begin<'a>(encoder: &'a mut wgpu::CommandEncoder, views: &[&wgpu::TextureView]
                 depth_slice: None,
                 resolve_target: None,
                 // Every channel: packed targets hold 4 pixels a texel.
-                ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color { r: clear, g: clear, b: clear, a: clear }), store: wgpu::StoreOp::Store },
+                ops: wgpu::Operations { load: clear.map_or(wgpu::LoadOp::Load, |c| wgpu::LoadOp::Clear(wgpu::Color { r: c, g: c, b: c, a: c })), store: wgpu::StoreOp::Store },
             })
         })
         .collect();
@@ -1090,3 +1119,35 @@ fn footprints_overlap(instances: &[DotGpu]) -> bool {
     false
 }
 
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn max_normal_bounds_the_largest_box_muller_radius() {
+        // sensor.wgsl's smallest u1 is half a step of 16 bits.
+        let largest = (-2.0 * (0.5f64 / 65536.0).ln()).sqrt();
+        assert!(largest <= MAX_NORMAL && MAX_NORMAL - largest < 0.01, "largest radius {largest}");
+    }
+
+    #[test]
+    fn normals_pair_only_where_the_well_cannot_fill_before_the_read_out() {
+        let both = ImageSpec { read_noise: 2.0, full_well: 20000.0, ..ImageSpec::default() };
+        // 0.85 + 4.86 sqrt(0.85 / 20000) = 0.882; the bound is at 0.96622.
+        assert!(SensorKey::of(&both, 0.85).paired);
+        // At full scale the shot noise fills the well half the time.
+        assert!(!SensorKey::of(&both, 1.0).paired);
+        // The bound sits where the largest draw reaches full scale.
+        let edge = |v: f64| v + MAX_NORMAL * (v / both.full_well).sqrt();
+        let (below, above) = (0.9660, 0.9665);
+        assert!(edge(below) < 1.0 && edge(above) > 1.0);
+        assert!(SensorKey::of(&both, below).paired && !SensorKey::of(&both, above).paired);
+        // Exposure scales the brightest pixel.
+        assert!(!SensorKey::of(&ImageSpec { exposure: 1.2, ..both.clone() }, 0.85).paired);
+        // One noise alone always pairs; no noise needs no normals.
+        assert!(SensorKey::of(&ImageSpec { full_well: 0.0, ..both.clone() }, 1.0).paired);
+        assert!(SensorKey::of(&ImageSpec { read_noise: 0.0, ..both.clone() }, 1.0).paired);
+        assert!(!SensorKey::of(&ImageSpec::default(), 0.85).paired);
+    }
+}

@@ -37,7 +37,12 @@
 //! the principal point, exposure, shot noise (Gaussian, variance =
 //! signal / full well), saturation at full scale, read noise (σ in 8-bit
 //! levels), rounding to 8 or 16 bits. Noise is a hash of (seed, frame,
-//! pixel): a frame is reproducible and independent of the others.
+//! pixel): a frame is reproducible and independent of the others. Where
+//! the frame's brightest level cannot fill the well before the read-out
+//! (checked on the CPU), each pixel takes one normal for shot and read
+//! noise together, their variances added, and one Box-Muller serves two
+//! pixels; otherwise each pixel draws its own two normals and saturates
+//! between them. Both give the model's distribution.
 //!
 //! Two paths, because on lavapipe each full-frame texture read costs about
 //! 1-2 ms and the shading of the dots almost nothing:
@@ -99,5 +104,11 @@ impl PatternLook {
     /// The scenario's pattern and its grey levels.
     pub fn from_scenario(s: &jointfree_scene::Scenario) -> Self {
         Self { pattern: s.pattern(), plate_level: s.pattern.plate_level, dot_level: s.pattern.dot_level }
+    }
+
+    /// The brightest irradiance the pattern gives a pixel (its coverage
+    /// blends the two levels).
+    pub(crate) fn peak_level(&self) -> f64 {
+        self.plate_level.max(self.dot_level)
     }
 }

@@ -71,6 +71,11 @@ impl RobotLook {
         Self::new(&s.true_model(), &s.pattern())
     }
 
+    /// The brightest of the levels (the mesh's shading only darkens them).
+    pub(crate) fn peak_level(&self) -> f64 {
+        [self.background_level, self.base_level, self.leg_level, self.platform_level].into_iter().fold(0.0, f64::max)
+    }
+
     pub(crate) fn validate(&self) -> Result<(), RenderError> {
         let pts = self.base_points_camera.iter().chain(self.platform_points_pattern.iter());
         if pts.flat_map(|p| p.coords.iter()).any(|v| !v.is_finite()) {
