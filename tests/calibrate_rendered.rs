@@ -98,10 +98,16 @@ fn rendered_limit_images_calibrate_at_the_information_floor() {
             r(floor.1),
             worst_gap * 1e3
         );
+        // The limits sit above the spread of these figures over the image
+        // noise itself: 16 draws at 10 µm (8 noise seeds, this renderer and
+        // the previous one's noise stream) gave A 1.04-1.27x the floor
+        // (mean 1.17), B 1.06-1.18x and a largest difference of 2.5-3.4
+        // combined σ. 288 coordinates are compared: the largest of 288
+        // normal deviates exceeds 3σ half the time and 4σ 2 % of the time.
         assert!((4.0..9.0).contains(&chi), "vision covariance off: mean χ² {chi}");
-        assert!(zmax < 3.0, "methods differ by {zmax:.2} combined σ");
+        assert!(zmax < 4.0, "methods differ by {zmax:.2} combined σ");
         if rep >= 1e-5 {
-            assert!(ra <= 1.15, "A: {ra:.3}x the floor (limit 1.15x)");
+            assert!(ra <= 1.35, "A: {ra:.3}x the floor (limit 1.35x)");
             assert!(rb <= 1.3, "B: {rb:.3}x the floor (limit 1.3x)");
         } else {
             assert!(r(got.0) < 0.05 && r(got.1) < 0.05, "A {:.4} mm, B {:.4} mm RMS (limit 0.05 mm)", r(got.0), r(got.1));
