@@ -60,6 +60,9 @@ pub struct Renderer {
     dot_pipeline: wgpu::RenderPipeline,
     dot_depth_pipeline: wgpu::RenderPipeline,
     mesh_pipeline: wgpu::RenderPipeline,
+    /// Leave out of the scene mesh what the platform wholly hides (off
+    /// only to test that this changes no pixel).
+    cull_hidden: bool,
     /// Pipelines that depend on the sensor's switches, made on first use.
     keyed: HashMap<(SensorKey, &'static str), wgpu::RenderPipeline>,
     /// Effect pipelines (blur + sensor), made on first use.
@@ -487,6 +490,7 @@ impl Renderer {
             dot_pipeline: mesh_pipeline.clone(),
             dot_depth_pipeline: mesh_pipeline.clone(),
             mesh_pipeline,
+            cull_hidden: true,
             pattern_module,
             fx_module,
             dot_pl,
@@ -765,7 +769,7 @@ impl Renderer {
         self.upload_dots(&instances, look);
         let key = SensorKey::of(image, look.peak_level().max(robot.peak_level()));
         self.upload_sensor(image, key, look.plate_level, frame_index);
-        let mesh = scene_mesh(&self.camera, look, robot, camera_from_pattern);
+        let mesh = scene_mesh(&self.camera, look, robot, camera_from_pattern, self.cull_hidden);
         if mesh.len() > self.mesh_capacity {
             self.mesh_capacity = mesh.len().next_power_of_two();
             self.mesh_buf = self.device.create_buffer(&wgpu::BufferDescriptor {
@@ -1123,6 +1127,34 @@ fn footprints_overlap(instances: &[DotGpu]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Leaving out what the platform hides changes no pixel, at poses where
+    /// it leaves out the base and legs and at poses where it cannot.
+    #[test]
+    fn culling_hidden_parts_changes_no_pixel() {
+        let s = jointfree_scene::Scenario::default_scenario();
+        let mut r = Renderer::new(&s.camera_model()).unwrap_or_else(|e| panic!("no GPU adapter (lavapipe in CI): {e}"));
+        let (look, robot) = (PatternLook::from_scenario(&s), RobotLook::from_scenario(&s));
+        let (goal, start) = s.servo_poses();
+        let tilt = |v: [f64; 6]| s.home_pose() * Isometry3::new(nalgebra::Vector3::new(v[0], v[1], v[2]), nalgebra::Vector3::new(v[3], v[4], v[5]));
+        let poses = [s.home_pose(), start, goal, tilt([0.03, -0.02, 0.02, 0.25, -0.2, 0.4]), tilt([-0.05, 0.04, -0.03, -0.35, 0.3, -0.8]), tilt([0.0, 0.0, -0.05, 0.5, 0.0, 0.0])];
+        let spec = ImageSpec { bit_depth: 16, blur_sigma: 1.0, read_noise: 2.0, full_well: 20000.0, vignetting: 0.2, ..ImageSpec::default() };
+        let mut culled_any = false;
+        for (k, base_from_platform) in poses.iter().enumerate() {
+            let pose = s.camera_from_pattern(base_from_platform);
+            let full = scene_mesh(&r.camera, &look, &robot, &pose, false).len();
+            let culled = scene_mesh(&r.camera, &look, &robot, &pose, true).len();
+            culled_any |= culled < full;
+            r.cull_hidden = true;
+            let a = r.render_scene(&look, &robot, &pose, &spec, 3).expect("renders").image;
+            r.cull_hidden = false;
+            let b = r.render_scene(&look, &robot, &pose, &spec, 3).expect("renders").image;
+            let differ = a.data.iter().zip(&b.data).filter(|(x, y)| x != y).count();
+            println!("pose {k}: {} of {} mesh vertices drawn, {differ} pixels differ", culled, full);
+            assert_eq!(differ, 0, "pose {k}: culling changed {differ} pixels");
+        }
+        assert!(culled_any, "no pose culled anything: the test shows nothing");
+    }
 
     #[test]
     fn max_normal_bounds_the_largest_box_muller_radius() {

@@ -51,7 +51,9 @@
 //!   nothing), then the dot quads write the final integers over it;
 //! - general (blur, touching footprints, or the scene): the float
 //!   irradiance is drawn (dots added by blending; the scene's meshes with
-//!   depth, the dots depth-tested on the plate so legs hide them), then one
+//!   depth, the dots depth-tested on the plate so legs hide them, and with
+//!   an ideal lens the base and legs left out where the platform provably
+//!   hides them), then one
 //!   fragment pass (separable blur + sensor) writes packed integers, each
 //!   fragment 4 pixels of 8 rows (4 at 16 bits) into as many colour
 //!   attachments, which the read-back copies interleaved. Not a compute

@@ -175,6 +175,75 @@ fn basis(axis: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
     (u, axis.cross(&u))
 }
 
+/// Sides of the polygons inscribed in the slabs' discs and the legs' circles.
+const SLAB_SIDES: usize = 48;
+const LEG_SIDES: usize = 16;
+
+/// Unit direction k of `n` about `axis` (vertex k of an inscribed n-gon).
+fn ring_dir(axis: &Vector3<f64>, k: usize, n: usize) -> Vector3<f64> {
+    let (u, v) = basis(axis);
+    let t = 2.0 * std::f64::consts::PI * k as f64 / n as f64;
+    u * t.cos() + v * t.sin()
+}
+
+/// Every vertex of the slab's mesh but the faces' centres (which lie
+/// inside their hull).
+fn slab_vertices(s: &Slab) -> Vec<Vector3<f64>> {
+    (0..SLAB_SIDES).flat_map(|k| [s.lo, s.hi].map(|off| s.centre + s.axis * off + ring_dir(&s.axis, k, SLAB_SIDES) * s.radius)).collect()
+}
+
+/// Every vertex of the mesh of the leg from a to b.
+fn cylinder_vertices(a: &Vector3<f64>, b: &Vector3<f64>, radius: f64) -> Vec<Vector3<f64>> {
+    let dir = (b - a).normalize();
+    (0..LEG_SIDES).flat_map(|k| [a, b].map(|c| c + ring_dir(&dir, k, LEG_SIDES) * radius)).collect()
+}
+
+/// The camera-facing disc face of a slab, as an occluder: what lies
+/// behind it need not be drawn.
+struct Occluder {
+    centre: Vector3<f64>,
+    /// Unit normal towards the camera's side.
+    normal: Vector3<f64>,
+    /// Radius of the circle inscribed in the drawn polygon.
+    inner_radius: f64,
+}
+
+impl Occluder {
+    /// Margin of the tests, metres: far beyond the rasteriser's snapping
+    /// (1/256 px) and the depth buffer's resolution at any distance the
+    /// scene uses.
+    const MARGIN: f64 = 1e-3;
+
+    /// The face of `s` that faces the camera, if the mesh draws all of it.
+    fn of(s: &Slab) -> Option<Self> {
+        let (off, normal) = [(s.lo, -s.axis), (s.hi, s.axis)].into_iter().find(|(off, n)| MeshBuilder::facing(&(s.centre + s.axis * *off), n))?;
+        let centre = s.centre + s.axis * off;
+        let drawn = std::iter::once(centre).chain((0..SLAB_SIDES).map(|k| centre + ring_dir(&s.axis, k, SLAB_SIDES) * s.radius)).all(|p| p.z > NEAR);
+        drawn.then(|| Occluder { centre, normal, inner_radius: s.radius * (std::f64::consts::PI / SLAB_SIDES as f64).cos() })
+    }
+
+    /// Whether the face hides every point of the convex hull of `points`:
+    /// each lies beyond the face's plane, and its ray from the camera
+    /// crosses that plane inside the polygon (both by MARGIN). The rays
+    /// through a convex face form a convex cone and the points beyond its
+    /// plane a half-space, so the hull's points are hidden too. With an
+    /// ideal lens the rasterised face covers the pixel of each such ray and
+    /// is nearer, so the depth test rejects whatever the hull would draw
+    /// there: leaving it out changes no pixel.
+    fn hides(&self, points: &[Vector3<f64>]) -> bool {
+        let nc = self.normal.dot(&self.centre);
+        points.iter().all(|x| {
+            let nx = self.normal.dot(x);
+            // nc < 0 (the camera is on the normal's side): nx < nc < 0.
+            if !(nx < nc - Self::MARGIN) {
+                return false;
+            }
+            let q = x * (nc / nx);
+            (q - self.centre).norm() < self.inner_radius - Self::MARGIN
+        })
+    }
+}
+
 struct MeshBuilder<'a> {
     camera: &'a Camera,
     /// Largest normalised radius a vertex may have with a distorted lens
@@ -223,12 +292,8 @@ impl MeshBuilder<'_> {
     }
 
     fn slab(&mut self, s: &Slab, level: f64) {
-        let (u, v) = basis(&s.axis);
-        let seg = 48;
-        let ring = |k: usize| {
-            let t = 2.0 * std::f64::consts::PI * k as f64 / seg as f64;
-            u * t.cos() + v * t.sin()
-        };
+        let seg = SLAB_SIDES;
+        let ring = |k: usize| ring_dir(&s.axis, k, seg);
         for (off, outward) in [(s.lo, -s.axis), (s.hi, s.axis)] {
             let c = s.centre + s.axis * off;
             if !Self::facing(&c, &outward) {
@@ -256,25 +321,21 @@ impl MeshBuilder<'_> {
             return;
         }
         let dir = axis.normalize();
-        let (u, v) = basis(&dir);
-        let sides = 16;
+        let sides = LEG_SIDES;
+        let ring = |k: usize| ring_dir(&dir, k, sides);
         // Rings only where a distorted lens bends the leg's straight sides.
         let rings = if self.camera.has_distortion() { 8 } else { 1 };
         // End caps close the rod, so that culling the far faces is exact.
         for (c, outward) in [(*a, -dir), (*b, dir)] {
             if Self::facing(&c, &outward) {
                 for k in 0..sides {
-                    let t0 = 2.0 * std::f64::consts::PI * k as f64 / sides as f64;
-                    let t1 = 2.0 * std::f64::consts::PI * (k + 1) as f64 / sides as f64;
-                    let (d0, d1) = (u * t0.cos() + v * t0.sin(), u * t1.cos() + v * t1.sin());
+                    let (d0, d1) = (ring(k), ring(k + 1));
                     self.triangle([c, c + d0 * radius, c + d1 * radius], [outward; 3], level, true);
                 }
             }
         }
         for k in 0..sides {
-            let t0 = 2.0 * std::f64::consts::PI * k as f64 / sides as f64;
-            let t1 = 2.0 * std::f64::consts::PI * (k + 1) as f64 / sides as f64;
-            let (d0, d1) = (u * t0.cos() + v * t0.sin(), u * t1.cos() + v * t1.sin());
+            let (d0, d1) = (ring(k), ring(k + 1));
             for j in 0..rings {
                 let (s0, s1) = (j as f64 / rings as f64, (j + 1) as f64 / rings as f64);
                 let (c0, c1) = (a + axis * s0, a + axis * s1);
@@ -290,7 +351,12 @@ impl MeshBuilder<'_> {
 /// Every triangle of the scene, projected: the plate, the platform, the
 /// base and the legs (the legs' 16-gons are inscribed in their cylinders,
 /// so a dot the exact test calls visible is never touched).
-pub(crate) fn scene_mesh(camera: &Camera, look: &PatternLook, robot: &RobotLook, camera_from_pattern: &Isometry3<f64>) -> Vec<MeshVertex> {
+///
+/// With an ideal lens (`cull`), a leg or the base that the platform's
+/// facing disc wholly hides is left out: a third of the frame's fragments
+/// at the servo poses, and the legs' long thin triangles, which cost the
+/// rasteriser per tile they cross (see [`Occluder::hides`]).
+pub(crate) fn scene_mesh(camera: &Camera, look: &PatternLook, robot: &RobotLook, camera_from_pattern: &Isometry3<f64>, cull: bool) -> Vec<MeshVertex> {
     let max_r2 = if camera.has_distortion() {
         let corners = [(-0.5, -0.5), (camera.width as f64 - 0.5, -0.5), (-0.5, camera.height as f64 - 0.5), (camera.width as f64 - 0.5, camera.height as f64 - 0.5)];
         let r2 = corners
@@ -320,12 +386,18 @@ pub(crate) fn scene_mesh(camera: &Camera, look: &PatternLook, robot: &RobotLook,
     // platform), so that the depth test rejects early.
     let [base, platform] = slabs(robot, camera_from_pattern);
     m.slab(&platform, robot.platform_level);
+    let occluder = if cull && !camera.has_distortion() { Occluder::of(&platform) } else { None };
+    let hidden = |points: &[Vector3<f64>]| occluder.as_ref().is_some_and(|o| o.hides(points));
     for i in 0..6 {
         let a = robot.base_points_camera[i].coords;
         let b = (camera_from_pattern * robot.platform_points_pattern[i]).coords;
-        m.cylinder(&a, &b, robot.leg_radius, robot.leg_level);
+        if (b - a).norm() >= 1e-9 && !hidden(&cylinder_vertices(&a, &b, robot.leg_radius)) {
+            m.cylinder(&a, &b, robot.leg_radius, robot.leg_level);
+        }
     }
-    m.slab(&base, robot.base_level);
+    if !hidden(&slab_vertices(&base)) {
+        m.slab(&base, robot.base_level);
+    }
     m.out
 }
 
