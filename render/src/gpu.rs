@@ -1123,7 +1123,6 @@ fn footprints_overlap(instances: &[DotGpu]) -> bool {
     false
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -179,23 +179,38 @@ fn basis(axis: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
 const SLAB_SIDES: usize = 48;
 const LEG_SIDES: usize = 16;
 
-/// Unit direction k of `n` about `axis` (vertex k of an inscribed n-gon).
-fn ring_dir(axis: &Vector3<f64>, k: usize, n: usize) -> Vector3<f64> {
-    let (u, v) = basis(axis);
-    let t = 2.0 * std::f64::consts::PI * k as f64 / n as f64;
-    u * t.cos() + v * t.sin()
+/// The vertex directions of an n-gon inscribed in a unit circle about an
+/// axis: what the meshes and the culling's vertex lists both use.
+struct Ring {
+    u: Vector3<f64>,
+    v: Vector3<f64>,
+    n: usize,
+}
+
+impl Ring {
+    fn new(axis: &Vector3<f64>, n: usize) -> Self {
+        let (u, v) = basis(axis);
+        Self { u, v, n }
+    }
+
+    /// Unit direction of vertex k.
+    fn dir(&self, k: usize) -> Vector3<f64> {
+        let t = 2.0 * std::f64::consts::PI * k as f64 / self.n as f64;
+        self.u * t.cos() + self.v * t.sin()
+    }
 }
 
 /// Every vertex of the slab's mesh but the faces' centres (which lie
 /// inside their hull).
 fn slab_vertices(s: &Slab) -> Vec<Vector3<f64>> {
-    (0..SLAB_SIDES).flat_map(|k| [s.lo, s.hi].map(|off| s.centre + s.axis * off + ring_dir(&s.axis, k, SLAB_SIDES) * s.radius)).collect()
+    let ring = Ring::new(&s.axis, SLAB_SIDES);
+    (0..SLAB_SIDES).flat_map(|k| [s.lo, s.hi].map(|off| s.centre + s.axis * off + ring.dir(k) * s.radius)).collect()
 }
 
 /// Every vertex of the mesh of the leg from a to b.
 fn cylinder_vertices(a: &Vector3<f64>, b: &Vector3<f64>, radius: f64) -> Vec<Vector3<f64>> {
-    let dir = (b - a).normalize();
-    (0..LEG_SIDES).flat_map(|k| [a, b].map(|c| c + ring_dir(&dir, k, LEG_SIDES) * radius)).collect()
+    let ring = Ring::new(&(b - a).normalize(), LEG_SIDES);
+    (0..LEG_SIDES).flat_map(|k| [a, b].map(|c| c + ring.dir(k) * radius)).collect()
 }
 
 /// The camera-facing disc face of a slab, as an occluder: what lies
@@ -218,7 +233,8 @@ impl Occluder {
     fn of(s: &Slab) -> Option<Self> {
         let (off, normal) = [(s.lo, -s.axis), (s.hi, s.axis)].into_iter().find(|(off, n)| MeshBuilder::facing(&(s.centre + s.axis * *off), n))?;
         let centre = s.centre + s.axis * off;
-        let drawn = std::iter::once(centre).chain((0..SLAB_SIDES).map(|k| centre + ring_dir(&s.axis, k, SLAB_SIDES) * s.radius)).all(|p| p.z > NEAR);
+        let ring = Ring::new(&s.axis, SLAB_SIDES);
+        let drawn = std::iter::once(centre).chain((0..SLAB_SIDES).map(|k| centre + ring.dir(k) * s.radius)).all(|p| p.z > NEAR);
         drawn.then(|| Occluder { centre, normal, inner_radius: s.radius * (std::f64::consts::PI / SLAB_SIDES as f64).cos() })
     }
 
@@ -234,8 +250,10 @@ impl Occluder {
         let nc = self.normal.dot(&self.centre);
         points.iter().all(|x| {
             let nx = self.normal.dot(x);
-            // nc < 0 (the camera is on the normal's side): nx < nc < 0.
-            if !(nx < nc - Self::MARGIN) {
+            // nc < 0 (the camera is on the normal's side): nx < nc < 0;
+            // a NaN is not behind.
+            let behind = nx < nc - Self::MARGIN;
+            if !behind {
                 return false;
             }
             let q = x * (nc / nx);
@@ -293,19 +311,19 @@ impl MeshBuilder<'_> {
 
     fn slab(&mut self, s: &Slab, level: f64) {
         let seg = SLAB_SIDES;
-        let ring = |k: usize| ring_dir(&s.axis, k, seg);
+        let ring = Ring::new(&s.axis, seg);
         for (off, outward) in [(s.lo, -s.axis), (s.hi, s.axis)] {
             let c = s.centre + s.axis * off;
             if !Self::facing(&c, &outward) {
                 continue;
             }
             for k in 0..seg {
-                let (d0, d1) = (ring(k), ring(k + 1));
+                let (d0, d1) = (ring.dir(k), ring.dir(k + 1));
                 self.triangle([c, c + d0 * s.radius, c + d1 * s.radius], [s.axis; 3], level, true);
             }
         }
         for k in 0..seg {
-            let (d0, d1) = (ring(k), ring(k + 1));
+            let (d0, d1) = (ring.dir(k), ring.dir(k + 1));
             let (b0, t0) = (s.centre + s.axis * s.lo + d0 * s.radius, s.centre + s.axis * s.hi + d0 * s.radius);
             let (b1, t1) = (s.centre + s.axis * s.lo + d1 * s.radius, s.centre + s.axis * s.hi + d1 * s.radius);
             let mid = (b0 + t1) * 0.5;
@@ -322,20 +340,20 @@ impl MeshBuilder<'_> {
         }
         let dir = axis.normalize();
         let sides = LEG_SIDES;
-        let ring = |k: usize| ring_dir(&dir, k, sides);
+        let ring = Ring::new(&dir, sides);
         // Rings only where a distorted lens bends the leg's straight sides.
         let rings = if self.camera.has_distortion() { 8 } else { 1 };
         // End caps close the rod, so that culling the far faces is exact.
         for (c, outward) in [(*a, -dir), (*b, dir)] {
             if Self::facing(&c, &outward) {
                 for k in 0..sides {
-                    let (d0, d1) = (ring(k), ring(k + 1));
+                    let (d0, d1) = (ring.dir(k), ring.dir(k + 1));
                     self.triangle([c, c + d0 * radius, c + d1 * radius], [outward; 3], level, true);
                 }
             }
         }
         for k in 0..sides {
-            let (d0, d1) = (ring(k), ring(k + 1));
+            let (d0, d1) = (ring.dir(k), ring.dir(k + 1));
             for j in 0..rings {
                 let (s0, s1) = (j as f64 / rings as f64, (j + 1) as f64 / rings as f64);
                 let (c0, c1) = (a + axis * s0, a + axis * s1);
@@ -353,9 +371,10 @@ impl MeshBuilder<'_> {
 /// so a dot the exact test calls visible is never touched).
 ///
 /// With an ideal lens (`cull`), a leg or the base that the platform's
-/// facing disc wholly hides is left out: a third of the frame's fragments
-/// at the servo poses, and the legs' long thin triangles, which cost the
-/// rasteriser per tile they cross (see [`Occluder::hides`]).
+/// facing disc wholly hides is left out (see [`Occluder::hides`]): at the
+/// servo goal and home poses the base and every leg: their fragments,
+/// which the depth test would reject, and the legs' long thin triangles,
+/// which cost the rasteriser per tile they cross.
 pub(crate) fn scene_mesh(camera: &Camera, look: &PatternLook, robot: &RobotLook, camera_from_pattern: &Isometry3<f64>, cull: bool) -> Vec<MeshVertex> {
     let max_r2 = if camera.has_distortion() {
         let corners = [(-0.5, -0.5), (camera.width as f64 - 0.5, -0.5), (-0.5, camera.height as f64 - 0.5), (camera.width as f64 - 0.5, camera.height as f64 - 0.5)];
