@@ -9,16 +9,12 @@ use jointfree_control::{Controller, ControllerConfig};
 use jointfree_render::Renderer;
 use jointfree_scene::Scenario;
 
-#[allow(dead_code)]
-#[path = "../src/servo_loop.rs"]
-mod servo_loop;
-
-use servo_loop::{fixed_from_camera_pose, CameraSource, LegActuators, NoisyTruthSensor, PoseSensor, SimulatedRig, VisionSensor};
+use jointfree_rig::{CameraSource, LegActuators, NoisyTruthSensor, PoseSensor, SimulatedRig, VisionSensor};
 
 fn iteration(rig: &mut SimulatedRig, sensor: &mut dyn PoseSensor, ctl: &mut Controller, conf: jointfree_scene::Configuration) {
     let frame = rig.capture().expect("frame");
     let m = sensor.measure(&frame);
-    let pose = m.camera_from_pattern.map(|p| fixed_from_camera_pose(conf, &p));
+    let pose = m.camera_from_pattern.map(|p| conf.fixed_from_mobile(&p));
     let cmd = ctl.step(pose.as_ref(), rig.period());
     rig.send(&cmd.q_dot).expect("robot");
 }

@@ -8,7 +8,8 @@ mod cli;
 mod synth;
 mod mcap_log;
 mod plots;
-mod servo_loop;
+mod loop_bench;
+mod servo_log;
 
 /// Closes a parallel robot's control loop from camera pixels to leg
 /// velocities, with no joint sensors: render, detect, calibrate, servo.
@@ -47,6 +48,9 @@ enum Command {
     Demo(cli::demo::Args),
     /// Runs vision and calibration again on the images an MCAP log holds.
     Replay(cli::replay::Args),
+    /// The simulated rig in its own process, behind the rig protocol (TCP):
+    /// `jointfree servo --rig ADDR` drives it.
+    RigSim(cli::rig_sim::Args),
 }
 
 fn main() -> Result<()> {
@@ -75,5 +79,6 @@ fn main() -> Result<()> {
         Command::Bench(args) => cli::bench::run(args),
         Command::Demo(args) => cli::demo::run(args),
         Command::Replay(args) => cli::replay::run(args),
+        Command::RigSim(args) => cli::rig_sim::run(args),
     }
 }

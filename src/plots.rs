@@ -8,7 +8,7 @@ use anyhow::{anyhow, Context, Result};
 use jointfree_kinematics::{LegLimits, LEGS};
 use plotters::prelude::*;
 
-use crate::servo_loop::{ErrorNorms, ServoRun};
+use jointfree_rig::{ErrorNorms, ServoRun};
 
 const SIZE: (u32, u32) = (1000, 600);
 const LEG_COLORS: [RGBColor; LEGS] = [
@@ -221,7 +221,7 @@ mod tests {
     #[test]
     fn four_plots_of_a_run() {
         let s = Scenario::default_scenario();
-        let run = crate::servo_loop::tests::sample_run();
+        let run = crate::servo_log::tests::sample_run();
         let dir = tempfile::tempdir().expect("temp dir");
         let goal_q = s.true_model().leg_lengths(&s.servo_poses().0);
         let files = write_servo_plots(&run, dir.path(), "test", Some(goal_q), &s.true_limits()).expect("plots");

@@ -67,4 +67,5 @@ pub use error::CalibError;
 pub use model::{
     CalibParams, Calibration, Identifiability, ImageResidual, LegCalibration, Method, Observation, Start, WeakDirection,
 };
-pub use solve::{calibrate, calibrate_leg, covariance_from_rvec, covariance_of_inverse};
+pub use jointfree_kinematics::se3::{covariance_from_rvec, covariance_of_inverse};
+pub use solve::{calibrate, calibrate_leg};

@@ -4,44 +4,15 @@
 use std::time::Instant;
 
 use jointfree_kinematics::limits::LegState;
-use jointfree_kinematics::{Isometry3, Matrix6, Vector3, LEGS};
+use jointfree_kinematics::{Vector3, LEGS};
 use levenberg_marquardt::LevenbergMarquardt;
-use nalgebra::{DMatrix, DVector, Matrix3, Vector6};
+use nalgebra::{DMatrix, DVector, Vector6};
 use rayon::prelude::*;
 
 use crate::linear::closed_form;
 use crate::model::*;
 use crate::problem::{extra_count, FiniteDifferenceProblem, LegProblem, Row};
 use crate::CalibError;
-
-/// Converts a pose covariance of OpenCV's (tvec, rvec) into the (δt, δθ)
-/// fixed-frame tangent covariance that [`Observation::covariance`] takes:
-/// `exp(φ + δφ) ≈ exp(J_l(φ) δφ) exp(φ)`, with `J_l` the left Jacobian of SO(3).
-pub fn covariance_from_rvec(rvec: &Vector3<f64>, cov_tvec_rvec: &Matrix6<f64>) -> Matrix6<f64> {
-    let theta = rvec.norm();
-    let k = jointfree_kinematics::se3::skew(rvec);
-    let (a, b) = if theta < 1e-5 {
-        (0.5 - theta * theta / 24.0, 1.0 / 6.0 - theta * theta / 120.0)
-    } else {
-        ((1.0 - theta.cos()) / (theta * theta), (theta - theta.sin()) / (theta * theta * theta))
-    };
-    let jl = Matrix3::identity() + k * a + k * k * b;
-    let mut t = Matrix6::identity();
-    t.fixed_view_mut::<3, 3>(3, 3).copy_from(&jl);
-    t * cov_tvec_rvec * t.transpose()
-}
-
-/// The (δt, δθ) covariance of `pose.inverse()` from that of `pose` (for
-/// eye-in-hand, where fixed_from_mobile = camera_from_pattern⁻¹): to first
-/// order δθ' = −Rᵀδθ and δt' = −Rᵀδt − Rᵀ[t]×δθ.
-pub fn covariance_of_inverse(pose: &Isometry3<f64>, cov: &Matrix6<f64>) -> Matrix6<f64> {
-    let rt = pose.rotation.to_rotation_matrix().matrix().transpose();
-    let mut m = Matrix6::zeros();
-    m.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-rt));
-    m.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-rt * jointfree_kinematics::se3::skew(&pose.translation.vector)));
-    m.fixed_view_mut::<3, 3>(3, 3).copy_from(&(-rt));
-    m * cov * m.transpose()
-}
 
 /// Gradient of the leg length with respect to the pose error (δt, δθ).
 pub(crate) fn length_gradient(row: &Row, a: &Vector3<f64>, b: &Vector3<f64>) -> Vector6<f64> {
@@ -467,58 +438,4 @@ pub(crate) fn calibrate_impl(obs: &[Observation], params: &CalibParams, fd: bool
         crate::coupled::refine(obs, params, &mut legs, &rows, crate::coupled::CoupledSolver::Normal)?;
     }
     Ok(Calibration { method: params.method, legs, images: obs.len(), coupled, solve_seconds: t0.elapsed().as_secs_f64() })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use jointfree_kinematics::se3::pose_from_vectors;
-    use nalgebra::{Translation3, UnitQuaternion};
-
-    /// The linear map M with Σ' = M Σ Mᵀ, recovered column by column from a
-    /// covariance function applied to unit matrices.
-    fn map_of(f: impl Fn(&Matrix6<f64>) -> Matrix6<f64>, probe: usize) -> Vector6<f64> {
-        let mut e = Matrix6::zeros();
-        e[(probe, probe)] = 1.0;
-        // Σ = e_k e_kᵀ gives M e_k (M e_k)ᵀ: its diagonal's square root up to sign.
-        let c = f(&e);
-        let k = (0..6).max_by(|&i, &j| c[(i, i)].total_cmp(&c[(j, j)])).unwrap_or(0);
-        Vector6::from_fn(|i, _| c[(i, k)] / c[(k, k)].sqrt())
-    }
-
-    #[test]
-    fn rvec_covariance_maps_by_the_left_jacobian() {
-        // Near π, as for a camera looking down at the pattern.
-        let rvec = Vector3::new(3.0, 0.2, -0.1);
-        let r0 = UnitQuaternion::from_scaled_axis(rvec);
-        let h = 1e-7;
-        for k in 3..6 {
-            let mut d = Vector3::zeros();
-            d[k - 3] = h;
-            // δθ with exp(δθ)·R(φ) = R(φ + δφ).
-            let dtheta = (UnitQuaternion::from_scaled_axis(rvec + d) * r0.inverse()).scaled_axis() / h;
-            let m = map_of(|c| covariance_from_rvec(&rvec, c), k);
-            let s = m.fixed_rows::<3>(3).dot(&dtheta).signum();
-            assert!((m.fixed_rows::<3>(3) * s - dtheta).norm() < 1e-6, "column {k}: {m} vs {dtheta}");
-        }
-    }
-
-    #[test]
-    fn inverse_pose_covariance_matches_perturbing_the_pose() {
-        let pose = pose_from_vectors(Vector3::new(0.1, -0.05, 0.9), Vector3::new(2.9, 0.3, 0.1));
-        let h = 1e-7;
-        for k in 0..6 {
-            let mut d = Vector6::zeros();
-            d[k] = h;
-            let (dt, dth) = (d.fixed_rows::<3>(0).into_owned(), d.fixed_rows::<3>(3).into_owned());
-            let p = Isometry3::from_parts(Translation3::from(pose.translation.vector + dt), UnitQuaternion::from_scaled_axis(dth) * pose.rotation);
-            let (inv0, inv1) = (pose.inverse(), p.inverse());
-            let dt2 = (inv1.translation.vector - inv0.translation.vector) / h;
-            let dth2 = (inv1.rotation * inv0.rotation.inverse()).scaled_axis() / h;
-            let want = Vector6::new(dt2.x, dt2.y, dt2.z, dth2.x, dth2.y, dth2.z);
-            let m = map_of(|c| covariance_of_inverse(&pose, c), k);
-            let s = m.dot(&want).signum();
-            assert!((m * s - want).norm() < 1e-5 * want.norm().max(1.0), "column {k}: {m} vs {want}");
-        }
-    }
 }

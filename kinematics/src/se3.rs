@@ -1,10 +1,22 @@
 //! The exponential map of SE(3) for body twists, and small pose helpers.
 
-use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 
 /// Skew-symmetric matrix `[w]×` such that `[w]× v = w × v`.
 pub fn skew(w: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -w.z, w.y, w.z, 0.0, -w.x, -w.y, w.x, 0.0)
+}
+
+/// The left Jacobian of SO(3), `J_l(w) = I + a [w]× + b [w]×²`: the `V` of
+/// SE(3)'s exponential, and the map from a rotation vector's perturbation
+/// to the fixed-frame rotation error. Series near zero keep full precision
+/// for small rotations.
+pub fn left_jacobian(w: &Vector3<f64>) -> Matrix3<f64> {
+    let theta = w.norm();
+    let k = skew(w);
+    let t2 = theta * theta;
+    let (a, b) = if theta < 1e-5 { (0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0) } else { ((1.0 - theta.cos()) / t2, (theta - theta.sin()) / (t2 * theta)) };
+    Matrix3::identity() + k * a + k * k * b
 }
 
 /// `exp(τ)` for a twist `τ = (v, ω)`: the rigid motion after one unit of time
@@ -12,18 +24,7 @@ pub fn skew(w: &Vector3<f64>) -> Matrix3<f64> {
 pub fn exp_twist(twist: &Vector6<f64>) -> Isometry3<f64> {
     let v = Vector3::new(twist[0], twist[1], twist[2]);
     let w = Vector3::new(twist[3], twist[4], twist[5]);
-    let theta = w.norm();
-    let k = skew(&w);
-    // Coefficients of V = I + a [w] + b [w]^2, with series near zero to keep
-    // full precision for small rotations.
-    let (a, b) = if theta < 1e-5 {
-        let t2 = theta * theta;
-        (0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0)
-    } else {
-        let t2 = theta * theta;
-        ((1.0 - theta.cos()) / t2, (theta - theta.sin()) / (t2 * theta))
-    };
-    let big_v = Matrix3::identity() + k * a + k * k * b;
+    let big_v = left_jacobian(&w);
     Isometry3::from_parts(
         Translation3::from(big_v * v),
         UnitQuaternion::from_scaled_axis(w),
@@ -62,6 +63,28 @@ pub fn pose_distance(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
         (a.translation.vector - b.translation.vector).norm(),
         d.rotation.angle(),
     )
+}
+
+/// Converts a pose covariance of OpenCV's (tvec, rvec) into the (δt, δθ)
+/// fixed-frame tangent covariance that calib's `Observation::covariance` takes:
+/// `exp(φ + δφ) ≈ exp(J_l(φ) δφ) exp(φ)`, with `J_l` the left Jacobian of SO(3).
+pub fn covariance_from_rvec(rvec: &Vector3<f64>, cov_tvec_rvec: &Matrix6<f64>) -> Matrix6<f64> {
+    let jl = left_jacobian(rvec);
+    let mut t = Matrix6::identity();
+    t.fixed_view_mut::<3, 3>(3, 3).copy_from(&jl);
+    t * cov_tvec_rvec * t.transpose()
+}
+
+/// The (δt, δθ) covariance of `pose.inverse()` from that of `pose` (for
+/// eye-in-hand, where fixed_from_mobile = camera_from_pattern⁻¹): to first
+/// order δθ' = −Rᵀδθ and δt' = −Rᵀδt − Rᵀ[t]×δθ.
+pub fn covariance_of_inverse(pose: &Isometry3<f64>, cov: &Matrix6<f64>) -> Matrix6<f64> {
+    let rt = pose.rotation.to_rotation_matrix().matrix().transpose();
+    let mut m = Matrix6::zeros();
+    m.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-rt));
+    m.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-rt * skew(&pose.translation.vector)));
+    m.fixed_view_mut::<3, 3>(3, 3).copy_from(&(-rt));
+    m * cov * m.transpose()
 }
 
 #[cfg(test)]
@@ -110,5 +133,52 @@ mod tests {
         assert_relative_eq!(dv, Vector3::new(0.1, -0.2, 0.3), epsilon = 1e-8);
         let dw = (m.rotation.inverse() * p.rotation).scaled_axis() / (2.0 * h);
         assert_relative_eq!(dw, Vector3::new(0.4, -0.5, 0.6), epsilon = 1e-8);
+    }
+
+    /// The linear map M with Σ' = M Σ Mᵀ, recovered column by column from a
+    /// covariance function applied to unit matrices.
+    fn map_of(f: impl Fn(&Matrix6<f64>) -> Matrix6<f64>, probe: usize) -> Vector6<f64> {
+        let mut e = Matrix6::zeros();
+        e[(probe, probe)] = 1.0;
+        // Σ = e_k e_kᵀ gives M e_k (M e_k)ᵀ: its diagonal's square root up to sign.
+        let c = f(&e);
+        let k = (0..6).max_by(|&i, &j| c[(i, i)].total_cmp(&c[(j, j)])).unwrap_or(0);
+        Vector6::from_fn(|i, _| c[(i, k)] / c[(k, k)].sqrt())
+    }
+
+    #[test]
+    fn rvec_covariance_maps_by_the_left_jacobian() {
+        // Near π, as for a camera looking down at the pattern.
+        let rvec = Vector3::new(3.0, 0.2, -0.1);
+        let r0 = UnitQuaternion::from_scaled_axis(rvec);
+        let h = 1e-7;
+        for k in 3..6 {
+            let mut d = Vector3::zeros();
+            d[k - 3] = h;
+            // δθ with exp(δθ)·R(φ) = R(φ + δφ).
+            let dtheta = (UnitQuaternion::from_scaled_axis(rvec + d) * r0.inverse()).scaled_axis() / h;
+            let m = map_of(|c| covariance_from_rvec(&rvec, c), k);
+            let s = m.fixed_rows::<3>(3).dot(&dtheta).signum();
+            assert!((m.fixed_rows::<3>(3) * s - dtheta).norm() < 1e-6, "column {k}: {m} vs {dtheta}");
+        }
+    }
+
+    #[test]
+    fn inverse_pose_covariance_matches_perturbing_the_pose() {
+        let pose = pose_from_vectors(Vector3::new(0.1, -0.05, 0.9), Vector3::new(2.9, 0.3, 0.1));
+        let h = 1e-7;
+        for k in 0..6 {
+            let mut d = Vector6::zeros();
+            d[k] = h;
+            let (dt, dth) = (d.fixed_rows::<3>(0).into_owned(), d.fixed_rows::<3>(3).into_owned());
+            let p = Isometry3::from_parts(Translation3::from(pose.translation.vector + dt), UnitQuaternion::from_scaled_axis(dth) * pose.rotation);
+            let (inv0, inv1) = (pose.inverse(), p.inverse());
+            let dt2 = (inv1.translation.vector - inv0.translation.vector) / h;
+            let dth2 = (inv1.rotation * inv0.rotation.inverse()).scaled_axis() / h;
+            let want = Vector6::new(dt2.x, dt2.y, dt2.z, dth2.x, dth2.y, dth2.z);
+            let m = map_of(|c| covariance_of_inverse(&pose, c), k);
+            let s = m.dot(&want).signum();
+            assert!((m * s - want).norm() < 1e-5 * want.norm().max(1.0), "column {k}: {m} vs {want}");
+        }
     }
 }

@@ -33,6 +33,22 @@ impl Configuration {
             Configuration::EyeInHand => "eye-in-hand",
         }
     }
+
+    /// fixed_from_mobile of a measured camera_from_pattern (eq. 16-17): the
+    /// measurement itself eye-to-hand, its inverse eye-in-hand. The map is
+    /// its own inverse, so it also gives camera_from_pattern of a
+    /// fixed_from_mobile; [`Configuration::camera_from_pattern`] names that use.
+    pub fn fixed_from_mobile(self, camera_from_pattern: &Isometry3<f64>) -> Isometry3<f64> {
+        match self {
+            Configuration::EyeToHand => *camera_from_pattern,
+            Configuration::EyeInHand => camera_from_pattern.inverse(),
+        }
+    }
+
+    /// camera_from_pattern (what vision measures) of a sensor pose fixed_from_mobile.
+    pub fn camera_from_pattern(self, fixed_from_mobile: &Isometry3<f64>) -> Isometry3<f64> {
+        self.fixed_from_mobile(fixed_from_mobile)
+    }
 }
 
 /// A rigid pose as written in TOML: translation (m) and rotation vector (rad).
@@ -399,15 +415,7 @@ impl Scenario {
 
     /// camera_from_pattern for a sensor pose (the pose vision measures).
     pub fn camera_from_pattern(&self, fixed_from_mobile: &Isometry3<f64>) -> Isometry3<f64> {
-        match self.camera.configuration {
-            Configuration::EyeToHand => *fixed_from_mobile,
-            Configuration::EyeInHand => fixed_from_mobile.inverse(),
-        }
-    }
-
-    /// fixed_from_mobile for a measured camera_from_pattern (eq. 16-17).
-    pub fn fixed_from_mobile_of_measurement(&self, camera_from_pattern: &Isometry3<f64>) -> Isometry3<f64> {
-        self.camera_from_pattern(camera_from_pattern)
+        self.camera.configuration.camera_from_pattern(fixed_from_mobile)
     }
 
     /// The CAD model in the sensor frames: what a user would start from.

@@ -104,7 +104,7 @@ pub fn run(args: Args) -> Result<()> {
 
     tracing::info!("closed-loop benchmark");
     drop(renderer);
-    let l = crate::servo_loop::bench_loop(&s, args.loop_frames.max(10), false)?;
+    let l = crate::loop_bench::bench_loop(&s, args.loop_frames.max(10), false)?;
     put(&mut out, "loop_hz", l.loop_hz);
     put(&mut out, "loop_render_ms", l.render_ms);
     put(&mut out, "loop_vision_ms", l.vision_ms);
@@ -117,10 +117,17 @@ pub fn run(args: Args) -> Result<()> {
     // when it only draws the dots (the noise pass is a full-frame pass).
     let mut clean = s.clone();
     clean.image = jointfree_scene::scenario::ImageSpec { read_noise: 0.0, full_well: 0.0, blur_sigma: 0.0, vignetting: 0.0, ..s.image.clone() };
-    let nf = crate::servo_loop::bench_loop(&clean, args.loop_frames.max(10), false)?;
+    let nf = crate::loop_bench::bench_loop(&clean, args.loop_frames.max(10), false)?;
     put(&mut out, "loop_noise_free_hz", nf.loop_hz);
     rows.push(("loop", "closed loop, pattern-only render without sensor noise".into(), nf.loop_hz, "Hz"));
-    let full = crate::servo_loop::bench_loop(&s, (args.loop_frames / 3).max(10), true)?;
+    let remote = crate::loop_bench::bench_remote_loop(&s, args.loop_frames.max(10))?;
+    put(&mut out, "remote_loop_hz", remote.loop_hz);
+    put(&mut out, "remote_latency_p50_ms", remote.latency_p50_ms);
+    put(&mut out, "remote_latency_p99_ms", remote.latency_p99_ms);
+    rows.push(("loop", "closed loop, rig in another thread over the rig protocol (TCP loopback)".into(), remote.loop_hz, "Hz"));
+    rows.push(("loop", "  capture to command at the rig, median".into(), remote.latency_p50_ms, "ms"));
+    rows.push(("loop", "  capture to command at the rig, 99th percentile".into(), remote.latency_p99_ms, "ms"));
+    let full = crate::loop_bench::bench_loop(&s, (args.loop_frames / 3).max(10), true)?;
     put(&mut out, "loop_full_scene_hz", full.loop_hz);
     rows.push(("loop", "closed loop, full-scene render + tracking".into(), full.loop_hz, "Hz"));
     out.insert("adapter".into(), Value::String(r.adapter.clone()));

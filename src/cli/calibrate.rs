@@ -6,9 +6,9 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use jointfree_calib::{calibrate, CalibError, covariance_from_rvec, covariance_of_inverse, CalibParams, Method, Observation, Start};
+use jointfree_calib::{calibrate, CalibError, CalibParams, Method, Observation, Start};
 use jointfree_scene::dataset::{Dataset, Truth};
-use jointfree_scene::{Configuration, GrayImage};
+use jointfree_scene::GrayImage;
 use rayon::prelude::*;
 use serde_json::json;
 
@@ -88,13 +88,10 @@ pub fn run(args: Args) -> Result<()> {
             let path = ds.image_path(entry);
             let pose = load_image(&path)
                 .and_then(|img| jointfree_vision::locate_pattern(&img, &ds.camera, &ds.pattern, &params).map_err(|e| format!("no pose: {e}")))
-                .map(|est| {
-                    let cp = est.camera_from_pattern;
-                    let cov = covariance_from_rvec(&cp.rotation.scaled_axis(), &est.covariance);
-                    match ds.configuration {
-                        Configuration::EyeToHand => (cp, cov, est.reprojection_rms_px),
-                        Configuration::EyeInHand => (cp.inverse(), covariance_of_inverse(&cp, &cov), est.reprojection_rms_px),
-                    }
+                .and_then(|est| {
+                    let o = jointfree_rig::SensorPose::from_estimate(ds.configuration, &est);
+                    let cov = o.covariance.ok_or_else(|| "no pose: vision gave no covariance".to_string())?;
+                    Ok((o.fixed_from_mobile, cov, est.reprojection_rms_px))
                 });
             bar.inc(1);
             Posed { index, pose }
@@ -167,10 +164,7 @@ pub fn run(args: Args) -> Result<()> {
         let mut n = 0usize;
         for p in &posed {
             if let (Ok((pose, _, _)), Some(ti)) = (&p.pose, t.image(&ds.images[p.index].file)) {
-                let truth_fm = match ds.configuration {
-                    Configuration::EyeToHand => ti.camera_from_pattern(),
-                    Configuration::EyeInHand => ti.camera_from_pattern().inverse(),
-                };
+                let truth_fm = ds.configuration.fixed_from_mobile(&ti.camera_from_pattern());
                 let (dt, dr) = jointfree_kinematics::se3::pose_distance(pose, &truth_fm);
                 pose_t += dt * dt;
                 pose_r += dr * dr;

@@ -11,7 +11,7 @@ use jointfree_calib::{calibrate, CalibParams, Method, Observation};
 use jointfree_kinematics::limits::LegState;
 use jointfree_kinematics::se3::pose_distance;
 use jointfree_scene::dataset::Dataset;
-use jointfree_scene::{Configuration, GrayImage};
+use jointfree_scene::GrayImage;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use prost::Message as _;
 use rayon::prelude::*;
@@ -132,10 +132,7 @@ pub fn run(args: Args) -> Result<()> {
                 let states: Vec<LegState> = l.legs.iter().filter_map(|s| leg_state(s)).collect();
                 let states: [LegState; 6] = states.try_into().ok()?;
                 let est = jointfree_vision::locate_pattern(&img, &ds.camera, &ds.pattern, &params).ok()?;
-                let fm = match ds.configuration {
-                    Configuration::EyeToHand => est.camera_from_pattern,
-                    Configuration::EyeInHand => est.camera_from_pattern.inverse(),
-                };
+                let fm = ds.configuration.fixed_from_mobile(&est.camera_from_pattern);
                 Some(Observation::at_limits(fm, states))
             })
             .collect();

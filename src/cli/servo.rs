@@ -14,7 +14,7 @@ use jointfree_scene::{Configuration, GrayImage, Scenario};
 use serde_json::json;
 
 use crate::mcap_log::{Frame as McapFrame, RunLog, ServoState};
-use crate::servo_loop::{self, ErrorNorms, Goal, LoopConfig, NoisyTruthSensor, PoseSensor, ServoRun, SimulatedRig, VisionMode, VisionSensor};
+use jointfree_rig::{CameraFrame, ErrorNorms, FrameRecord, Goal, LoopConfig, NoisyTruthSensor, Outcome, PatternSearch, PoseSensor, RemoteRig, RigIo, ServoRun, SimulatedRig, VisionSensor};
 
 /// Arguments of `jointfree servo`.
 #[derive(Debug, clap::Args)]
@@ -79,6 +79,12 @@ pub struct Args {
     /// render, vision tracking, control, simulated robot) and report loop_hz.
     #[arg(long, value_name = "N")]
     pub bench: Option<usize>,
+    /// Drive a rig in another process over the rig protocol (`jointfree
+    /// rig-sim --listen ADDR`, or a real rig's driver) instead of the
+    /// simulator in this one: HOST:PORT. The rig renders and moves; this
+    /// process runs vision and control.
+    #[arg(long, value_name = "ADDR", conflicts_with_all = ["full_scene", "ideal"])]
+    pub rig: Option<String>,
 }
 
 /// The loop's safety, convergence and vision settings (boxed: they make the
@@ -170,9 +176,9 @@ fn parse_numbers<const N: usize>(text: &str, what: &str) -> Result<[f64; N]> {
 pub fn run(args: Args) -> Result<()> {
     let scenario = super::load_scenario(args.scenario.as_deref())?;
     if let Some(frames) = args.bench {
-        let b = servo_loop::bench_loop(&scenario, frames.max(2), false)?;
+        let b = crate::loop_bench::bench_loop(&scenario, frames.max(2), false)?;
         let full = if scenario.camera.configuration == Configuration::EyeToHand {
-            Some(servo_loop::bench_loop(&scenario, frames.max(2), true)?)
+            Some(crate::loop_bench::bench_loop(&scenario, frames.max(2), true)?)
         } else {
             None
         };
@@ -211,11 +217,11 @@ pub fn run(args: Args) -> Result<()> {
         other => bail!("--sensor {other:?}: expected `vision` or `truth`"),
     };
     let vision_mode = match args.tuning.vision.as_str() {
-        "track" => VisionMode::Track,
-        "detect" => VisionMode::Detect,
+        "track" => PatternSearch::Track,
+        "detect" => PatternSearch::Detect,
         other => bail!("--vision {other:?}: expected `track` or `detect`"),
     };
-    let renderer = if use_vision {
+    let renderer = if use_vision && args.rig.is_none() {
         let r = Renderer::new(&scenario.camera_model()).map_err(|e| anyhow!("no GPU adapter for rendering the camera images: {e}"))?;
         tracing::info!("rendering on {}", r.adapter_name());
         Some(r)
@@ -226,12 +232,12 @@ pub fn run(args: Args) -> Result<()> {
     let (goal, goal_source) = if let Some(text) = &args.goal_pose {
         let v: [f64; 6] = parse_numbers(text, "--goal-pose")?;
         let camera_from_pattern = pose_from_vectors(Vector3::new(v[0], v[1], v[2]), Vector3::new(v[3], v[4], v[5]));
-        let g = servo_loop::fixed_from_camera_pose(conf, &camera_from_pattern);
+        let g = conf.fixed_from_mobile(&camera_from_pattern);
         (Goal { fixed_from_goal: g, true_fixed_from_goal: Some(g) }, "pose".to_string())
     } else if let Some(path) = &args.goal_image {
         let image = GrayImage::load_png(path).with_context(|| format!("reading the goal image {}", path.display()))?;
         let camera_from_pattern = VisionSensor::locate(&scenario, &image).with_context(|| format!("no pattern pose in the goal image {}", path.display()))?;
-        let g = servo_loop::fixed_from_camera_pose(conf, &camera_from_pattern);
+        let g = conf.fixed_from_mobile(&camera_from_pattern);
         // The true pose the goal image was taken at is unknown here.
         (Goal { fixed_from_goal: g, true_fixed_from_goal: None }, format!("image {}", path.display()))
     } else {
@@ -249,16 +255,39 @@ pub fn run(args: Args) -> Result<()> {
         ..ControllerConfig::default()
     };
     let mut controller = Controller::new(choice.model.clone(), goal.fixed_from_goal, config).map_err(|e| anyhow!("{e}"))?;
-    let mut rig = SimulatedRig::new(&scenario, actuators, start, renderer)?;
-    if args.full_scene {
-        if !use_vision {
-            bail!("--full-scene renders images for vision: it needs --sensor vision");
+    let (mut rig, period): (Box<dyn RigIo>, f64) = match &args.rig {
+        Some(addr) => {
+            let remote = RemoteRig::connect(addr, "jointfree servo").with_context(|| format!("connecting to the rig at {addr}"))?;
+            let w = remote.welcome().clone();
+            tracing::info!("rig `{}` at {addr}: {}x{}, {:.1} fps, watchdog {:.0} ms", w.name, w.width, w.height, 1.0 / w.frame_period_s, w.watchdog_s * 1e3);
+            if (w.width, w.height) != (scenario.camera.width, scenario.camera.height) || w.configuration != conf {
+                bail!(
+                    "the rig at {addr} has a {}x{} {} camera but the scenario's is {}x{} {}",
+                    w.width,
+                    w.height,
+                    w.configuration.as_str(),
+                    scenario.camera.width,
+                    scenario.camera.height,
+                    conf.as_str()
+                );
+            }
+            (Box::new(remote), w.frame_period_s)
         }
-        rig = rig.with_full_scene()?;
-    }
+        None => {
+            let mut sim = SimulatedRig::new(&scenario, actuators, start, renderer)?;
+            if args.full_scene {
+                if !use_vision {
+                    bail!("--full-scene renders images for vision: it needs --sensor vision");
+                }
+                sim = sim.with_full_scene()?;
+            }
+            let period = sim.period();
+            (Box::new(sim), period)
+        }
+    };
     let loop_config = LoopConfig {
         configuration: conf,
-        period: rig.period(),
+        period,
         timeout: args.tuning.timeout.unwrap_or(scenario.servo.timeout),
         stop_when_converged: true,
         rest_frames: 3,
@@ -298,11 +327,11 @@ pub fn run(args: Args) -> Result<()> {
     let mut mcap_error: Option<anyhow::Error> = None;
     let truth_model = scenario.true_model();
     let limits = scenario.true_limits();
-    let run = servo_loop::run_servo(&mut rig, sensor, &mut controller, &goal, &loop_config, |r, frame| {
+    let run = jointfree_rig::run_servo(rig.as_mut(), sensor, &mut controller, &goal, &loop_config, |r, frame| {
         if r.index % 50 == 0 {
             if let Some(s) = r.s {
                 let e = ErrorNorms::of(&s);
-                tracing::debug!("t = {:.2} s: ‖t‖ = {:.3e} m, θ = {:.3e} rad, λ = {:.2}, {}", r.time, e.translation, e.rotation, r.lambda, servo_loop::status_name(r));
+                tracing::debug!("t = {:.2} s: ‖t‖ = {:.3e} m, θ = {:.3e} rad, λ = {:.2}, {}", r.time, e.translation, e.rotation, r.lambda, jointfree_rig::status_name(r));
             }
         }
         if let (Some(log), None) = (&mcap, &mcap_error) {
@@ -320,7 +349,7 @@ pub fn run(args: Args) -> Result<()> {
 
     // Write what was produced before judging the run.
     if let Some(path) = &args.log {
-        servo_loop::write_csv(&run, path)?;
+        crate::servo_log::write_csv(&run, path)?;
         tracing::info!("per-frame log written to {}", path.display());
     }
     if let Some(dir) = &args.plots {
@@ -340,19 +369,20 @@ pub fn run(args: Args) -> Result<()> {
     } else {
         print_table(&run, &gain);
     }
-    if run.stopped_because == "error" {
-        bail!("servo run failed: {}", run.detail.unwrap_or_default());
+    if let Outcome::Error(e) = &run.outcome {
+        bail!("servo run failed: {e}");
     }
     Ok(())
 }
 
 /// One frame of the MCAP log.
-fn mcap_frame<'a>(r: &servo_loop::FrameRecord, frame: &'a servo_loop::CameraFrame, conf: Configuration, truth: &jointfree_kinematics::GoughStewart, limits: &LegLimits) -> McapFrame<'a> {
-    let camera_pose = |p: Option<Isometry3<f64>>| p.map(|p| servo_loop::fixed_from_camera_pose(conf, &p));
+fn mcap_frame<'a>(r: &FrameRecord, frame: &'a CameraFrame, conf: Configuration, truth: &jointfree_kinematics::GoughStewart, limits: &LegLimits) -> McapFrame<'a> {
+    let camera_pose = |p: Option<Isometry3<f64>>| p.map(|p| conf.camera_from_pattern(&p));
     let norms = |s: Option<jointfree_kinematics::Vector6<f64>>| s.map(|s| ErrorNorms::of(&s)).unwrap_or(ErrorNorms { translation: 0.0, rotation: 0.0 });
     let (e, et) = (norms(r.s), norms(r.s_true));
     // Legs drawn where they truly are, in the camera frame.
     let legs = r.truth.map(|fixed_from_mobile| {
+        // The camera is the fixed frame eye-to-hand, the mobile one eye-in-hand.
         let camera_from_fixed = match conf {
             Configuration::EyeToHand => Isometry3::identity(),
             Configuration::EyeInHand => fixed_from_mobile.inverse(),
@@ -379,7 +409,7 @@ fn mcap_frame<'a>(r: &servo_loop::FrameRecord, frame: &'a servo_loop::CameraFram
             leg_lengths: r.leg_lengths_true.or(r.leg_lengths_model).map(|q| q.to_vec()).unwrap_or_default(),
             leg_min: limits.min.to_vec(),
             leg_max: limits.max.to_vec(),
-            status: servo_loop::status_name(r).to_string(),
+            status: jointfree_rig::status_name(r).to_string(),
         }),
     }
 }
@@ -396,7 +426,7 @@ fn pose_json(fixed_from_mobile: Option<Isometry3<f64>>, configuration: Configura
     match fixed_from_mobile {
         Some(p) => {
             // Eq. 16-17 are their own inverse.
-            let c = servo_loop::fixed_from_camera_pose(configuration, &p);
+            let c = configuration.camera_from_pattern(&p);
             let (t, r) = (c.translation.vector, c.rotation.scaled_axis());
             json!({"translation": [t.x, t.y, t.z], "rotation": [r.x, r.y, r.z]})
         }
@@ -417,8 +447,8 @@ pub fn summary_json(run: &ServoRun, gain: &Gain, model: &str, goal_source: &str,
         "initial_true": norms_json(run.initial_true()),
         "final_measured": norms_json(run.final_measured()),
         "final_true": norms_json(run.final_true()),
-        "stopped_because": run.stopped_because,
-        "detail": run.detail,
+        "stopped_because": run.stopped_because(),
+        "detail": run.detail(),
         "model": model,
         "goal": goal_source,
         "actuators": if ideal { "ideal" } else { "scenario" },
@@ -436,8 +466,8 @@ fn print_table(run: &ServoRun, gain: &Gain) {
         Some(e) => format!("{:>12.6} mm {:>10.4} mrad", e.translation * 1e3, e.rotation * 1e3),
         None => format!("{:>15} {:>15}", "-", "-"),
     };
-    println!("λ = {gain}: {} after {} frames ({:.2} s simulated, {:.2} s wall)", run.stopped_because, run.iterations, run.simulated_s, run.wall_s);
-    if let Some(d) = &run.detail {
+    println!("λ = {gain}: {} after {} frames ({:.2} s simulated, {:.2} s wall)", run.stopped_because(), run.iterations, run.simulated_s, run.wall_s);
+    if let Some(d) = run.detail() {
         println!("  {d}");
     }
     println!("                     position        orientation");

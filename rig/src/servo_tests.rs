@@ -1,12 +1,12 @@
 //! The loop on the simulated rig with a simulated pose sensor (no GPU): the
 //! paper's Table 1 task, friction, latency, lost poses, calibration error.
 
-// benches/servo_loop.rs includes the loop with cfg(test) but without the
-// #[test] functions: their imports would warn there.
-#![allow(unused_imports)]
-
-use super::*;
-use jointfree_control::{ControllerConfig, Gain, StopReason};
+use crate::*;
+use jointfree_control::Controller;
+use jointfree_kinematics::robot::ActuatorModel;
+use jointfree_kinematics::LEGS;
+use jointfree_scene::{Configuration, Scenario};
+use jointfree_control::{ControllerConfig, Gain, Status, StopReason};
 use jointfree_kinematics::robot::perturbed_geometry;
 use jointfree_kinematics::GoughStewart;
 
@@ -55,7 +55,7 @@ fn row(label: &str, r: &ServoRun) -> String {
         f(r.initial_true()),
         f(r.final_measured()),
         f(r.final_true()),
-        r.stopped_because,
+        r.stopped_because(),
         r.simulated_s
     )
 }
@@ -72,7 +72,7 @@ fn table1_with_ideal_actuators_reaches_the_goal() {
         println!("{}", row(&format!("{name}, ideal, CAD model"), &r));
         let i = r.initial_true().expect("truth");
         assert!((i.translation - 0.0942).abs() < 1e-4 && (i.rotation - 0.312).abs() < 1e-3, "initial {i:?}");
-        assert!(r.converged, "{name}: {}", r.stopped_because);
+        assert!(r.converged, "{name}: {}", r.stopped_because());
         let f = r.final_true().expect("truth");
         assert!(f.translation <= 0.05e-3 && f.rotation <= 0.2e-3, "{name}: final true {f:?}");
         // The rest frame confirms the legs stayed put after the last command.
@@ -92,7 +92,7 @@ fn friction_leaves_a_residual_that_the_higher_and_adaptive_gains_reduce() {
         let r = servo(&s, &Case { stall: Some(1.0), ..Case::new(gain, false) });
         println!("{}", row(&format!("{name}, friction+backlash"), &r));
         // The legs stop short of the tolerances and the loop says so.
-        assert_eq!(r.stopped_because, "stalled", "{name}: {:?}", r.detail);
+        assert_eq!(r.outcome, Outcome::Stalled { window_s: 1.0 }, "{name}: {:?}", r.detail());
         assert!(r.simulated_s < s.servo.timeout);
         finals.push(r.final_true().expect("truth"));
     }
@@ -162,7 +162,7 @@ fn lost_poses_hold_then_stop_the_legs_and_the_loop_recovers() {
     let q = |k: usize| r.records[k].leg_lengths_true.expect("truth");
     assert_eq!(q(104), q(109));
     assert_eq!(status(110), Status::Servoing);
-    assert!(r.converged, "{}", r.stopped_because);
+    assert!(r.converged, "{}", r.stopped_because());
     println!("{}", row("λ = 3 with 13 lost frames", &r));
 }
 
@@ -179,11 +179,11 @@ fn a_goal_past_the_joint_limits_stops_at_the_limit() {
     let lc = LoopConfig { configuration: s.camera.configuration, period: rig.period(), timeout: s.servo.timeout, stop_when_converged: true, rest_frames: 3, stall_seconds: None };
     let g = Goal { fixed_from_goal: far, true_fixed_from_goal: Some(far) };
     let r = run_servo(&mut rig, &mut sensor, &mut ctl, &g, &lc, |_, _| {});
-    assert_eq!(r.stopped_because, "leg_limit", "{:?}", r.detail);
+    assert!(matches!(r.outcome, Outcome::SafetyStop(StopReason::LegLimit { .. })), "{:?}", r.detail());
     assert!(matches!(r.records.last().and_then(|x| x.status), Some(Status::Stopped(StopReason::LegLimit { .. }))));
     let lim = s.true_limits();
     let q = r.final_frame.as_ref().and_then(|f| f.leg_lengths_true).expect("truth");
-    println!("stopped: {} with legs {q:?}", r.detail.clone().unwrap_or_default());
+    println!("stopped: {} with legs {q:?}", r.detail().unwrap_or_default());
     assert!(lim.margin(&q) > 0.0, "a leg passed its true limit: {q:?}");
 }
 
@@ -208,7 +208,7 @@ fn calibration_error_sweep() {
             .iter()
             .map(|r| {
                 let f = r.final_true().expect("truth");
-                format!("{} {:.2} s, {:.3} mm {:.3} mrad", r.stopped_because, r.simulated_s, f.translation * 1e3, f.rotation * 1e3)
+                format!("{} {:.2} s, {:.3} mm {:.3} mrad", r.stopped_because(), r.simulated_s, f.translation * 1e3, f.rotation * 1e3)
             })
             .collect();
         println!("σ = {:5.1} mm per axis: {ok}/3 converged ({})", sigma * 1e3, times.join(", "));
@@ -233,7 +233,7 @@ fn eye_in_hand_measurements_are_inverted_back() {
     let mut eih = NoisyTruthSensor::new(0.0, 0.0, Configuration::EyeInHand, 1);
     let m = eih.measure(&frame).camera_from_pattern.expect("pose");
     // The camera sees the inverse; the loop turns it back into fixed_from_mobile (eq. 17).
-    let back = fixed_from_camera_pose(Configuration::EyeInHand, &m);
+    let back = Configuration::EyeInHand.fixed_from_mobile(&m);
     let (dt, dr) = jointfree_kinematics::se3::pose_distance(&back, &start);
     assert!(dt < 1e-14 && dr < 1e-14);
     let (dt, _) = jointfree_kinematics::se3::pose_distance(&m, &start);
@@ -261,27 +261,6 @@ fn noisy_sensor_has_the_requested_noise() {
 }
 
 #[test]
-fn the_csv_log_has_every_frame_and_no_nan() {
-    let s = scenario();
-    let r = servo(&s, &Case { noise: (1e-6, 1e-6), ..Case::new(Gain::Constant(8.0), true) });
-    let dir = tempfile::tempdir().expect("temp dir");
-    let path = dir.path().join("servo.csv");
-    write_csv(&r, &path).expect("written");
-    let text = std::fs::read_to_string(&path).expect("read back");
-    let lines: Vec<&str> = text.lines().collect();
-    assert_eq!(lines.len(), 1 + r.records.len() + 1);
-    let columns = lines[0].split(',').count();
-    assert!(lines.iter().all(|l| l.split(',').count() == columns));
-    assert!(!text.contains("NaN") && !text.contains("inf"));
-    assert!(lines.last().is_some_and(|l| l.contains(",rest,")));
-}
-
-/// A short noisy run, for the tests of the plots.
-pub(crate) fn sample_run() -> ServoRun {
-    servo(&scenario(), &Case { noise: (1e-6, 1e-6), ..Case::new(Gain::Constant(8.0), true) })
-}
-
-#[test]
 fn the_same_loop_servos_eye_in_hand() {
     // Camera on the platform looking down at a pattern on the base (eq. 17):
     // fixed = pattern, mobile = camera, and the measurement is inverted.
@@ -296,7 +275,7 @@ fn the_same_loop_servos_eye_in_hand() {
     assert!(s.camera_from_pattern(&start).translation.vector.z > 0.2);
     let r = servo(&s, &Case::new(Gain::Constant(3.0), true));
     println!("{}", row("eye-in-hand, λ = 3, ideal", &r));
-    assert!(r.converged, "{} {:?}", r.stopped_because, r.detail);
+    assert!(r.converged, "{} {:?}", r.stopped_because(), r.detail());
     let f = r.final_true().expect("truth");
     assert!(f.translation <= 0.05e-3 && f.rotation <= 0.2e-3, "{f:?}");
     let (dt, dr) = jointfree_kinematics::se3::pose_distance(&r.final_frame.as_ref().and_then(|x| x.truth).expect("truth"), &goal);

@@ -1,0 +1,127 @@
+//! The simulated rig: the scenario's true robot, seen by the renderer.
+
+use std::collections::VecDeque;
+use std::time::Instant;
+
+use jointfree_kinematics::robot::{ActuatorModel, SimulatedRobot};
+use jointfree_kinematics::{Isometry3, LEGS};
+use jointfree_render::{PatternLook, Renderer, RobotLook};
+use jointfree_scene::scenario::ImageSpec;
+use jointfree_scene::{Configuration, Scenario};
+
+use crate::{CameraFrame, CameraSource, LegActuators, RigError, SimTruth};
+
+/// The simulated rig: a [`SimulatedRobot`] with the scenario's true
+/// geometry and limits, seen by the renderer (or by no renderer: frames
+/// then carry only the truth, for a [`NoisyTruthSensor`]).
+pub struct SimulatedRig {
+    scenario: Scenario,
+    robot: SimulatedRobot,
+    renderer: Option<Renderer>,
+    look: PatternLook,
+    /// Render base, legs and platform too (legs then hide dots).
+    robot_look: Option<RobotLook>,
+    image: ImageSpec,
+    period: f64,
+    /// Commands sent but not yet acting (the frame of latency).
+    pending: VecDeque<[f64; LEGS]>,
+    latency_frames: usize,
+    frame_index: u64,
+    /// Time spent rendering, seconds, for the benchmark.
+    pub render_seconds: f64,
+}
+
+impl std::fmt::Debug for SimulatedRig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimulatedRig")
+            .field("pose", &self.robot.pose())
+            .field("period", &self.period)
+            .field("frame_index", &self.frame_index)
+            .finish_non_exhaustive()
+    }
+}
+
+impl SimulatedRig {
+    /// A rig of the scenario's true robot at `fixed_from_mobile`, with
+    /// actuators `actuators`, one frame of command latency.
+    pub fn new(scenario: &Scenario, actuators: ActuatorModel, fixed_from_mobile: Isometry3<f64>, renderer: Option<Renderer>) -> Result<Self, RigError> {
+        let s = &scenario.servo;
+        let robot = SimulatedRobot::new(scenario.true_model(), scenario.true_limits(), actuators, fixed_from_mobile, s.sim_step, scenario.robot.error_seed ^ 0x5E44)
+            .map_err(|source| RigError::Robot { time: 0.0, source })?;
+        Ok(Self {
+            scenario: scenario.clone(),
+            robot,
+            renderer,
+            look: PatternLook::from_scenario(scenario),
+            robot_look: None,
+            image: scenario.image.clone(),
+            period: 1.0 / s.frame_rate,
+            pending: VecDeque::new(),
+            latency_frames: 1,
+            frame_index: 0,
+            render_seconds: 0.0,
+        })
+    }
+
+    /// The simulated robot: its true pose, leg lengths and clock.
+    pub fn robot(&self) -> &SimulatedRobot {
+        &self.robot
+    }
+
+    pub fn period(&self) -> f64 {
+        self.period
+    }
+
+    /// The camera's image size.
+    pub fn image_size(&self) -> (u32, u32) {
+        (self.scenario.camera.width, self.scenario.camera.height)
+    }
+
+    pub fn configuration(&self) -> Configuration {
+        self.scenario.camera.configuration
+    }
+
+    /// Renders the whole robot (base, legs, platform) with the pattern, so
+    /// that legs hide dots as on a real rig. Eye-to-hand only: the robot is
+    /// drawn from a camera fixed to the base.
+    pub fn with_full_scene(mut self) -> Result<Self, RigError> {
+        if self.scenario.camera.configuration != Configuration::EyeToHand {
+            return Err(RigError::Unsupported("the full-scene render draws the robot from a fixed camera: eye-to-hand scenarios only".into()));
+        }
+        self.robot_look = Some(RobotLook::from_scenario(&self.scenario));
+        Ok(self)
+    }
+}
+
+impl CameraSource for SimulatedRig {
+    fn capture(&mut self) -> Result<CameraFrame, RigError> {
+        let fixed_from_mobile = self.robot.pose();
+        let truth = SimTruth { fixed_from_mobile, leg_lengths: self.robot.leg_lengths() };
+        let index = self.frame_index;
+        self.frame_index += 1;
+        let image = match &mut self.renderer {
+            Some(r) => {
+                let t0 = Instant::now();
+                let camera_from_pattern = self.scenario.camera_from_pattern(&fixed_from_mobile);
+                let frame = match &self.robot_look {
+                    Some(robot) => r.render_scene(&self.look, robot, &camera_from_pattern, &self.image, index),
+                    None => r.render_pattern(&self.look, &camera_from_pattern, &self.image, index),
+                }
+                .map_err(|source| RigError::Render { index, source })?;
+                self.render_seconds += t0.elapsed().as_secs_f64();
+                Some(frame.image)
+            }
+            None => None,
+        };
+        Ok(CameraFrame { index, timestamp: self.robot.time(), image, truth: Some(truth) })
+    }
+}
+
+impl LegActuators for SimulatedRig {
+    fn send(&mut self, q_dot: &[f64; LEGS]) -> Result<(), RigError> {
+        self.pending.push_back(*q_dot);
+        let acting = if self.pending.len() > self.latency_frames { self.pending.pop_front().unwrap_or([0.0; LEGS]) } else { [0.0; LEGS] };
+        let time = self.robot.time();
+        self.robot.apply(&acting, self.period).map_err(|source| RigError::Robot { time, source })
+    }
+}
