@@ -72,12 +72,15 @@ pub struct Frame<'a> {
     pub servo: Option<ServoState>,
 }
 
-/// An MCAP run log being written.
+/// An MCAP run log being written, and or a live view of the same topics
+/// served to Foxglove over its WebSocket protocol: both are sinks of one
+/// context, so every frame logged reaches both.
 pub struct RunLog {
-    path: PathBuf,
+    path: Option<PathBuf>,
     // Channels and the writer hold the context weakly: it must outlive them.
     _ctx: Arc<Context>,
-    handle: McapWriterHandle<BufWriter<File>>,
+    handle: Option<McapWriterHandle<BufWriter<File>>>,
+    live: Option<foxglove::WebSocketServerHandle>,
     camera: Camera,
     image: Channel<CompressedImage>,
     calibration: Channel<CameraCalibration>,
@@ -144,22 +147,45 @@ impl RunLog {
     /// description stored as metadata so that `jointfree replay` can run
     /// vision on the images again.
     pub fn create(path: &Path, camera: &Camera, dataset_toml: &str) -> Result<Self> {
-        if path.exists() {
-            std::fs::remove_file(path).with_context(|| format!("replacing {}", path.display()))?;
-        }
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        }
+        Self::open(Some(path), None, camera, dataset_toml)
+    }
+
+    /// An MCAP file at `path`, a live Foxglove WebSocket server on `live`
+    /// (HOST:PORT), or both. The server is up when this returns.
+    pub fn open(path: Option<&Path>, live: Option<&str>, camera: &Camera, dataset_toml: &str) -> Result<Self> {
         // A context of our own: several logs may be open at once (tests).
         let ctx: Arc<Context> = Context::new();
-        let options = McapWriteOptions::new().use_chunks(false).compression(None);
-        let handle = McapWriter::with_options(options)
-            .context(&ctx)
-            .create_new_buffered_file(path)
-            .with_context(|| format!("creating MCAP log {}", path.display()))?;
+        let handle = match path {
+            Some(path) => {
+                if path.exists() {
+                    std::fs::remove_file(path).with_context(|| format!("replacing {}", path.display()))?;
+                }
+                if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                }
+                let options = McapWriteOptions::new().use_chunks(false).compression(None);
+                Some(McapWriter::with_options(options).context(&ctx).create_new_buffered_file(path).with_context(|| format!("creating MCAP log {}", path.display()))?)
+            }
+            None => None,
+        };
+        let live = match live {
+            Some(addr) => {
+                let (host, port) = addr.rsplit_once(':').with_context(|| format!("--live {addr:?}: expected HOST:PORT"))?;
+                let port: u16 = port.parse().with_context(|| format!("--live {addr:?}: the port must be a number from 0 to 65535"))?;
+                let server = foxglove::WebSocketServer::new()
+                    .name("jointfree")
+                    .bind(host, port)
+                    .context(&ctx)
+                    .start_blocking()
+                    .with_context(|| format!("starting the live Foxglove server on {addr}"))?;
+                tracing::info!("live view for Foxglove on ws://{host}:{} (Open connection → Foxglove WebSocket)", server.port());
+                Some(server)
+            }
+            None => None,
+        };
         let ch = |topic: &str| ChannelBuilder::new(topic).context(&ctx);
         let log = Self {
-            path: path.to_path_buf(),
+            path: path.map(Path::to_path_buf),
             camera: *camera,
             image: ch("/camera/image").build(),
             calibration: ch("/camera/calibration").build(),
@@ -170,19 +196,24 @@ impl RunLog {
             calib_image: ch("/calibration/image").build(),
             calib_legs: ch("/calibration/legs").build(),
             handle,
+            live,
             _ctx: ctx,
         };
-        let mut meta = BTreeMap::new();
-        meta.insert("dataset.toml".to_string(), dataset_toml.to_string());
-        log.handle.write_metadata("dataset", meta).context("writing MCAP metadata")?;
+        if let Some(h) = &log.handle {
+            let mut meta = BTreeMap::new();
+            meta.insert("dataset.toml".to_string(), dataset_toml.to_string());
+            h.write_metadata("dataset", meta).context("writing MCAP metadata")?;
+        }
         log.log_calibration(0.0);
         log.flush()?;
         Ok(log)
     }
 
-    pub fn path(&self) -> &Path {
-        &self.path
+    /// The MCAP file, where there is one.
+    pub fn path(&self) -> Option<&Path> {
+        self.path.as_deref()
     }
+
 
     fn log_calibration(&self, t: f64) {
         let c = &self.camera;
@@ -203,7 +234,10 @@ impl RunLog {
     }
 
     fn flush(&self) -> Result<()> {
-        self.handle.flush().with_context(|| format!("writing {}", self.path.display()))
+        match (&self.handle, &self.path) {
+            (Some(h), Some(p)) => h.flush().with_context(|| format!("writing {}", p.display())),
+            _ => Ok(()),
+        }
     }
 
     /// Logs one image of the calibration data set with its leg states.
@@ -312,10 +346,14 @@ impl RunLog {
         self.flush()
     }
 
-    /// Writes the summary and closes the file.
+    /// Writes the summary and closes the file; stops the live server.
     pub fn finish(self) -> Result<()> {
-        let path = self.path.clone();
-        self.handle.close().with_context(|| format!("closing {}", path.display()))?;
+        if let Some(live) = self.live {
+            live.stop().wait_blocking();
+        }
+        if let (Some(h), Some(p)) = (self.handle, &self.path) {
+            h.close().with_context(|| format!("closing {}", p.display()))?;
+        }
         Ok(())
     }
 }

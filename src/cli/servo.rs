@@ -65,6 +65,11 @@ pub struct Args {
     /// estimated and true poses, legs, and the servo state of every frame.
     #[arg(long)]
     pub mcap: Option<PathBuf>,
+    /// Serve the run live to Foxglove over its WebSocket protocol, with the
+    /// MCAP log's topics (default address 127.0.0.1:8765; in Foxglove: Open
+    /// connection → Foxglove WebSocket → ws://HOST:PORT).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1)]
+    pub live: Option<Option<String>>,
     /// Safety and convergence settings.
     #[command(flatten)]
     pub tuning: Box<Tuning>,
@@ -124,6 +129,9 @@ pub struct Tuning {
     #[arg(long, default_value_t = 1.0)]
     pub stall_after: f64,
 }
+
+/// Where `--live` serves when given no address (Foxglove's default port).
+const DEFAULT_LIVE: &str = "127.0.0.1:8765";
 
 /// The kinematic model the controller uses, and where it came from.
 struct ModelChoice {
@@ -310,8 +318,9 @@ pub fn run(args: Args) -> Result<()> {
         if args.ideal { "ideal" } else { "the scenario's" },
         choice.source
     );
-    let mcap = match &args.mcap {
-        Some(path) => {
+    let mcap = match (&args.mcap, &args.live) {
+        (None, None) => None,
+        (path, live) => {
             let description = Dataset {
                 root: PathBuf::from("."),
                 configuration: conf,
@@ -320,9 +329,9 @@ pub fn run(args: Args) -> Result<()> {
                 images: Vec::new(),
             };
             let text = description.to_toml_string().map_err(|e| anyhow!("{e}"))?;
-            Some(RunLog::create(path, &scenario.camera_model(), &text)?)
+            let live = live.as_ref().map(|l| l.as_deref().unwrap_or(DEFAULT_LIVE));
+            Some(RunLog::open(path.as_deref(), live, &scenario.camera_model(), &text)?)
         }
-        None => None,
     };
     let mut mcap_error: Option<anyhow::Error> = None;
     let truth_model = scenario.true_model();
@@ -336,15 +345,17 @@ pub fn run(args: Args) -> Result<()> {
         }
         if let (Some(log), None) = (&mcap, &mcap_error) {
             if let Err(e) = log.log_frame(&mcap_frame(r, frame, conf, &truth_model, &limits)) {
-                tracing::warn!("MCAP log stopped: {e:#}");
+                tracing::warn!("MCAP log and live view stopped: {e:#}");
                 mcap_error = Some(e);
             }
         }
     });
     if let Some(log) = mcap {
-        let path = log.path().to_path_buf();
+        let path = log.path().map(|p| p.to_path_buf());
         log.finish()?;
-        tracing::info!("MCAP log written to {}", path.display());
+        if let Some(path) = path {
+            tracing::info!("MCAP log written to {}", path.display());
+        }
     }
 
     // Write what was produced before judging the run.
