@@ -9,6 +9,7 @@ use nalgebra::{Isometry3, Matrix2, Point2, Translation3, UnitQuaternion, Vector3
 use opencv::core::{KeyPoint, Mat, Point2d, Point3d, Vector};
 use opencv::prelude::*;
 
+use crate::overlay::to_mat_u8;
 use crate::{identify, IdentifyParams, RefinedDot, VisionError};
 
 /// The baseline's result.
@@ -17,12 +18,6 @@ pub struct BaselinePose {
     pub camera_from_pattern: Isometry3<f64>,
     pub dots_found: usize,
     pub dots_identified: usize,
-}
-
-/// The image as an 8-bit OpenCV matrix.
-pub fn to_mat_u8(image: &GrayImage) -> Result<Mat, VisionError> {
-    let bytes = image.to_u8();
-    Ok(Mat::new_rows_cols_with_data(image.height as i32, image.width as i32, &bytes)?.try_clone()?)
 }
 
 /// SimpleBlobDetector keypoints as dots (centre, area from the keypoint size).

@@ -8,7 +8,7 @@ use jointfree_kinematics::se3::pose_distance;
 use jointfree_scene::{Camera, GrayImage, Pattern};
 use nalgebra::Isometry3;
 
-use crate::{baseline::baseline_pose, locate_pattern, Mode, Tracker, VisionParams};
+use crate::{baseline::baseline_pose, locate_pattern, PoseSource, Tracker, VisionParams};
 
 /// Latency (ms per frame, median over the frames) and pose error RMS (m, rad).
 #[derive(Debug, Clone, PartialEq)]
@@ -98,7 +98,7 @@ pub fn bench_figures(images: &[GrayImage], truth: &[Isometry3<f64>], camera: &Ca
                 let r = tracker.update(img);
                 let dt = s.elapsed().as_secs_f64() * 1e3;
                 if let Ok(e) = r {
-                    if e.mode == Mode::Tracking {
+                    if e.mode == PoseSource::Tracking {
                         tt.push(dt);
                         if et.len() < ed.len() {
                             et.push(pose_distance(&e.camera_from_pattern, t));

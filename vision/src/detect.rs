@@ -5,7 +5,7 @@
 use jointfree_scene::{GrayImage, Polarity};
 use nalgebra::{Matrix2, Point2};
 
-use crate::centroid::{refine_dot, CentroidParams, Ellipse, RefinedDot, MAX_EDGE_SPREAD_PX};
+use crate::centroid::{refine_dot, CentroidParams, DotRefusal, Ellipse, RefinedDot, MAX_EDGE_SPREAD_PX};
 use crate::VisionError;
 
 /// Parameters of [`detect_dots`].
@@ -55,13 +55,49 @@ pub struct DetectionDiagnostics {
     pub components: usize,
     /// Components that passed the coarse shape filters.
     pub candidates: usize,
-    /// Candidates the sub-pixel refinement rejected.
-    pub rejected: usize,
-    /// Of those, dots whose edge is spread beyond [`MAX_EDGE_SPREAD_PX`]
-    /// (an image out of focus).
-    pub blurred: usize,
+    /// Candidates the sub-pixel refinement refused, by reason (among them
+    /// [`DotRefusal::Blurred`]: dots whose edge is spread beyond
+    /// [`MAX_EDGE_SPREAD_PX`], an image out of focus).
+    pub refused: Refusals,
     /// Median of the dots' measured pixel noise σ, grey levels.
     pub noise_sigma: f64,
+}
+
+impl DetectionDiagnostics {
+    /// Candidates the sub-pixel refinement refused, for any reason.
+    pub fn rejected(&self) -> usize {
+        self.refused.total()
+    }
+}
+
+/// How many candidates each [`DotRefusal`] turned away.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Refusals([usize; DotRefusal::ALL.len()]);
+
+impl Refusals {
+    pub fn count(&self, reason: DotRefusal) -> usize {
+        self.0[reason as usize]
+    }
+    pub fn add(&mut self, reason: DotRefusal) {
+        self.0[reason as usize] += 1;
+    }
+    pub fn total(&self) -> usize {
+        self.0.iter().sum()
+    }
+    /// The reasons that refused at least one dot, with their counts.
+    pub fn iter(&self) -> impl Iterator<Item = (DotRefusal, usize)> + '_ {
+        DotRefusal::ALL.into_iter().map(|r| (r, self.count(r))).filter(|&(_, n)| n > 0)
+    }
+}
+
+/// "3 cut by the image border, 1 too blurred" (empty when none).
+impl std::fmt::Display for Refusals {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        for (k, (r, n)) in self.iter().enumerate() {
+            write!(f, "{}{n} {r}", if k > 0 { ", " } else { "" })?;
+        }
+        Ok(())
+    }
 }
 
 pub(crate) fn check_image(image: &GrayImage) -> Result<(), VisionError> {
@@ -194,15 +230,9 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
             center: Point2::new(mx * df + (df - 1.0) / 2.0, my * df + row_off as f64),
             moments: mom * (df * df),
         };
-        match refine_dot(image, &init, params.polarity, df + 1.0, &params.centroid) {
-            // Its edge profile never settled: no centroid model holds, so
-            // no centroid (a pose from it was off by many σ).
-            Some(r) if r.edge_extra_px >= MAX_EDGE_SPREAD_PX => {
-                diag.rejected += 1;
-                diag.blurred += 1;
-            }
-            Some(r) if plausible(&r, params) => dots.push(r),
-            _ => diag.rejected += 1,
+        match refine_candidate(image, &init, df + 1.0, params) {
+            Ok(r) => dots.push(r),
+            Err(why) => diag.refused.add(why),
         }
     }
     // The same dot reached from two components: keep one.
@@ -229,6 +259,20 @@ fn coarse_row(row: &[u16], out: &mut Vec<u32>, d: usize) {
         1 => out.extend(row.iter().map(|&v| v as u32)),
         _ => out.extend(row.chunks_exact(d).map(|c| c.iter().map(|&v| v as u32).sum::<u32>())),
     }
+}
+
+/// One candidate refined at full resolution and judged: its dot, or why not.
+fn refine_candidate(image: &GrayImage, init: &Ellipse, init_uncertainty_px: f64, params: &DotParams) -> Result<RefinedDot, DotRefusal> {
+    let r = refine_dot(image, init, params.polarity, init_uncertainty_px, &params.centroid)?;
+    // Its edge profile never settled: no centroid model holds, so no
+    // centroid (a pose from it was off by many σ).
+    if r.edge_extra_px >= MAX_EDGE_SPREAD_PX {
+        return Err(DotRefusal::Blurred);
+    }
+    if !plausible(&r, params) {
+        return Err(DotRefusal::Implausible);
+    }
+    Ok(r)
 }
 
 fn plausible(r: &RefinedDot, params: &DotParams) -> bool {
@@ -341,6 +385,82 @@ pub(crate) fn components(mask: &[u8], w: usize, h: usize) -> Vec<Component> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A dark disc of radius `r` at (x0, y0) on a light plate, its edge
+    /// blurred by a Gaussian of σ `blur` px (0: sharp), 16-bit.
+    fn disc(size: u32, x0: f64, y0: f64, r: f64, blur: f64) -> GrayImage {
+        let n = size as usize;
+        let ss = 8;
+        let mut cov = vec![0.0f64; n * n];
+        for (k, c) in cov.iter_mut().enumerate() {
+            let (x, y) = ((k % n) as f64, (k / n) as f64);
+            let mut inside = 0;
+            for j in 0..ss {
+                for i in 0..ss {
+                    let px = x - 0.5 + (i as f64 + 0.5) / ss as f64;
+                    let py = y - 0.5 + (j as f64 + 0.5) / ss as f64;
+                    inside += usize::from((px - x0).powi(2) + (py - y0).powi(2) <= r * r);
+                }
+            }
+            *c = inside as f64 / (ss * ss) as f64;
+        }
+        if blur > 0.0 {
+            let half = (4.0 * blur).ceil() as i64;
+            let kernel: Vec<f64> = (-half..=half).map(|d| (-(d * d) as f64 / (2.0 * blur * blur)).exp()).collect();
+            let norm: f64 = kernel.iter().sum();
+            let pass = |src: &[f64], step: usize| -> Vec<f64> {
+                (0..n * n)
+                    .map(|k| {
+                        let pos = (k / step) % n;
+                        kernel
+                            .iter()
+                            .enumerate()
+                            .map(|(t, w)| {
+                                let q = (pos as i64 + t as i64 - half).clamp(0, n as i64 - 1) as usize;
+                                w * src[k - pos * step + q * step]
+                            })
+                            .sum::<f64>()
+                            / norm
+                    })
+                    .collect()
+            };
+            cov = pass(&pass(&cov, 1), n);
+        }
+        let mut img = GrayImage::new(size, size, 65535);
+        for (v, c) in img.data.iter_mut().zip(&cov) {
+            *v = ((0.85 + (0.10 - 0.85) * c) * 65535.0).round() as u16;
+        }
+        img
+    }
+
+    fn candidate(x0: f64, y0: f64, r: f64) -> Ellipse {
+        Ellipse { center: Point2::new(x0.round() + 0.4, y0.round() - 0.3), moments: Matrix2::identity() * (r * r / 4.0) }
+    }
+
+    #[test]
+    fn a_refused_dot_says_why() {
+        let params = DotParams::default();
+        // Sharp: measured.
+        let img = disc(128, 64.3, 63.8, 20.0, 0.0);
+        let dot = refine_candidate(&img, &candidate(64.3, 63.8, 20.0), 2.0, &params).expect("a sharp dot is measured");
+        assert!((dot.centroid - Point2::new(64.3, 63.8)).norm() < 0.01, "{:?}", dot.centroid);
+        // Out of focus: its edge never settles.
+        let img = disc(128, 64.3, 63.8, 20.0, 5.0);
+        assert_eq!(refine_candidate(&img, &candidate(64.3, 63.8, 20.0), 2.0, &params).map(|d| d.edge_extra_px), Err(DotRefusal::Blurred));
+        // Its ring leaves the image.
+        let img = disc(128, 12.3, 63.8, 8.0, 0.0);
+        assert_eq!(refine_candidate(&img, &candidate(12.3, 63.8, 8.0), 2.0, &params).map(|d| d.centroid), Err(DotRefusal::CutByBorder));
+        // A plain plate.
+        let img = disc(128, -100.0, -100.0, 8.0, 0.0);
+        assert_eq!(refine_candidate(&img, &candidate(64.0, 64.0, 8.0), 2.0, &params).map(|d| d.centroid), Err(DotRefusal::LowContrast));
+        // And counted so.
+        let mut r = Refusals::default();
+        r.add(DotRefusal::Blurred);
+        r.add(DotRefusal::CutByBorder);
+        r.add(DotRefusal::Blurred);
+        assert_eq!((r.total(), r.count(DotRefusal::Blurred)), (3, 2));
+        assert_eq!(r.to_string(), "1 cut by the image border, 2 too blurred");
+    }
 
     #[test]
     fn components_count_shapes_and_moments() {

@@ -39,13 +39,17 @@
 //!   residual.
 //! - [`locate_pattern`]: the three in a row; [`Tracker`]: the same, fed by
 //!   the previous pose (prediction windows), falling back to detection.
-//! - [`baseline`]: the plain OpenCV pipeline (SimpleBlobDetector +
-//!   solvePnP ITERATIVE) that benchmarks compare against;
-//!   [`bench::bench_figures`]: the figures `jointfree bench` reports.
-//! - [`synthetic`]: an analytic, supersampled CPU image of the pattern, for
-//!   tests that need no GPU; [`overlay`]: the inspection picture.
+//! - With the `bench` feature only: `baseline`, the plain OpenCV pipeline
+//!   (SimpleBlobDetector + solvePnP ITERATIVE) that benchmarks compare
+//!   against, and `bench::bench_figures`, the figures `jointfree bench`
+//!   reports.
+//! - `synthetic` (the `test-fixtures` feature): an analytic, supersampled
+//!   CPU image of the pattern, for tests that need no GPU; [`overlay`]: the
+//!   inspection picture.
 
+#[cfg(feature = "bench")]
 pub mod baseline;
+#[cfg(feature = "bench")]
 pub mod bench;
 mod centroid;
 mod detect;
@@ -54,16 +58,17 @@ pub mod geometry;
 mod identify;
 pub mod overlay;
 mod pose;
+#[cfg(any(test, feature = "test-fixtures"))]
 pub mod synthetic;
 mod tracker;
 
-pub use centroid::{refine_dot, CentroidMethod, CentroidParams, Ellipse, RefinedDot, MAX_EDGE_SPREAD_PX};
-pub use detect::{detect_dots, Detection, DetectionDiagnostics, DotParams};
+pub use centroid::{refine_dot, CentroidMethod, CentroidParams, DotRefusal, Ellipse, RefinedDot, MAX_EDGE_SPREAD_PX};
+pub use detect::{detect_dots, Detection, DetectionDiagnostics, DotParams, Refusals};
 pub use error::VisionError;
 pub use geometry::{project_disc, DiscProjection};
 pub use identify::{identify, Identification, IdentifyParams};
 pub use pose::{estimate_pose, pose_information_bound, IdentifiedDot, PoseDiagnostics, PoseEstimate, PoseParams};
-pub use tracker::{locate_pattern, Mode, Tracker, VisionParams};
+pub use tracker::{locate_pattern, PoseSource, Tracker, VisionParams};
 
 pub use jointfree_scene::{Camera, GrayImage, Pattern};
 

@@ -16,6 +16,12 @@ pub struct Overlay {
     pub rgb: Vec<u8>,
 }
 
+/// The image as an 8-bit OpenCV matrix.
+pub(crate) fn to_mat_u8(image: &GrayImage) -> Result<Mat, VisionError> {
+    let bytes = image.to_u8();
+    Ok(Mat::new_rows_cols_with_data(image.height as i32, image.width as i32, &bytes)?.try_clone()?)
+}
+
 fn pt(x: f64, y: f64) -> Point {
     // 4 bits of sub-pixel precision (OpenCV's `shift`).
     Point::new((x * 16.0).round() as i32, (y * 16.0).round() as i32)
@@ -24,7 +30,7 @@ fn pt(x: f64, y: f64) -> Point {
 /// Draws the overlay. Detected dots: green; identified ids: yellow; the
 /// model's discs at the pose: magenta; axes x, y, z: red, green, blue.
 pub fn draw_overlay(image: &GrayImage, camera: &Camera, pattern: &Pattern, detected: &[RefinedDot], estimate: Option<&PoseEstimate>) -> Result<Overlay, VisionError> {
-    let grey = crate::baseline::to_mat_u8(image)?;
+    let grey = to_mat_u8(image)?;
     let mut bgr = Mat::default();
     opencv::imgproc::cvt_color(&grey, &mut bgr, opencv::imgproc::COLOR_GRAY2BGR, 0)?;
     let aa = opencv::imgproc::LINE_AA;

@@ -103,7 +103,7 @@ pub struct PoseEstimate {
     /// Dots detected in the image (before identification).
     pub dots_found: usize,
     pub dots_identified: usize,
-    pub mode: crate::Mode,
+    pub mode: crate::PoseSource,
     pub diagnostics: PoseDiagnostics,
 }
 
@@ -463,7 +463,7 @@ pub fn estimate_pose(dots: &[IdentifiedDot], camera: &Camera, pattern: &Pattern,
         reprojection_rms_px: rms,
         dots_found: n,
         dots_identified: n,
-        mode: crate::Mode::Detection,
+        mode: crate::PoseSource::Detection,
         diagnostics: PoseDiagnostics {
             iterations: total_it,
             bias_rounds: rounds,

@@ -5,7 +5,7 @@
 use jointfree_scene::{Camera, GrayImage, Pattern};
 use nalgebra::{Isometry3, Point3};
 
-use crate::centroid::{refine_dot, Ellipse};
+use crate::centroid::{refine_dot, DotRefusal, Ellipse};
 use crate::detect::{check_image, detect_dots, DotParams};
 use crate::geometry::project_disc;
 use crate::identify::{identify, IdentifyParams};
@@ -14,7 +14,7 @@ use crate::{RefinedDot, VisionError};
 
 /// How a pose was found.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Mode {
+pub enum PoseSource {
     /// Dots detected in the whole image and identified.
     Detection,
     /// Dots measured in windows predicted from the previous pose.
@@ -97,8 +97,9 @@ fn detect_and_pose(image: &GrayImage, camera: &Camera, pattern: &Pattern, prior:
         dp.decimation = d;
         let det = detect_dots(image, &dp)?;
         let found = det.dots.len();
-        if found < crate::MIN_DOTS && det.diagnostics.blurred > 0 {
-            return Err(VisionError::TooBlurred { blurred: det.diagnostics.blurred, spread_px: crate::MAX_EDGE_SPREAD_PX, found, needed: crate::MIN_DOTS });
+        let blurred = det.diagnostics.refused.count(DotRefusal::Blurred);
+        if found < crate::MIN_DOTS && blurred > 0 {
+            return Err(VisionError::TooBlurred { blurred, spread_px: crate::MAX_EDGE_SPREAD_PX, found, needed: crate::MIN_DOTS });
         }
         let attempt = (|| {
             let id = identify(&det.dots, camera, pattern, prior, &params.identify)?;
@@ -117,7 +118,7 @@ fn detect_and_pose(image: &GrayImage, camera: &Camera, pattern: &Pattern, prior:
                 est
             };
             est.dots_found = found;
-            est.mode = crate::Mode::Detection;
+            est.mode = crate::PoseSource::Detection;
             Ok(est)
         })();
         match attempt {
@@ -220,7 +221,7 @@ impl Tracker {
             if cp.edge_extra_px.is_none() {
                 cp.edge_extra_px = self.edge_extra.get(id).copied().flatten();
             }
-            let Some(d) = refine_dot(image, &init, self.pattern.polarity, 2.0, &cp) else { continue };
+            let Ok(d) = refine_dot(image, &init, self.pattern.polarity, 2.0, &cp) else { continue };
             if (d.centroid - c).norm() > p.track_window_px || (d.area / pred.area).ln().abs() > 0.5 {
                 continue;
             }
@@ -258,7 +259,7 @@ impl Tracker {
             return Err(VisionError::NoConvergence { reason: "tracked pose moved beyond the search windows".into() });
         }
         est.dots_found = dots.len();
-        est.mode = Mode::Tracking;
+        est.mode = PoseSource::Tracking;
         Ok(est)
     }
 }

@@ -12,7 +12,7 @@ use jointfree_kinematics::se3::pose_distance;
 use jointfree_scene::{GrayImage, Scenario};
 use jointfree_vision::synthetic::{render_ideal, to_image, SyntheticParams};
 use jointfree_vision::geometry::centroid_crb;
-use jointfree_vision::{locate_pattern, CentroidMethod, Mode, Tracker, VisionError, VisionParams};
+use jointfree_vision::{locate_pattern, CentroidMethod, PoseSource, Tracker, VisionError, VisionParams};
 use nalgebra::{Translation3, Vector3};
 
 fn look(s: &Scenario) -> SyntheticParams {
@@ -240,7 +240,7 @@ fn tracker_follows_a_path_and_recovers_from_a_jump() {
         let pose = pose_at(&s, 30.0 * a, 45.0, 20.0 * a, Vector3::new(0.02 * a, -0.01 * a, 0.01 * a));
         let (img, _) = jointfree_vision::synthetic::render(&cam, &pat, &pose, &SyntheticParams { seed: k, ..look(&s) });
         let est = t.update(&img).unwrap_or_else(|e| panic!("frame {k}: {e}"));
-        assert_eq!(est.mode, if k == 0 { Mode::Detection } else { Mode::Tracking }, "frame {k}");
+        assert_eq!(est.mode, if k == 0 { PoseSource::Detection } else { PoseSource::Tracking }, "frame {k}");
         let (dt, dr) = pose_distance(&est.camera_from_pattern, &pose);
         max_err = (max_err.0.max(dt), max_err.1.max(dr));
     }
@@ -250,7 +250,7 @@ fn tracker_follows_a_path_and_recovers_from_a_jump() {
     let pose = pose_at(&s, 10.0, 200.0, 120.0, Vector3::new(-0.05, 0.04, 0.0));
     let (img, _) = jointfree_vision::synthetic::render(&cam, &pat, &pose, &look(&s));
     let est = t.update(&img).expect("after the jump");
-    assert_eq!(est.mode, Mode::Detection);
+    assert_eq!(est.mode, PoseSource::Detection);
     let (dt, dr) = pose_distance(&est.camera_from_pattern, &pose);
     assert!(dt < 5e-5 && dr < 5e-4, "after the jump: {dt} m, {dr} rad");
 }

@@ -6,7 +6,7 @@
 use jointfree_kinematics::se3::pose_distance;
 use jointfree_render::{PatternLook, Renderer};
 use jointfree_scene::Scenario;
-use jointfree_vision::{locate_pattern, Mode, Tracker, VisionParams};
+use jointfree_vision::{locate_pattern, PoseSource, Tracker, VisionParams};
 
 #[test]
 fn a_still_pattern_tracked_for_120_frames_stays_on_the_truth() {
@@ -28,7 +28,7 @@ fn a_still_pattern_tracked_for_120_frames_stays_on_the_truth() {
         assert!(dt < 30e-6 && dr < 1e-3, "frame {k}: tracked pose {:.1} µm, {:.3} mrad from the truth", dt * 1e6, dr * 1e3);
         sq_track += dt * dt;
         sq_detect += pose_distance(&det.camera_from_pattern, &truth).0.powi(2);
-        tracked += usize::from(est.mode == Mode::Tracking);
+        tracked += usize::from(est.mode == PoseSource::Tracking);
     }
     let (rt, rd) = ((sq_track / frames as f64).sqrt(), (sq_detect / frames as f64).sqrt());
     eprintln!("tracking {:.2} µm RMS, detection {:.2} µm RMS, {tracked} of {frames} frames tracked", rt * 1e6, rd * 1e6);

@@ -1,0 +1,367 @@
+//! The ring window: the pixels between two ellipses about a dot (its
+//! background ring, its interior, its edge band), and the grey-level planes
+//! fitted over them (the plate's, the dot's) with the noise they show.
+
+// `!(x > limit)` is deliberate below: a NaN must fail every check.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+use nalgebra::{Matrix2, Matrix3, Point2, Vector3};
+
+use super::DotRefusal;
+
+/// `x.floor() as i64` without the libm call the baseline x86-64 target
+/// makes for `floor` (these run for every row of every pass).
+#[inline]
+pub(super) fn ifloor(x: f64) -> i64 {
+    let i = x as i64;
+    if (i as f64) > x {
+        i.saturating_sub(1)
+    } else {
+        i
+    }
+}
+
+/// `x.ceil() as i64`, as [`ifloor`].
+#[inline]
+pub(super) fn iceil(x: f64) -> i64 {
+    let i = x as i64;
+    if (i as f64) < x {
+        i.saturating_add(1)
+    } else {
+        i
+    }
+}
+
+/// Integer x range of a row where the Mahalanobis radius (relative to the
+/// boundary) is at most `s`.
+#[inline]
+pub(super) fn span(inv: &Matrix2<f64>, cx: f64, dy: f64, s: f64) -> Option<(f64, f64)> {
+    let (a, b, c) = (inv[(0, 0)], inv[(0, 1)], inv[(1, 1)]);
+    let k = 4.0 * s * s;
+    let disc = b * b * dy * dy - a * (c * dy * dy - k);
+    if disc < 0.0 || a <= 0.0 {
+        return None;
+    }
+    let r = disc.sqrt();
+    Some((cx + (-b * dy - r) / a, cx + (-b * dy + r) / a))
+}
+
+/// Where one dot's passes read the image: the image's pixels, the dot's
+/// current ellipse (centre and inverse second moments; a Mahalanobis
+/// radius `s` below is relative to its boundary, 1 on it) and the rows
+/// the window covers. Every pass over a ring, a band or the interior of
+/// the dot takes its pixels from here.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct RingWindow<'a> {
+    pub data: &'a [u16],
+    pub width: i64,
+    pub height: i64,
+    pub inv: Matrix2<f64>,
+    pub cx: f64,
+    pub cy: f64,
+    /// Rows y0..=y1, inside the image.
+    pub y0: i64,
+    pub y1: i64,
+}
+
+impl RingWindow<'_> {
+    /// The x range of the row `dy` below the centre where the radius is at most `s`.
+    #[inline]
+    pub fn span(&self, dy: f64, s: f64) -> Option<(f64, f64)> {
+        span(&self.inv, self.cx, dy, s)
+    }
+
+    /// Row `y` of the image.
+    #[inline]
+    pub fn row(&self, y: i64) -> &[u16] {
+        &self.data[(y * self.width) as usize..((y + 1) * self.width) as usize]
+    }
+
+    /// Calls `f(dx, dy, value)` for every pixel between the radii `s_in`
+    /// (0 or less: none) and `s_out`, clamped to the image.
+    pub fn pixels(&self, s_in: f64, s_out: f64, mut f: impl FnMut(f64, f64, u16)) {
+        let cx = self.cx;
+        self.segments(s_in, s_out, |dy, a, row| {
+            for (i, &v) in row.iter().enumerate() {
+                f((a + i as i64) as f64 - cx, dy, v);
+            }
+        });
+    }
+
+    /// The same pixels as [`RingWindow::pixels`], a row segment at a time:
+    /// `f(dy, first x, pixels)`, segments non-empty, in the same order.
+    pub fn segments(&self, s_in: f64, s_out: f64, mut f: impl FnMut(f64, i64, &[u16])) {
+        let w = self.width;
+        for y in self.y0..=self.y1 {
+            let dy = y as f64 - self.cy;
+            let Some((xo0, xo1)) = self.span(dy, s_out) else { continue };
+            let xa = iceil(xo0).max(0);
+            let xb = ifloor(xo1).min(w - 1);
+            let (ia, ib) = match if s_in > 0.0 { self.span(dy, s_in) } else { None } {
+                Some((i0, i1)) if ifloor(i1) >= iceil(i0) => (iceil(i0), ifloor(i1)),
+                _ => (xb + 1, xb),
+            };
+            let row = self.row(y);
+            // Left of the inner span, then right of it (or the whole row when
+            // the inner ellipse does not reach this row).
+            for (a, b) in [(xa, (ia - 1).min(xb)), ((ib + 1).max(xa), xb)] {
+                if a <= b {
+                    f(dy, a, &row[a as usize..=b as usize]);
+                }
+                if ia > ib {
+                    break;
+                }
+            }
+        }
+    }
+
+    /// The plane sums of the pixels between the radii `s_in` (0: none) and
+    /// `s_out`. With `clip`, pixels further than it from the given plane are
+    /// left out of the plane sums (the clipped count, of pixels at 0 or
+    /// `max`, covers every pixel); with `pairs` (unclipped only) the
+    /// neighbour differences are summed too.
+    pub fn plane_sums(&self, s_in: f64, s_out: f64, clip: Option<(Vector3<f64>, f64)>, max: u16, pairs: bool) -> PlaneSums {
+        let mut s = PlaneSums::default();
+        if clip.is_none() {
+            // Unclipped, each segment's geometry sums are closed forms and its
+            // grey-level sums exact integers: the per-pixel work is three
+            // integer sums and a compare (this runs on every dot every frame).
+            self.segments(s_in, s_out, |dy, a, row| {
+                let (s0, s1, s2, lag, clipped) = if pairs { segment_sums::<true>(row, max) } else { segment_sums::<false>(row, max) };
+                if pairs {
+                    let (first, last) = (row[0] as u64, row[row.len() - 1] as u64);
+                    s.pairs += (row.len() - 1) as f64;
+                    s.sd += last as f64 - first as f64;
+                    s.sdd += (2 * s2 - first * first - last * last - 2 * lag) as f64;
+                }
+                let n = row.len() as f64;
+                let ua = a as f64 - self.cx;
+                let sum_dx = n * ua + n * (n - 1.0) / 2.0;
+                s.n += n;
+                s.sx += sum_dx;
+                s.sy += n * dy;
+                s.sxx += n * ua * ua + ua * n * (n - 1.0) + (n - 1.0) * n * (2.0 * n - 1.0) / 6.0;
+                s.sxy += sum_dx * dy;
+                s.syy += n * dy * dy;
+                let (s0, s1) = (s0 as f64, s1 as f64);
+                s.sv += s0;
+                s.svx += s1 + ua * s0;
+                s.svy += dy * s0;
+                s.svv += s2 as f64;
+                s.clipped += clipped;
+            });
+            return s;
+        }
+        self.pixels(s_in, s_out, |dx, dy, raw| {
+            if raw == 0 || raw >= max {
+                s.clipped += 1;
+            }
+            let v = raw as f64;
+            if let Some((p, c)) = clip {
+                if (v - (p[0] + p[1] * dx + p[2] * dy)).abs() > c {
+                    return;
+                }
+            }
+            s.n += 1.0;
+            s.sx += dx;
+            s.sy += dy;
+            s.sxx += dx * dx;
+            s.sxy += dx * dy;
+            s.syy += dy * dy;
+            s.sv += v;
+            s.svx += v * dx;
+            s.svy += v * dy;
+            s.svv += v * v;
+        });
+        s
+    }
+
+    /// The plane fit over the pixels between the radii, optionally clipped.
+    pub fn plane_fit(&self, s_in: f64, s_out: f64, clip: Option<(Vector3<f64>, f64)>) -> Option<(Vector3<f64>, f64)> {
+        solve_plane(&self.plane_sums(s_in, s_out, clip, u16::MAX, false))
+    }
+}
+
+/// Sums over the pixels between the Mahalanobis radii `s_in` (0: none)
+/// and `s_out` for a least-squares plane, and the count of clipped pixels
+/// (0 or full scale) among all of them.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct PlaneSums {
+    n: f64,
+    sx: f64,
+    sy: f64,
+    sxx: f64,
+    sxy: f64,
+    syy: f64,
+    sv: f64,
+    svx: f64,
+    svy: f64,
+    svv: f64,
+    clipped: usize,
+    /// Horizontal neighbour pairs, the sum of their differences and of
+    /// their squares (the unclipped pass only).
+    pairs: f64,
+    sd: f64,
+    sdd: f64,
+}
+
+impl PlaneSums {
+    /// The noise's correlation area, pixels (1: white), given the
+    /// residual variance `var` of the plane fitted to these pixels.
+    /// Neighbour differences cancel the plane (its x slope is their mean,
+    /// its y slope cancels within a row): Var(d) = 2 σ² (1 - ρ). For noise
+    /// smoothed by a Gaussian, ρ = exp(-1 / 4s²) and the correlation area
+    /// is 4π s² = -π / ln ρ; it multiplies the variance of any smooth
+    /// weighted sum of the pixels, as a centroid is.
+    pub(super) fn correlation_area(&self, var: f64) -> f64 {
+        if !(self.pairs >= 16.0 && var > 0.0) {
+            return 1.0;
+        }
+        let md = self.sd / self.pairs;
+        let var_d = (self.sdd / self.pairs - md * md).max(0.0);
+        let rho = (1.0 - var_d / (2.0 * var)).min(0.995);
+        if rho <= (-std::f64::consts::PI).exp() {
+            return 1.0;
+        }
+        (-std::f64::consts::PI / rho.ln()).max(1.0)
+    }
+
+    /// Mean and variance of the grey levels (variance 0 and the sum as the
+    /// mean when fewer than 2 pixels).
+    pub(super) fn level(&self) -> (f64, f64) {
+        if self.n < 2.0 {
+            return (0.0, self.sv);
+        }
+        let m = self.sv / self.n;
+        (((self.svv - self.sv * m) / (self.n - 1.0)).max(0.0), m)
+    }
+}
+
+/// Σv, Σv·i, Σv², (with LAG) the neighbour products Σ v_i v_(i+1), and the
+/// count of clipped pixels of one row segment: exact integers.
+#[inline]
+fn segment_sums<const LAG: bool>(row: &[u16], max: u16) -> (u64, u64, u64, u64, usize) {
+    let (mut s0, mut s1, mut s2, mut lag, mut clipped) = (0u64, 0u64, 0u64, 0u64, 0usize);
+    let mut prev = 0u64;
+    for (i, &raw) in row.iter().enumerate() {
+        let v = raw as u64;
+        s0 += v;
+        s1 += v * i as u64;
+        s2 += v * v;
+        if LAG {
+            lag += prev * v;
+            prev = v;
+        }
+        clipped += (raw == 0 || raw >= max) as usize;
+    }
+    (s0, s1, s2, lag, clipped)
+}
+
+/// Least-squares plane `v = p0 + p1 dx + p2 dy` from its sums, and the
+/// residual variance.
+pub(super) fn solve_plane(s: &PlaneSums) -> Option<(Vector3<f64>, f64)> {
+    let PlaneSums { n, sx, sy, sxx, sxy, syy, sv, svx, svy, svv, .. } = *s;
+    if n < 8.0 {
+        return None;
+    }
+    let ata = Matrix3::new(n, sx, sy, sx, sxx, sxy, sy, sxy, syy);
+    let atb = Vector3::new(sv, svx, svy);
+    let inv = ata.try_inverse()?;
+    let p = inv * atb;
+    let sse = (svv - 2.0 * p.dot(&atb) + (p.transpose() * inv.try_inverse().unwrap_or(ata) * p)[0]).max(0.0);
+    let var = sse / (n - 3.0).max(1.0);
+    // Keep the slope only where it is significant (about 3σ): a fitted
+    // slope of pure noise would add its own noise to the centroid.
+    let slope = nalgebra::Vector2::new(p[1], p[2]);
+    let cov = nalgebra::Matrix2::new(inv[(1, 1)], inv[(1, 2)], inv[(2, 1)], inv[(2, 2)]) * var;
+    let significant = cov.try_inverse().map(|ci| (slope.transpose() * ci * slope)[0] > 11.8).unwrap_or(false);
+    if !significant {
+        return Some((Vector3::new(sv / n, 0.0, 0.0), (svv - sv * sv / n).max(0.0) / (n - 1.0)));
+    }
+    Some((p, var))
+}
+
+/// The grey levels about one dot: the plate's and the dot's, each a plane
+/// about `origin` (the dot may vary across it: a highlight, vignetting),
+/// and the noise measured with them.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Levels {
+    /// The plate: `bg0 + bg1 dx + bg2 dy` about `origin`.
+    pub bg: Vector3<f64>,
+    pub origin: Point2<f64>,
+    /// The dot: `fg + fg_grad · (dx, dy)` about `origin`.
+    pub fg: f64,
+    pub fg_grad: (f64, f64),
+    /// Per-pixel noise variance of the edge pixels, grey levels².
+    pub sigma2: f64,
+    /// The noise's correlation area, pixels (1: white).
+    pub corr_area: f64,
+    /// RMS residual of the plate plane over the ring, grey levels.
+    pub ring_res: f64,
+    /// Fraction of the ring's pixels clipped (0 or full scale).
+    pub ring_clipped: f64,
+}
+
+impl Levels {
+    /// Before any fit (every pass fits them before reading them).
+    pub fn unfitted(origin: Point2<f64>) -> Self {
+        Self { bg: Vector3::zeros(), origin, fg: 0.0, fg_grad: (0.0, 0.0), sigma2: 0.0, corr_area: 1.0, ring_res: 0.0, ring_clipped: 0.0 }
+    }
+
+    /// The plate's level at (x, y).
+    #[inline]
+    pub fn plate(&self, x: f64, y: f64) -> f64 {
+        self.bg[0] + self.bg[1] * (x - self.origin.x) + self.bg[2] * (y - self.origin.y)
+    }
+
+    /// The dot's level at (x, y).
+    #[inline]
+    pub fn dot(&self, x: f64, y: f64) -> f64 {
+        self.fg + self.fg_grad.0 * (x - self.origin.x) + self.fg_grad.1 * (y - self.origin.y)
+    }
+
+    /// Fits the plate plane to the ring between the radii `s_ring_in` and
+    /// `s_ring_out` (a second pass, clipped, when the ring is noisier than
+    /// the dot: something else intrudes) and the dot's plane to its
+    /// interior within `s_fg`, about the window's centre. `NoBackground`
+    /// when the ring holds too few pixels for a plane.
+    pub fn fit(win: &RingWindow<'_>, s_ring_in: f64, s_ring_out: f64, s_fg: f64, max_value: u16) -> Result<Self, DotRefusal> {
+        let ring = win.plane_sums(s_ring_in, s_ring_out, None, max_value, true);
+        let (plane0, res0) = solve_plane(&ring).ok_or(DotRefusal::NoBackground)?;
+        let ring_clipped = ring.clipped as f64 / ring.n.max(1.0);
+        let corr_area = ring.correlation_area(res0);
+        let (mut plane, mut res2) = (plane0, res0);
+        // One pass over the interior gives its level and spread and its plane.
+        let interior = win.plane_sums(0.0, if s_fg > 0.3 { s_fg } else { 0.3 }, None, max_value, false);
+        let (vf, mf) = interior.level();
+        if res0 > 2.5 * vf.max(0.25) {
+            let clip = 3.5 * vf.max(0.25).sqrt();
+            if let Some((p1, r1)) = win.plane_fit(s_ring_in, s_ring_out, Some((plane0, clip))) {
+                plane = p1;
+                res2 = r1;
+            }
+        }
+        let (cx, cy) = (win.cx, win.cy);
+        let mut fg = if mf != 0.0 || vf != 0.0 { mf } else { win.data[(cy.round() as i64 * win.width + cx.round() as i64) as usize] as f64 };
+        let mut fg_grad = (0.0, 0.0);
+        let mut var_f = vf;
+        if s_fg > 0.3 {
+            if let Some((fp, fr)) = solve_plane(&interior) {
+                fg = fp[0];
+                fg_grad = (fp[1], fp[2]);
+                var_f = fr;
+            }
+        }
+        Ok(Self {
+            bg: plane,
+            origin: Point2::new(cx, cy),
+            fg,
+            fg_grad,
+            // Edge pixels sit between the two levels: average their noise.
+            sigma2: 0.5 * (res2 + if s_fg > 0.3 { var_f } else { res2 }),
+            corr_area,
+            ring_res: res2.sqrt(),
+            ring_clipped,
+        })
+    }
+}
