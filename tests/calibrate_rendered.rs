@@ -6,7 +6,7 @@
 //! Needs a GPU adapter (lavapipe in CI) and fails loudly without one.
 
 use jointfree_calib::synth::{limit_observations, SynthData, SynthSpec};
-use jointfree_calib::{calibrate, covariance_from_rvec, CalibParams, Calibration, Method, Observation};
+use jointfree_calib::{calibrate, covariance_from_rvec, CalibParams, CalibrationEstimate, Method, Observation};
 use jointfree_render::{PatternLook, Renderer};
 use jointfree_scene::Scenario;
 
@@ -53,14 +53,14 @@ impl Bench {
     }
 }
 
-fn sq_errors(c: &Calibration, s: &Scenario) -> (f64, f64) {
+fn sq_errors(c: &CalibrationEstimate, s: &Scenario) -> (f64, f64) {
     let t = s.true_model();
     let a = c.legs.iter().map(|l| (l.a - t.a[l.leg]).norm_squared()).sum::<f64>() / 6.0;
     let b = c.legs.iter().map(|l| (l.b - t.b[l.leg]).norm_squared()).sum::<f64>() / 6.0;
     (a, b)
 }
 
-fn run(obs: &[Observation], method: Method) -> Calibration {
+fn run(obs: &[Observation], method: Method) -> CalibrationEstimate {
     calibrate(obs, &CalibParams { method, ..CalibParams::default() }).expect("calibrates")
 }
 

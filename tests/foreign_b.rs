@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 
-use jointfree_calib::{calibrate, covariance_from_rvec, CalibParams, Calibration, Method, Observation};
+use jointfree_calib::{calibrate, covariance_from_rvec, CalibParams, CalibrationEstimate, Method, Observation};
 use jointfree_kinematics::se3::pose_distance;
 use jointfree_scene::dataset::{Dataset, Truth};
 use jointfree_scene::GrayImage;
@@ -16,7 +16,7 @@ fn folder() -> PathBuf {
 }
 
 /// (RMS, max) of the A_i and B_i errors, metres.
-fn errors(c: &Calibration, t: &Truth) -> ((f64, f64), (f64, f64)) {
+fn errors(c: &CalibrationEstimate, t: &Truth) -> ((f64, f64), (f64, f64)) {
     let ea: Vec<f64> = c.legs.iter().zip(&t.legs).map(|(l, t)| (l.a - Vector3::from(t.a)).norm()).collect();
     let eb: Vec<f64> = c.legs.iter().zip(&t.legs).map(|(l, t)| (l.b - Vector3::from(t.b)).norm()).collect();
     let rms = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt();

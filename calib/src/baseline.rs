@@ -1,6 +1,7 @@
 //! Baselines, for benchmarks and cross-checks: the paper's literal eq. 30
 //! over all pairs at the same limit, and the production solver with a
-//! finite-difference Jacobian.
+//! finite-difference Jacobian. (Built for the tests and with the `bench`
+//! feature.)
 
 use std::time::Instant;
 
@@ -9,16 +10,56 @@ use nalgebra::{DMatrix, DVector, Dyn, Owned, Vector3};
 use rayon::prelude::*;
 
 use crate::linear::closed_form;
-use crate::problem::Row;
-use crate::solve::{check_inputs, select_rows};
-use crate::{CalibError, CalibParams, Calibration, Method, Observation};
+use crate::problem::{central_differences, LegProblem, Row};
+use crate::solve::{calibrate_with, check_inputs, levenberg_marquardt, select_rows, Passes};
+use crate::{CalibError, CalibParams, CalibrationEstimate, Method, Observation};
 use jointfree_kinematics::LEGS;
 
 /// The production solver with central finite differences in place of the
 /// analytic Jacobian.
-pub fn calibrate_finite_differences(obs: &[Observation], params: &CalibParams) -> Result<Calibration, CalibError> {
-    crate::solve::calibrate_impl(obs, params, true)
+pub fn calibrate_finite_differences(obs: &[Observation], params: &CalibParams) -> Result<CalibrationEstimate, CalibError> {
+    calibrate_with(obs, params, finite_difference_pass)
 }
+
+/// [`crate::solve::lm_pass`] on the finite-difference Jacobian.
+fn finite_difference_pass(problem: LegProblem<'_>, params: &CalibParams, passes: &mut Passes) -> DVector<f64> {
+    let (p, report) = levenberg_marquardt(params).minimize(FiniteDifferenceProblem(problem));
+    passes.record(p.0.jacobians.get(), &report);
+    p.0.x
+}
+
+/// The same problem with a central finite-difference Jacobian: the
+/// benchmark's baseline.
+#[derive(Debug, Clone)]
+struct FiniteDifferenceProblem<'a>(LegProblem<'a>);
+
+impl LeastSquaresProblem<f64, Dyn, Dyn> for FiniteDifferenceProblem<'_> {
+    type ResidualStorage = Owned<f64, Dyn>;
+    type JacobianStorage = Owned<f64, Dyn, Dyn>;
+    type ParameterStorage = Owned<f64, Dyn>;
+
+    fn set_params(&mut self, x: &DVector<f64>) {
+        self.0.x.copy_from(x);
+    }
+
+    fn params(&self) -> DVector<f64> {
+        self.0.x.clone()
+    }
+
+    fn residuals(&self) -> Option<DVector<f64>> {
+        Some(self.0.evaluate(false).0)
+    }
+
+    fn jacobian(&self) -> Option<DMatrix<f64>> {
+        self.0.jacobians.set(self.0.jacobians.get() + 1);
+        let mut p = self.0.clone();
+        Some(central_differences(&self.0.x, |x| {
+            p.x.copy_from(x);
+            p.evaluate(false).0
+        }))
+    }
+}
+
 
 /// One leg by the literal eq. 30.
 #[derive(Debug, Clone, PartialEq)]
@@ -120,4 +161,35 @@ pub fn eq30_pairs_all(obs: &[Observation], tolerance: f64) -> Result<(Vec<PairsL
     let t0 = Instant::now();
     let legs: Result<Vec<_>, _> = (0..LEGS).into_par_iter().map(|leg| eq30_pairs(obs, leg, tolerance)).collect();
     Ok((legs?, t0.elapsed().as_secs_f64()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::{limit_observations, SynthSpec};
+    use crate::calibrate;
+    use jointfree_scene::Scenario;
+
+    #[test]
+    fn literal_eq30_over_pairs_finds_the_same_parameters() {
+        // Eq. 30 over all 2 x 496 pairs is least squares on squared lengths with
+        // free L_s²; ours fits the lengths (the ML weighting for stop scatter).
+        // On the same data they agree well inside the uncertainty.
+        let s = Scenario::default_scenario();
+        let d = limit_observations(&s.true_model(), &s.true_limits(), &s.home_pose(), &SynthSpec { seed: 5, ..SynthSpec::default() }).expect("limit poses reachable");
+        let obs = d.with_true_poses();
+        let ours = calibrate(&obs, &CalibParams { method: Method::JointFree, ..CalibParams::default() }).expect("calibrates");
+        let (pairs, _) = eq30_pairs_all(&obs, 1e-12).expect("pairs");
+        for (l, p) in ours.legs.iter().zip(&pairs) {
+            assert_eq!(p.pairs, 2 * 32 * 31 / 2);
+            let da = (l.a - p.a).norm() / l.sigma_a.norm();
+            let db = (l.b - p.b).norm() / l.sigma_b.norm();
+            assert!(da < 0.5 && db < 0.5, "leg {}: eq. 30 differs by {da:.2}σ on A, {db:.2}σ on B", l.leg);
+        }
+        // And finite-difference Jacobians reach the same minimum.
+        let fd = calibrate_finite_differences(&obs, &CalibParams::default()).expect("fd");
+        for (l, f) in ours.legs.iter().zip(&fd.legs) {
+            assert!((l.a - f.a).norm() < 1e-8 && (l.b - f.b).norm() < 1e-8);
+        }
+    }
 }

@@ -81,7 +81,11 @@ pub fn run(runs: usize) -> Result<BenchFigures, CalibError> {
 
 #[cfg(test)]
 mod tests {
+    // The benchmark itself, in release a few seconds: not in a plain
+    // `cargo test` (run it with `cargo test -p jointfree-calib --features
+    // bench -- --ignored`).
     #[test]
+    #[ignore = "runs the benchmark"]
     fn figures_come_out_finite() {
         let f = super::run(1).expect("solves");
         for (k, v) in f.entries() {

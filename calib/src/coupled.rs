@@ -10,15 +10,11 @@
 //! per-leg solutions are the start; `σ_e,i` (stop repeatability, encoder
 //! noise) are their variance components.
 
-use std::cell::Cell;
+use nalgebra::{DMatrix, DVector};
 
-use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
-use nalgebra::{DMatrix, DVector, Dyn, Owned, Vector3};
-
-use crate::problem::Row;
-use crate::solve::{identifiability_from_covariance, length_gradient, limit_mean};
+use crate::problem::{leg_eval, Row};
+use crate::solve::{identifiability_from_covariance, length_gradient};
 use crate::{CalibError, CalibParams, ImageResidual, LegCalibration, Method, Observation};
-use jointfree_kinematics::limits::LegState;
 
 #[derive(Debug)]
 struct Group {
@@ -32,32 +28,13 @@ struct Group {
 }
 
 #[derive(Debug)]
-struct CoupledProblem<'a> {
+pub(crate) struct CoupledProblem<'a> {
     rows: &'a [Vec<Row>],
     groups: &'a [Group],
     offsets: Vec<usize>,
     method: Method,
     x: DVector<f64>,
     m: usize,
-    jacobians: Cell<usize>,
-}
-
-/// Raw residual of one row, the gradient on A and B, and the index of the
-/// extra parameter with derivative −1 (if any), relative to the leg's block.
-#[inline]
-fn leg_eval(row: &Row, method: Method, x: &[f64]) -> (f64, [f64; 6], Option<usize>) {
-    let a = Vector3::new(x[0], x[1], x[2]);
-    let b = Vector3::new(x[3], x[4], x[5]);
-    let d = row.leg_vector(&a, &b);
-    let len = d.norm();
-    let (target, extra) = match method {
-        Method::JointFree => (x[6 + row.side], Some(6 + row.side)),
-        Method::Joints => (row.q + x[6], Some(6)),
-        Method::InverseModel => (row.q, None),
-    };
-    let u = d / len;
-    let ub = row.r.transpose() * u;
-    (len - target, [-u.x, -u.y, -u.z, ub.x, ub.y, ub.z], extra)
 }
 
 impl CoupledProblem<'_> {
@@ -149,21 +126,15 @@ impl CoupledProblem<'_> {
     }
 }
 
-/// Which solver refines the coupled problem.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum CoupledSolver {
-    /// Marquardt steps on the block-assembled normal equations (P x P):
-    /// the problem's Jacobian is block-sparse before whitening, so this is
-    /// an order of magnitude cheaper than a dense QR of the 384 x 48
-    /// whitened Jacobian.
-    Normal,
-    /// The `levenberg-marquardt` crate on the whitened residuals (cross-check).
-    #[cfg_attr(not(test), allow(dead_code))]
-    Crate,
-}
+/// How the coupled problem is minimised from its current `x`, given the
+/// tolerance and the iteration budget: returns (iterations, converged, why).
+pub(crate) type Minimizer = fn(&mut CoupledProblem<'_>, f64, usize) -> (usize, bool, String);
 
-/// Marquardt's method on the normal equations; returns (iterations, converged, why).
-fn marquardt(problem: &mut CoupledProblem<'_>, tol: f64, max_iterations: usize) -> (usize, bool, String) {
+/// Marquardt's method on the normal equations (P x P): the problem's
+/// Jacobian is block-sparse before whitening, so this is an order of
+/// magnitude cheaper than a dense QR of the 384 x 48 whitened Jacobian
+/// (the `levenberg-marquardt` crate's way, the cross-check in the tests).
+pub(crate) fn marquardt(problem: &mut CoupledProblem<'_>, tol: f64, max_iterations: usize) -> (usize, bool, String) {
     let mut lambda = 1e-4;
     let (mut cost, mut h, mut g) = problem.normal_equations();
     for it in 1..=max_iterations {
@@ -209,31 +180,12 @@ fn marquardt(problem: &mut CoupledProblem<'_>, tol: f64, max_iterations: usize) 
     (max_iterations, false, "iteration limit".into())
 }
 
-impl LeastSquaresProblem<f64, Dyn, Dyn> for CoupledProblem<'_> {
-    type ResidualStorage = Owned<f64, Dyn>;
-    type JacobianStorage = Owned<f64, Dyn, Dyn>;
-    type ParameterStorage = Owned<f64, Dyn>;
-    fn set_params(&mut self, x: &DVector<f64>) {
-        self.x.copy_from(x);
-    }
-    fn params(&self) -> DVector<f64> {
-        self.x.clone()
-    }
-    fn residuals(&self) -> Option<DVector<f64>> {
-        Some(self.evaluate(false).0)
-    }
-    fn jacobian(&self) -> Option<DMatrix<f64>> {
-        self.jacobians.set(self.jacobians.get() + 1);
-        self.evaluate(true).1
-    }
-}
-
 pub(crate) fn refine(
     obs: &[Observation],
     params: &CalibParams,
     legs: &mut [LegCalibration],
     rows: &[Vec<Row>],
-    solver: CoupledSolver,
+    minimize: Minimizer,
 ) -> Result<(), CalibError> {
     let mut offsets = Vec::with_capacity(legs.len());
     let mut x = Vec::new();
@@ -310,19 +262,15 @@ pub(crate) fn refine(
                     c[(i, i)] += reg;
                 }
                 let sd = (0..n).map(|i| c[(i, i)].sqrt()).collect();
-                let leg = en[0].0;
-                let chol = c.cholesky().ok_or_else(|| CalibError::SolverFailed { leg, reason: "residual covariance not positive definite".into() })?;
-                let linv = chol.l().try_inverse().ok_or_else(|| CalibError::SolverFailed { leg, reason: "singular residual covariance".into() })?;
+                let image = rows[en[0].0][en[0].1].image;
+                let failed = |what: &str| CalibError::JointRefinementFailed { reason: format!("image {image}: {what}") };
+                let chol = c.cholesky().ok_or_else(|| failed("residual covariance not positive definite"))?;
+                let linv = chol.l().try_inverse().ok_or_else(|| failed("singular residual covariance"))?;
                 let w = linv.transpose() * &linv;
                 Ok(Group { entries: en.clone(), linv, w, sd })
             })
             .collect()
     };
-    let lm = LevenbergMarquardt::new()
-        .with_ftol(params.tolerance)
-        .with_xtol(params.tolerance)
-        .with_gtol(params.tolerance)
-        .with_patience(params.patience);
     let mut x = x;
     let mut s2e = variance_component(&raw(&x));
     let mut iterations = 0;
@@ -330,21 +278,11 @@ pub(crate) fn refine(
     let mut outcome = (false, String::new());
     // Two rounds: solve with the current σ_e², re-estimate it at the solution.
     for round in 0..2 {
-        let mut problem = CoupledProblem { rows, groups: &groups, offsets: offsets.clone(), method: params.method, x: x.clone(), m, jacobians: Cell::new(0) };
-        match solver {
-            CoupledSolver::Normal => {
-                let (it, ok, why) = marquardt(&mut problem, params.tolerance, params.patience);
-                iterations += it;
-                outcome = (ok, why);
-                x = problem.x;
-            }
-            CoupledSolver::Crate => {
-                let (problem, rep) = lm.minimize(problem);
-                iterations += problem.jacobians.get();
-                outcome = (rep.termination.was_successful(), format!("{:?}", rep.termination));
-                x = problem.x;
-            }
-        }
+        let mut problem = CoupledProblem { rows, groups: &groups, offsets: offsets.clone(), method: params.method, x: x.clone(), m };
+        let (it, ok, why) = minimize(&mut problem, params.tolerance, params.patience);
+        iterations += it;
+        outcome = (ok, why);
+        x = problem.x;
         if round == 0 {
             s2e = variance_component(&raw(&x));
             groups = build(s2e)?;
@@ -353,7 +291,7 @@ pub(crate) fn refine(
     for l in legs.iter_mut() {
         l.extra_sigma = s2e.sqrt();
     }
-    let problem = CoupledProblem { rows, groups: &groups, offsets: offsets.clone(), method: params.method, x, m, jacobians: Cell::new(0) };
+    let problem = CoupledProblem { rows, groups: &groups, offsets: offsets.clone(), method: params.method, x, m };
     let (cost, h, _) = problem.normal_equations();
     let s2 = 2.0 * cost / dof;
     // Covariance s² (JᵀWJ)⁻¹, by eigen-decomposition so that a direction the
@@ -373,36 +311,9 @@ pub(crate) fn refine(
     for (leg, l) in legs.iter_mut().enumerate() {
         let off = offsets[leg];
         let pl = l.parameters.len();
-        l.parameters = x.rows(off, pl).into_owned();
-        l.covariance = cov.view((off, off), (pl, pl)).into_owned();
-        l.a = Vector3::new(x[off], x[off + 1], x[off + 2]);
-        l.b = Vector3::new(x[off + 3], x[off + 4], x[off + 5]);
-        let sd = |k: usize| l.covariance[(k, k)].max(0.0).sqrt();
-        l.sigma_a = Vector3::new(sd(0), sd(1), sd(2));
-        l.sigma_b = Vector3::new(sd(3), sd(4), sd(5));
-        for (k, name) in l.parameter_names.iter().enumerate().skip(6) {
-            match *name {
-                "q_min" => {
-                    l.q_min = Some(l.parameters[k]);
-                    l.sigma_q_min = Some(sd(k));
-                }
-                "q_max" => {
-                    l.q_max = Some(l.parameters[k]);
-                    l.sigma_q_max = Some(sd(k));
-                }
-                "q0" => {
-                    l.q0 = Some(l.parameters[k]);
-                    l.sigma_q0 = Some(sd(k));
-                }
-                _ => {}
-            }
-        }
-        if params.method != Method::JointFree {
-            l.q_min = limit_mean(obs, leg, &l.a, &l.b, LegState::Min);
-            l.q_max = limit_mean(obs, leg, &l.a, &l.b, LegState::Max);
-        }
+        l.set_solution(x.rows(off, pl).into_owned(), cov.view((off, off), (pl, pl)).into_owned(), obs, params.method);
         l.sigma0 = s2.sqrt();
-        l.identifiability = identifiability_from_covariance(&l.covariance, l.sigma0, &l.parameter_names);
+        l.identifiability = identifiability_from_covariance(&l.covariance, l.sigma0, &l.unknowns);
         l.iterations += iterations;
         l.converged = l.converged && converged;
         l.termination = format!("{} (joint refinement: {why})", l.termination);
@@ -424,7 +335,7 @@ pub(crate) fn refine(
         l.rms_residual = (sq[leg] / l.residuals.len().max(1) as f64).sqrt();
     }
     if x.iter().chain(cov.iter()).any(|v| !v.is_finite()) {
-        return Err(CalibError::SolverFailed { leg: 0, reason: "non-finite joint refinement".into() });
+        return Err(CalibError::JointRefinementFailed { reason: "non-finite solution".into() });
     }
     Ok(())
 }
@@ -433,7 +344,43 @@ pub(crate) fn refine(
 mod tests {
     use super::*;
     use crate::problem::central_differences;
-    use crate::solve::calibrate_leg_impl;
+    use crate::solve::{calibrate_leg_impl, lm_pass};
+    use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
+    use nalgebra::{Dyn, Owned};
+    use std::cell::Cell;
+
+    /// The coupled problem for the `levenberg-marquardt` crate, on the
+    /// whitened residuals: the cross-check of [`marquardt`].
+    struct Crate<'p, 'a> {
+        p: &'p mut CoupledProblem<'a>,
+        jacobians: Cell<usize>,
+    }
+
+    impl LeastSquaresProblem<f64, Dyn, Dyn> for Crate<'_, '_> {
+        type ResidualStorage = Owned<f64, Dyn>;
+        type JacobianStorage = Owned<f64, Dyn, Dyn>;
+        type ParameterStorage = Owned<f64, Dyn>;
+        fn set_params(&mut self, x: &DVector<f64>) {
+            self.p.x.copy_from(x);
+        }
+        fn params(&self) -> DVector<f64> {
+            self.p.x.clone()
+        }
+        fn residuals(&self) -> Option<DVector<f64>> {
+            Some(self.p.evaluate(false).0)
+        }
+        fn jacobian(&self) -> Option<DMatrix<f64>> {
+            self.jacobians.set(self.jacobians.get() + 1);
+            self.p.evaluate(true).1
+        }
+    }
+
+    /// A [`Minimizer`] by the crate.
+    fn crate_lm(problem: &mut CoupledProblem<'_>, tol: f64, patience: usize) -> (usize, bool, String) {
+        let lm = LevenbergMarquardt::new().with_ftol(tol).with_xtol(tol).with_gtol(tol).with_patience(patience);
+        let (done, rep) = lm.minimize(Crate { p: problem, jacobians: Cell::new(0) });
+        (done.jacobians.get(), rep.termination.was_successful(), format!("{:?}", rep.termination))
+    }
     use crate::synth::{limit_observations, PnpNoise, SynthSpec};
 
     fn setup(method: Method) -> (Vec<Observation>, CalibParams, Vec<LegCalibration>, Vec<Vec<Row>>) {
@@ -441,7 +388,7 @@ mod tests {
         let spec = SynthSpec { pnp: Some(PnpNoise { camera: s.camera_model(), pattern: s.pattern(), pixel_sigma: 0.01 }), seed: 3, ..SynthSpec::default() };
         let d = limit_observations(&s.true_model(), &s.true_limits(), &s.home_pose(), &spec).expect("reachable");
         let params = CalibParams { method, ..CalibParams::default() };
-        let (legs, rows) = (0..6).map(|i| calibrate_leg_impl(&d.observations, i, &params, false).expect("leg")).unzip();
+        let (legs, rows) = (0..6).map(|i| calibrate_leg_impl(&d.observations, i, &params, lm_pass).expect("leg")).unzip();
         (d.observations, params, legs, rows)
     }
 
@@ -449,7 +396,7 @@ mod tests {
     fn normal_equations_match_the_whitened_jacobian_and_finite_differences() {
         for method in [Method::JointFree, Method::Joints] {
             let (obs, params, mut legs, rows) = setup(method);
-            refine(&obs, &params, &mut legs, &rows, CoupledSolver::Normal).expect("refines");
+            refine(&obs, &params, &mut legs, &rows, marquardt).expect("refines");
             // Rebuild a problem at a perturbed point and compare the three.
             let mut offsets = vec![];
             let mut x = vec![];
@@ -475,7 +422,7 @@ mod tests {
                 })
                 .collect();
             let m = groups.iter().map(|g| g.entries.len()).sum();
-            let mut p = CoupledProblem { rows: &rows, groups: &groups, offsets, method, x: DVector::from_vec(x), m, jacobians: Cell::new(0) };
+            let mut p = CoupledProblem { rows: &rows, groups: &groups, offsets, method, x: DVector::from_vec(x), m };
             let (res, jac) = p.evaluate(true);
             let jac = jac.expect("jacobian");
             let x0 = p.x.clone();
@@ -501,8 +448,8 @@ mod tests {
             let (obs, params, legs, rows) = setup(method);
             let mut a = legs.clone();
             let mut b = legs;
-            refine(&obs, &params, &mut a, &rows, CoupledSolver::Normal).expect("normal");
-            refine(&obs, &params, &mut b, &rows, CoupledSolver::Crate).expect("crate");
+            refine(&obs, &params, &mut a, &rows, marquardt).expect("normal");
+            refine(&obs, &params, &mut b, &rows, crate_lm).expect("crate");
             for (la, lb) in a.iter().zip(&b) {
                 let d = (&la.parameters - &lb.parameters).norm();
                 assert!(d < 1e-9, "{method} leg {}: solvers differ by {d:e} m", la.leg);

@@ -16,6 +16,9 @@ pub enum CalibError {
     StartFailed { leg: usize, reason: String },
     #[error("leg {leg}: Levenberg-Marquardt failed: {reason}")]
     SolverFailed { leg: usize, reason: String },
+    /// The joint refinement of the six legs together (pose covariances given).
+    #[error("the joint refinement of the six legs failed: {reason}")]
+    JointRefinementFailed { reason: String },
     #[error("invalid parameter {name}: {reason}")]
     InvalidParameter { name: &'static str, reason: String },
 }

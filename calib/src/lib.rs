@@ -16,7 +16,7 @@
 //! # What it takes and gives
 //! [`calibrate`] takes one [`Observation`] per image (pose, optional
 //! covariance, which limit each leg is at, optional encoder readings) and
-//! [`CalibParams`], and gives a [`Calibration`]: per leg A_i, B_i, the limit
+//! [`CalibParams`], and gives a [`CalibrationEstimate`]: per leg A_i, B_i, the limit
 //! lengths or the joint offset, their covariance and 1σ, residuals per image
 //! with outliers flagged, an [`Identifiability`] report and the solver's
 //! iterations. The six legs are independent problems, solved in parallel.
@@ -31,7 +31,7 @@
 //! estimate for stop scatter (which is in length units, the same on both
 //! limits), uses 64 residuals instead of 992 correlated ones, and gives an
 //! honest covariance and the limit lengths as by-products. The literal
-//! eq. 30 is kept in [`baseline`] for comparison.
+//! eq. 30 is kept in `baseline` for comparison.
 //!
 //! Per leg, Levenberg-Marquardt (crate `levenberg-marquardt`) runs on
 //! analytic Jacobians from a closed-form linear start (see `linear.rs`) or
@@ -49,8 +49,10 @@
 //! takes Marquardt steps on the block-assembled 48 x 48 normal equations
 //! (cross-checked against the crate in a unit test).
 //!
-//! [`synth`] makes joint-limit data with known truth; [`bench::run`] gives
-//! the solve-time figures for `jointfree bench`.
+//! `synth` (the `test-fixtures` feature) makes joint-limit data with known
+//! truth. With the `bench`
+//! feature, `bench::run` gives the solve-time figures for `jointfree
+//! bench`, beside the baselines of `baseline`.
 
 mod coupled;
 mod error;
@@ -59,12 +61,15 @@ mod model;
 mod problem;
 mod solve;
 
+#[cfg(any(test, feature = "bench"))]
 pub mod baseline;
+#[cfg(feature = "bench")]
 pub mod bench;
+#[cfg(any(test, feature = "test-fixtures"))]
 pub mod synth;
 
 pub use error::CalibError;
 pub use model::{
-    CalibParams, Calibration, Identifiability, ImageResidual, LegCalibration, Method, Observation, Start, WeakDirection,
+    CalibParams, CalibrationEstimate, Identifiability, ImageResidual, LegCalibration, Method, Observation, Param, Start, WeakDirection,
 };
 pub use solve::{calibrate, calibrate_leg, covariance_from_rvec, covariance_of_inverse};

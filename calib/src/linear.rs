@@ -94,21 +94,7 @@ pub(crate) fn closed_form(rows: &[Row], method: Method, sides: usize) -> Result<
     // Extras from the constraint itself at this A, B (more robust than
     // inverting the constants, which absorb M's inconsistency).
     let lengths: Vec<f64> = rows.iter().map(|row| row.leg_vector(&a, &b).norm()).collect();
-    let mean = |sel: &dyn Fn(&Row) -> bool, f: &dyn Fn(usize) -> f64| {
-        let (mut s, mut n) = (0.0, 0usize);
-        for (j, row) in rows.iter().enumerate() {
-            if sel(row) {
-                s += f(j);
-                n += 1;
-            }
-        }
-        s / n.max(1) as f64
-    };
-    let extras = match method {
-        Method::JointFree => (0..sides).map(|s| mean(&|r: &Row| r.side == s, &|j| lengths[j])).collect(),
-        Method::Joints => vec![mean(&|_| true, &|j| lengths[j] - rows[j].q)],
-        Method::InverseModel => vec![],
-    };
+    let extras = method.extras_from_lengths(rows, &lengths, sides);
     if !(a.iter().chain(b.iter()).chain(extras.iter()).all(|v| v.is_finite())) {
         return Err("non-finite solution".into());
     }

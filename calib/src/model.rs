@@ -54,6 +54,50 @@ impl Method {
     }
 }
 
+/// One unknown of a leg's problem.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Param {
+    /// A_i, fixed frame, m.
+    Ax,
+    Ay,
+    Az,
+    /// B_i, mobile frame, m.
+    Bx,
+    By,
+    Bz,
+    /// Leg length at the lower and the upper joint limit (joint-free), m.
+    QMin,
+    QMax,
+    /// Joint offset (joints): true length = reading + q0, m.
+    Q0,
+}
+
+impl Param {
+    /// A_i and B_i, the unknowns every method has, in solver order.
+    pub const POINTS: [Param; 6] = [Param::Ax, Param::Ay, Param::Az, Param::Bx, Param::By, Param::Bz];
+
+    /// The name reports print.
+    pub fn name(self) -> &'static str {
+        match self {
+            Param::Ax => "a.x",
+            Param::Ay => "a.y",
+            Param::Az => "a.z",
+            Param::Bx => "b.x",
+            Param::By => "b.y",
+            Param::Bz => "b.z",
+            Param::QMin => "q_min",
+            Param::QMax => "q_max",
+            Param::Q0 => "q0",
+        }
+    }
+}
+
+impl std::fmt::Display for Param {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 impl FromStr for Method {
     type Err = CalibError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
@@ -141,7 +185,8 @@ pub struct WeakDirection {
     pub sigma: f64,
     /// Singular value of the weighted Jacobian along it.
     pub singular_value: f64,
-    /// The unit direction, by parameter name, largest components first.
+    /// The unit direction, by parameter name ([`Param::name`]), largest
+    /// components first.
     pub components: Vec<(&'static str, f64)>,
 }
 
@@ -187,8 +232,8 @@ pub struct LegCalibration {
     /// Joint offset (eq. 28): true length = reading + q0.
     pub q0: Option<f64>,
     pub sigma_q0: Option<f64>,
-    /// Parameter names, values and covariance, in solver order.
-    pub parameter_names: Vec<&'static str>,
+    /// The unknowns, their values and covariance, in solver order.
+    pub unknowns: Vec<Param>,
     pub parameters: DVector<f64>,
     pub covariance: DMatrix<f64>,
     /// One per image this leg used.
@@ -212,9 +257,12 @@ pub struct LegCalibration {
     pub termination: String,
 }
 
-/// The calibration of the six legs.
+/// The calibration of the six legs as the solver estimated it: the
+/// parameters with their uncertainties and the solve's diagnostics (the
+/// calib.toml file form is [`jointfree_scene::dataset::Calibration`], from
+/// [`CalibrationEstimate::to_contract`]).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Calibration {
+pub struct CalibrationEstimate {
     pub method: Method,
     pub legs: Vec<LegCalibration>,
     /// Number of input images.
@@ -225,7 +273,40 @@ pub struct Calibration {
     pub solve_seconds: f64,
 }
 
-impl Calibration {
+impl LegCalibration {
+    /// Sets the unknowns' values `x` and covariance and what is read off
+    /// them: A, B and their σ, the limit lengths (unknowns of the
+    /// joint-free method; otherwise the mean modelled length over the
+    /// images of `obs` at each limit) and the joint offset.
+    pub(crate) fn set_solution(&mut self, x: DVector<f64>, cov: DMatrix<f64>, obs: &[Observation], method: Method) {
+        let sd = |k: usize| cov[(k, k)].max(0.0).sqrt();
+        self.a = Vector3::new(x[0], x[1], x[2]);
+        self.b = Vector3::new(x[3], x[4], x[5]);
+        self.sigma_a = Vector3::new(sd(0), sd(1), sd(2));
+        self.sigma_b = Vector3::new(sd(3), sd(4), sd(5));
+        let (mut q_min, mut q_max, mut q0) = ((None, None), (None, None), (None, None));
+        for (k, p) in self.unknowns.iter().enumerate() {
+            let v = (Some(x[k]), Some(sd(k)));
+            match p {
+                Param::QMin => q_min = v,
+                Param::QMax => q_max = v,
+                Param::Q0 => q0 = v,
+                _ => {}
+            }
+        }
+        if method != Method::JointFree {
+            q_min.0 = crate::solve::limit_mean(obs, self.leg, &self.a, &self.b, LegState::Min);
+            q_max.0 = crate::solve::limit_mean(obs, self.leg, &self.a, &self.b, LegState::Max);
+        }
+        (self.q_min, self.sigma_q_min) = q_min;
+        (self.q_max, self.sigma_q_max) = q_max;
+        (self.q0, self.sigma_q0) = q0;
+        self.parameters = x;
+        self.covariance = cov;
+    }
+}
+
+impl CalibrationEstimate {
     /// The identified kinematic model.
     pub fn model(&self) -> GoughStewart {
         GoughStewart::new(std::array::from_fn(|i| self.legs[i].a), std::array::from_fn(|i| self.legs[i].b))

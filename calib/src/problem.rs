@@ -4,10 +4,12 @@
 
 use std::cell::Cell;
 
+use jointfree_kinematics::limits::LegState;
+use jointfree_kinematics::LegLimits;
 use levenberg_marquardt::LeastSquaresProblem;
 use nalgebra::{DMatrix, DVector, Dyn, Matrix3, Owned, Vector3};
 
-use crate::Method;
+use crate::{Method, Observation, Param};
 
 /// One image as seen by one leg.
 #[derive(Debug, Clone, PartialEq)]
@@ -36,13 +38,108 @@ impl Row {
     }
 }
 
-/// Number of extra (non-point) parameters.
-pub(crate) fn extra_count(method: Method, sides: usize) -> usize {
-    match method {
-        Method::JointFree => sides,
-        Method::Joints => 1,
-        Method::InverseModel => 0,
+/// What the methods differ in, in one place: the images each can use,
+/// its unknowns, and what each residual compares the leg length with.
+/// (The closed-form start, `linear.rs`, has its own linearised design.)
+impl Method {
+    /// The joint limits a leg's lengths are unknowns for: those the leg is
+    /// held at in some image (joint-free); none for the other methods.
+    pub(crate) fn sides(self, obs: &[Observation], leg: usize) -> Vec<LegState> {
+        match self {
+            Method::JointFree => [LegState::Min, LegState::Max].into_iter().filter(|s| obs.iter().any(|o| o.legs[leg] == *s)).collect(),
+            Method::Joints | Method::InverseModel => Vec::new(),
+        }
     }
+
+    /// What image `o` gives leg `leg`: the index of its limit among
+    /// `sides` and the joint value; `None` where the method cannot use it
+    /// (joint-free: the leg is not at a limit; joints: no reading; IKM:
+    /// neither a reading nor a nominal limit value).
+    pub(crate) fn reading(self, o: &Observation, leg: usize, sides: &[LegState], nominal_limits: Option<LegLimits>) -> Option<(usize, f64)> {
+        match self {
+            Method::JointFree => Some((sides.iter().position(|s| *s == o.legs[leg])?, 0.0)),
+            Method::Joints => Some((0, o.joints?[leg])),
+            Method::InverseModel => {
+                let q = match (o.joints, o.legs[leg], nominal_limits) {
+                    (Some(j), _, _) => j[leg],
+                    (None, LegState::Min, Some(l)) => l.min[leg],
+                    (None, LegState::Max, Some(l)) => l.max[leg],
+                    _ => return None,
+                };
+                Some((0, q))
+            }
+        }
+    }
+
+    /// The unknowns of one leg in solver order: A, B, then the method's
+    /// own (joint-free: one length per limit of `sides`, in that order).
+    pub(crate) fn unknowns(self, sides: &[LegState]) -> Vec<Param> {
+        let mut u = Param::POINTS.to_vec();
+        match self {
+            Method::JointFree => u.extend(sides.iter().map(|s| if *s == LegState::Min { Param::QMin } else { Param::QMax })),
+            Method::Joints => u.push(Param::Q0),
+            Method::InverseModel => {}
+        }
+        u
+    }
+
+    /// Number of unknowns beyond A and B, for `sides` limits.
+    pub(crate) fn extra_count(self, sides: usize) -> usize {
+        match self {
+            Method::JointFree => sides,
+            Method::Joints => 1,
+            Method::InverseModel => 0,
+        }
+    }
+
+    /// What the row's leg length should be at the leg's unknowns `x`, and
+    /// the index of the unknown it moves with one for one (if any).
+    #[inline]
+    pub(crate) fn target(self, row: &Row, x: &[f64]) -> (f64, Option<usize>) {
+        match self {
+            Method::JointFree => (x[6 + row.side], Some(6 + row.side)),
+            Method::Joints => (row.q + x[6], Some(6)),
+            Method::InverseModel => (row.q, None),
+        }
+    }
+
+    /// The extra unknowns that best fit the modelled `lengths` of the
+    /// rows: each limit's mean length (joint-free), the mean of length
+    /// minus reading (joints).
+    pub(crate) fn extras_from_lengths(self, rows: &[Row], lengths: &[f64], sides: usize) -> Vec<f64> {
+        let mean = |sel: &dyn Fn(&Row) -> bool, f: &dyn Fn(usize) -> f64| {
+            let (mut s, mut n) = (0.0, 0usize);
+            for (j, row) in rows.iter().enumerate() {
+                if sel(row) {
+                    s += f(j);
+                    n += 1;
+                }
+            }
+            s / n.max(1) as f64
+        };
+        match self {
+            Method::JointFree => (0..sides).map(|s| mean(&|r: &Row| r.side == s, &|j| lengths[j])).collect(),
+            Method::Joints => vec![mean(&|_| true, &|j| lengths[j] - rows[j].q)],
+            Method::InverseModel => vec![],
+        }
+    }
+}
+
+/// One row's raw residual (modelled minus expected length, m) at the
+/// leg's unknowns `x` (A, B, the method's extras), its gradient on A and
+/// B, and the unknown whose derivative is −1 (if any). The per-leg and the
+/// joint problems both evaluate their rows here.
+#[inline]
+pub(crate) fn leg_eval(row: &Row, method: Method, x: &[f64]) -> (f64, [f64; 6], Option<usize>) {
+    let a = Vector3::new(x[0], x[1], x[2]);
+    let b = Vector3::new(x[3], x[4], x[5]);
+    let d = row.leg_vector(&a, &b);
+    let len = d.norm();
+    let (target, extra) = method.target(row, x);
+    // ∂|d|/∂A = −uᵀ, ∂|d|/∂B = uᵀR.
+    let u = d / len;
+    let ub = row.r.transpose() * u;
+    (len - target, [-u.x, -u.y, -u.z, ub.x, ub.y, ub.z], extra)
 }
 
 /// Square-root Huber: `r̃ = sign(e)·sqrt(2ρ(e))`, so `½ r̃²` is the Huber cost,
@@ -73,55 +170,28 @@ impl<'a> LegProblem<'a> {
         Self { rows, method, x, huber, jacobians: Cell::new(0) }
     }
 
-    fn a(&self) -> Vector3<f64> {
-        Vector3::new(self.x[0], self.x[1], self.x[2])
-    }
-    fn b(&self) -> Vector3<f64> {
-        Vector3::new(self.x[3], self.x[4], self.x[5])
-    }
-
-    /// What the leg length should be in this row.
-    #[inline]
-    fn target(&self, row: &Row) -> f64 {
-        match self.method {
-            Method::JointFree => self.x[6 + row.side],
-            Method::Joints => row.q + self.x[6],
-            Method::InverseModel => row.q,
-        }
-    }
-
     /// Unweighted residuals (modelled minus expected length), metres.
     pub fn raw_residuals(&self) -> DVector<f64> {
-        let (a, b) = (self.a(), self.b());
-        DVector::from_iterator(self.rows.len(), self.rows.iter().map(|row| row.leg_vector(&a, &b).norm() - self.target(row)))
+        DVector::from_iterator(self.rows.len(), self.rows.iter().map(|row| leg_eval(row, self.method, self.x.as_slice()).0))
     }
 
     /// Weighted, robustified residuals and optionally their Jacobian.
     pub fn evaluate(&self, want_jacobian: bool) -> (DVector<f64>, Option<DMatrix<f64>>) {
-        let (a, b) = (self.a(), self.b());
         let m = self.rows.len();
         let n = self.x.len();
         let mut res = DVector::zeros(m);
         let mut jac = if want_jacobian { Some(DMatrix::zeros(m, n)) } else { None };
         for (j, row) in self.rows.iter().enumerate() {
-            let d = row.leg_vector(&a, &b);
-            let len = d.norm();
-            let e = row.w * (len - self.target(row));
-            let (rt, de) = huber_sqrt(e, self.huber);
+            let (e, grad, extra) = leg_eval(row, self.method, self.x.as_slice());
+            let (rt, de) = huber_sqrt(row.w * e, self.huber);
             res[j] = rt;
             if let Some(jac) = jac.as_mut() {
-                let u = d / len;
                 let s = row.w * de;
-                // ∂|d|/∂A = −uᵀ, ∂|d|/∂B = uᵀR.
-                let ub = row.r.transpose() * u;
-                for k in 0..3 {
-                    jac[(j, k)] = -s * u[k];
-                    jac[(j, 3 + k)] = s * ub[k];
+                for (k, g) in grad.iter().enumerate() {
+                    jac[(j, k)] = s * g;
                 }
-                match self.method {
-                    Method::JointFree => jac[(j, 6 + row.side)] = -s,
-                    Method::Joints => jac[(j, 6)] = -s,
-                    Method::InverseModel => {}
+                if let Some(c) = extra {
+                    jac[(j, c)] = -s;
                 }
             }
         }
@@ -153,12 +223,9 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for LegProblem<'_> {
     }
 }
 
-/// The same problem with a central finite-difference Jacobian: the
-/// benchmark's baseline and an independent check of the analytic one.
-#[derive(Debug, Clone)]
-pub(crate) struct FiniteDifferenceProblem<'a>(pub LegProblem<'a>);
-
-/// Central differences of `f` at `x` with steps scaled to the parameters.
+/// Central differences of `f` at `x` with steps scaled to the parameters
+/// (the tests' check of the analytic Jacobians, the baseline's Jacobian).
+#[cfg(any(test, feature = "bench"))]
 pub(crate) fn central_differences(x: &DVector<f64>, mut f: impl FnMut(&DVector<f64>) -> DVector<f64>) -> DMatrix<f64> {
     let m = f(x).len();
     let mut jac = DMatrix::zeros(m, x.len());
@@ -173,33 +240,6 @@ pub(crate) fn central_differences(x: &DVector<f64>, mut f: impl FnMut(&DVector<f
         jac.set_column(k, &((fp - fm) / (2.0 * h)));
     }
     jac
-}
-
-impl LeastSquaresProblem<f64, Dyn, Dyn> for FiniteDifferenceProblem<'_> {
-    type ResidualStorage = Owned<f64, Dyn>;
-    type JacobianStorage = Owned<f64, Dyn, Dyn>;
-    type ParameterStorage = Owned<f64, Dyn>;
-
-    fn set_params(&mut self, x: &DVector<f64>) {
-        self.0.x.copy_from(x);
-    }
-
-    fn params(&self) -> DVector<f64> {
-        self.0.x.clone()
-    }
-
-    fn residuals(&self) -> Option<DVector<f64>> {
-        Some(self.0.evaluate(false).0)
-    }
-
-    fn jacobian(&self) -> Option<DMatrix<f64>> {
-        self.0.jacobians.set(self.0.jacobians.get() + 1);
-        let mut p = self.0.clone();
-        Some(central_differences(&self.0.x, |x| {
-            p.x.copy_from(x);
-            p.evaluate(false).0
-        }))
-    }
 }
 
 #[cfg(test)]
@@ -235,7 +275,7 @@ mod tests {
             for huber in [None, Some(1.0)] {
                 let rows = rows(method);
                 let mut x = vec![0.15, -0.1, 1.3, 0.1, 0.12, 0.01];
-                x.extend([0.33, 0.36][..extra_count(method, 2)].iter());
+                x.extend([0.33, 0.36][..method.extra_count(2)].iter());
                 let p = LegProblem::new(&rows, method, DVector::from_vec(x), huber);
                 let (_, jac) = p.evaluate(true);
                 let jac = jac.expect("asked for it");

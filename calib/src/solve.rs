@@ -5,13 +5,13 @@ use std::time::Instant;
 
 use jointfree_kinematics::limits::LegState;
 use jointfree_kinematics::{Isometry3, Matrix6, Vector3, LEGS};
-use levenberg_marquardt::LevenbergMarquardt;
+use levenberg_marquardt::{LevenbergMarquardt, MinimizationReport};
 use nalgebra::{DMatrix, DVector, Matrix3, Vector6};
 use rayon::prelude::*;
 
 use crate::linear::closed_form;
 use crate::model::*;
-use crate::problem::{extra_count, FiniteDifferenceProblem, LegProblem, Row};
+use crate::problem::{LegProblem, Row};
 use crate::CalibError;
 
 /// Converts a pose covariance of OpenCV's (tvec, rvec) into the (δt, δθ)
@@ -78,31 +78,12 @@ pub(crate) fn check_inputs(obs: &[Observation]) -> Result<(), CalibError> {
 
 /// The rows of one leg and the names of its limit sides.
 pub(crate) fn select_rows(obs: &[Observation], leg: usize, params: &CalibParams) -> (Vec<Row>, Vec<LegState>) {
-    let mut sides = Vec::new();
-    if params.method == Method::JointFree {
-        for s in [LegState::Min, LegState::Max] {
-            if obs.iter().any(|o| o.legs[leg] == s) {
-                sides.push(s);
-            }
-        }
-    }
+    let sides = params.method.sides(obs, leg);
     let rows = obs
         .iter()
         .enumerate()
         .filter_map(|(image, o)| {
-            let (side, q) = match params.method {
-                Method::JointFree => (sides.iter().position(|s| *s == o.legs[leg])?, 0.0),
-                Method::Joints => (0, o.joints?[leg]),
-                Method::InverseModel => {
-                    let q = match (o.joints, o.legs[leg], params.nominal_limits) {
-                        (Some(j), _, _) => j[leg],
-                        (None, LegState::Min, Some(l)) => l.min[leg],
-                        (None, LegState::Max, Some(l)) => l.max[leg],
-                        _ => return None,
-                    };
-                    (0, q)
-                }
-            };
+            let (side, q) = params.method.reading(o, leg, &sides, params.nominal_limits)?;
             let p = &o.fixed_from_mobile;
             Some(Row {
                 image,
@@ -159,51 +140,58 @@ fn median_abs(v: &DVector<f64>) -> f64 {
     }
 }
 
-struct Passes {
+/// What a leg's Levenberg-Marquardt passes did, summed over the passes.
+pub(crate) struct Passes {
     iterations: usize,
     evaluations: usize,
     converged: bool,
     termination: String,
 }
 
-fn run_lm(problem: LegProblem<'_>, params: &CalibParams, passes: &mut Passes, finite_differences: bool) -> DVector<f64> {
-    let lm = LevenbergMarquardt::new()
+impl Passes {
+    /// Adds one pass: its Jacobian evaluations and the crate's report.
+    pub(crate) fn record(&mut self, jacobians: usize, report: &MinimizationReport<f64>) {
+        self.iterations += jacobians;
+        self.evaluations += report.number_of_evaluations;
+        self.converged = report.termination.was_successful();
+        self.termination = format!("{:?}", report.termination);
+    }
+}
+
+/// One Levenberg-Marquardt pass on a leg's problem from its current
+/// unknowns, giving the solution: [`lm_pass`] in [`calibrate`]; the
+/// benchmark's baseline runs the same solve with another pass.
+pub(crate) type LmPass = fn(LegProblem<'_>, &CalibParams, &mut Passes) -> DVector<f64>;
+
+/// The solver with the tolerances and budget of `params`.
+pub(crate) fn levenberg_marquardt(params: &CalibParams) -> LevenbergMarquardt<f64> {
+    LevenbergMarquardt::new()
         .with_ftol(params.tolerance)
         .with_xtol(params.tolerance)
         .with_gtol(params.tolerance)
-        .with_patience(params.patience);
-    let (x, jacs, report) = if finite_differences {
-        let (p, report) = lm.minimize(FiniteDifferenceProblem(problem));
-        (p.0.x, p.0.jacobians.get(), report)
-    } else {
-        let (p, report) = lm.minimize(problem);
-        (p.x, p.jacobians.get(), report)
-    };
-    passes.iterations += jacs;
-    passes.evaluations += report.number_of_evaluations;
-    passes.converged = report.termination.was_successful();
-    passes.termination = format!("{:?}", report.termination);
-    x
+        .with_patience(params.patience)
+}
+
+/// The pass on the analytic Jacobian.
+pub(crate) fn lm_pass(problem: LegProblem<'_>, params: &CalibParams, passes: &mut Passes) -> DVector<f64> {
+    let (p, report) = levenberg_marquardt(params).minimize(problem);
+    passes.record(p.jacobians.get(), &report);
+    p.x
 }
 
 /// Calibrates one leg.
 pub fn calibrate_leg(obs: &[Observation], leg: usize, params: &CalibParams) -> Result<LegCalibration, CalibError> {
-    calibrate_leg_impl(obs, leg, params, false).map(|(l, _)| l)
+    calibrate_leg_impl(obs, leg, params, lm_pass).map(|(l, _)| l)
 }
 
 /// One leg's solution and its rows with the final weights and pose variances.
-pub(crate) fn calibrate_leg_impl(
-    obs: &[Observation],
-    leg: usize,
-    params: &CalibParams,
-    finite_differences: bool,
-) -> Result<(LegCalibration, Vec<Row>), CalibError> {
+pub(crate) fn calibrate_leg_impl(obs: &[Observation], leg: usize, params: &CalibParams, run_lm: LmPass) -> Result<(LegCalibration, Vec<Row>), CalibError> {
     if leg >= LEGS {
         return Err(CalibError::InvalidParameter { name: "leg", reason: format!("{leg} is not a leg index (0..{LEGS})") });
     }
     let method = params.method;
     let (mut rows, sides) = select_rows(obs, leg, params);
-    let n_extra = extra_count(method, sides.len());
+    let n_extra = method.extra_count(sides.len());
     let p = 6 + n_extra;
     let needed = p + 3;
     if rows.len() < needed || (method == Method::JointFree && sides.is_empty()) {
@@ -222,15 +210,7 @@ pub(crate) fn calibrate_leg_impl(
             let (a, b) = (model.a[leg], model.b[leg]);
             let len: Vec<f64> = rows.iter().map(|r| r.leg_vector(&a, &b).norm()).collect();
             let mut x = vec![a.x, a.y, a.z, b.x, b.y, b.z];
-            let mean = |f: &dyn Fn(usize) -> Option<f64>| {
-                let v: Vec<f64> = (0..rows.len()).filter_map(f).collect();
-                v.iter().sum::<f64>() / v.len().max(1) as f64
-            };
-            match method {
-                Method::JointFree => x.extend((0..sides.len()).map(|s| mean(&|j| (rows[j].side == s).then_some(len[j])))),
-                Method::Joints => x.push(mean(&|j| Some(len[j] - rows[j].q))),
-                Method::InverseModel => {}
-            }
+            x.extend(method.extras_from_lengths(&rows, &len, sides.len()));
             DVector::from_vec(x)
         }
     };
@@ -245,7 +225,7 @@ pub(crate) fn calibrate_leg_impl(
     let mut passes = Passes { iterations: 0, evaluations: 0, converged: false, termination: String::new() };
     let dof = (rows.len() - p) as f64;
     // Pass 1: unit weights.
-    let mut x = run_lm(LegProblem::new(&rows, method, x0, None), params, &mut passes, finite_differences);
+    let mut x = run_lm(LegProblem::new(&rows, method, x0, None), params, &mut passes);
     let has_cov = rows.iter().any(|r| r.cov.is_some());
     let mut extra_var;
     // Reweighting passes: the pose covariance projected on the leg, plus one
@@ -270,7 +250,7 @@ pub(crate) fn calibrate_leg_impl(
             r.w = 1.0 / (extra_var + r.pose_var).max(floor).sqrt();
         }
         if has_cov {
-            x = run_lm(LegProblem::new(&rows, method, x, None), params, &mut passes, finite_differences);
+            x = run_lm(LegProblem::new(&rows, method, x, None), params, &mut passes);
         }
     }
     let e = LegProblem::new(&rows, method, x.clone(), None).raw_residuals();
@@ -286,7 +266,7 @@ pub(crate) fn calibrate_leg_impl(
         let scale = 1.4826 * median_abs(&we);
         if scale > 0.0 {
             huber_k = Some(k * scale);
-            x = run_lm(LegProblem::new(&rows, method, x, huber_k), params, &mut passes, finite_differences);
+            x = run_lm(LegProblem::new(&rows, method, x, huber_k), params, &mut passes);
         }
     }
 
@@ -311,14 +291,14 @@ pub(crate) fn calibrate_leg_impl(
         let v = v_t.row(k).transpose();
         cov += &v * v.transpose() * (s2 / (sv[k] * sv[k]));
     }
-    let names = parameter_names(method, &sides);
+    let unknowns = method.unknowns(&sides);
     let weak_directions = order
         .iter()
         .rev()
         .take(2)
         .map(|&k| {
             let v = v_t.row(k);
-            let mut comps: Vec<(&'static str, f64)> = (0..p).map(|c| (names[c], v[c])).filter(|(_, c)| c.abs() >= 0.1).collect();
+            let mut comps: Vec<(&'static str, f64)> = (0..p).map(|c| (unknowns[c].name(), v[c])).filter(|(_, c)| c.abs() >= 0.1).collect();
             comps.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()));
             WeakDirection { sigma: s2.sqrt() / sv[k], singular_value: sv[k], components: comps }
         })
@@ -347,33 +327,22 @@ pub(crate) fn calibrate_leg_impl(
         .collect();
     let rms_residual = (e.norm_squared() / rows.len() as f64).sqrt();
 
-    let a = Vector3::new(x[0], x[1], x[2]);
-    let b = Vector3::new(x[3], x[4], x[5]);
-    let sd = |k: usize| cov[(k, k)].max(0.0).sqrt();
-    let side_param = |s: LegState| sides.iter().position(|&x| x == s).map(|k| 6 + k);
-    // Limit lengths: parameters (joint-free) or means of the modelled lengths.
-    let limit_length = |s: LegState| -> Option<f64> {
-        if method == Method::JointFree {
-            return side_param(s).map(|k| x[k]);
-        }
-        limit_mean(obs, leg, &a, &b, s)
-    };
-    let sigma_of = |s: LegState| if method == Method::JointFree { side_param(s).map(sd) } else { None };
-    let out = LegCalibration {
+    // A, B, the limit lengths and the offset are read off the solution by set_solution.
+    let mut out = LegCalibration {
         leg,
-        a,
-        b,
-        sigma_a: Vector3::new(sd(0), sd(1), sd(2)),
-        sigma_b: Vector3::new(sd(3), sd(4), sd(5)),
-        q_min: limit_length(LegState::Min),
-        q_max: limit_length(LegState::Max),
-        sigma_q_min: sigma_of(LegState::Min),
-        sigma_q_max: sigma_of(LegState::Max),
-        q0: (method == Method::Joints).then(|| x[6]),
-        sigma_q0: (method == Method::Joints).then(|| sd(6)),
-        parameter_names: names,
-        parameters: x.clone(),
-        covariance: cov,
+        a: Vector3::zeros(),
+        b: Vector3::zeros(),
+        sigma_a: Vector3::zeros(),
+        sigma_b: Vector3::zeros(),
+        q_min: None,
+        q_max: None,
+        sigma_q_min: None,
+        sigma_q_max: None,
+        q0: None,
+        sigma_q0: None,
+        unknowns,
+        parameters: DVector::zeros(0),
+        covariance: DMatrix::zeros(0, 0),
         residuals,
         rms_residual,
         sigma0: s2.sqrt(),
@@ -385,6 +354,7 @@ pub(crate) fn calibrate_leg_impl(
         converged: passes.converged,
         termination: passes.termination,
     };
+    out.set_solution(x, cov, obs, method);
     if out.parameters.iter().chain(out.covariance.iter()).any(|v| !v.is_finite()) {
         return Err(CalibError::SolverFailed { leg, reason: "non-finite result".into() });
     }
@@ -404,7 +374,7 @@ pub(crate) fn limit_mean(obs: &[Observation], leg: usize, a: &Vector3<f64>, b: &
 /// Identifiability from a parameter covariance: the weak directions are its
 /// largest eigenvectors; singular values are those of the weighted Jacobian
 /// it came from (`σ0 / sqrt(λ)`).
-pub(crate) fn identifiability_from_covariance(cov: &DMatrix<f64>, sigma0: f64, names: &[&'static str]) -> Identifiability {
+pub(crate) fn identifiability_from_covariance(cov: &DMatrix<f64>, sigma0: f64, unknowns: &[Param]) -> Identifiability {
     let eig = cov.clone().symmetric_eigen();
     let n = cov.nrows();
     let mut order: Vec<usize> = (0..n).collect();
@@ -415,7 +385,7 @@ pub(crate) fn identifiability_from_covariance(cov: &DMatrix<f64>, sigma0: f64, n
         .take(2)
         .map(|&k| {
             let v = eig.eigenvectors.column(k);
-            let mut comps: Vec<(&'static str, f64)> = (0..n).map(|c| (names[c], v[c])).filter(|(_, c)| c.abs() >= 0.1).collect();
+            let mut comps: Vec<(&'static str, f64)> = (0..n).map(|c| (unknowns[c].name(), v[c])).filter(|(_, c)| c.abs() >= 0.1).collect();
             comps.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()));
             WeakDirection { sigma: lam(k).sqrt(), singular_value: sigma0 / lam(k).sqrt(), components: comps }
         })
@@ -427,23 +397,14 @@ pub(crate) fn identifiability_from_covariance(cov: &DMatrix<f64>, sigma0: f64, n
     }
 }
 
-fn parameter_names(method: Method, sides: &[LegState]) -> Vec<&'static str> {
-    let mut n = vec!["a.x", "a.y", "a.z", "b.x", "b.y", "b.z"];
-    match method {
-        Method::JointFree => n.extend(sides.iter().map(|s| if *s == LegState::Min { "q_min" } else { "q_max" })),
-        Method::Joints => n.push("q0"),
-        Method::InverseModel => {}
-    }
-    n
-}
-
 /// Calibrates the six legs (independent problems, solved in parallel when
 /// `params.parallel`).
-pub fn calibrate(obs: &[Observation], params: &CalibParams) -> Result<Calibration, CalibError> {
-    calibrate_impl(obs, params, false)
+pub fn calibrate(obs: &[Observation], params: &CalibParams) -> Result<CalibrationEstimate, CalibError> {
+    calibrate_with(obs, params, lm_pass)
 }
 
-pub(crate) fn calibrate_impl(obs: &[Observation], params: &CalibParams, fd: bool) -> Result<Calibration, CalibError> {
+/// [`calibrate`] with the per-leg passes run by `run_lm`.
+pub(crate) fn calibrate_with(obs: &[Observation], params: &CalibParams, run_lm: LmPass) -> Result<CalibrationEstimate, CalibError> {
     if params.outlier_threshold.is_nan() || params.outlier_threshold <= 0.0 {
         return Err(CalibError::InvalidParameter {
             name: "outlier_threshold",
@@ -453,9 +414,9 @@ pub(crate) fn calibrate_impl(obs: &[Observation], params: &CalibParams, fd: bool
     check_inputs(obs)?;
     let t0 = Instant::now();
     let legs: Result<Vec<_>, _> = if params.parallel {
-        (0..LEGS).into_par_iter().map(|leg| calibrate_leg_impl(obs, leg, params, fd)).collect()
+        (0..LEGS).into_par_iter().map(|leg| calibrate_leg_impl(obs, leg, params, run_lm)).collect()
     } else {
-        (0..LEGS).map(|leg| calibrate_leg_impl(obs, leg, params, fd)).collect()
+        (0..LEGS).map(|leg| calibrate_leg_impl(obs, leg, params, run_lm)).collect()
     };
     let (mut legs, rows): (Vec<_>, Vec<_>) = legs?.into_iter().unzip();
     // A pose error moves all six legs of an image together: with pose
@@ -464,9 +425,9 @@ pub(crate) fn calibrate_impl(obs: &[Observation], params: &CalibParams, fd: bool
     // removes the poorly measured pose directions (depth, tilt).
     let coupled = params.coupled && params.huber.is_none() && rows.iter().flatten().any(|r| r.cov.is_some());
     if coupled {
-        crate::coupled::refine(obs, params, &mut legs, &rows, crate::coupled::CoupledSolver::Normal)?;
+        crate::coupled::refine(obs, params, &mut legs, &rows, crate::coupled::marquardt)?;
     }
-    Ok(Calibration { method: params.method, legs, images: obs.len(), coupled, solve_seconds: t0.elapsed().as_secs_f64() })
+    Ok(CalibrationEstimate { method: params.method, legs, images: obs.len(), coupled, solve_seconds: t0.elapsed().as_secs_f64() })
 }
 
 #[cfg(test)]

@@ -28,7 +28,7 @@ impl Rig {
 }
 
 /// RMS over the six legs of the A_i and B_i position errors, metres.
-fn errors(c: &Calibration, t: &GoughStewart) -> (f64, f64) {
+fn errors(c: &CalibrationEstimate, t: &GoughStewart) -> (f64, f64) {
     let (mut a, mut b) = (0.0, 0.0);
     for i in 0..6 {
         a += (c.legs[i].a - t.a[i]).norm_squared();
@@ -37,7 +37,7 @@ fn errors(c: &Calibration, t: &GoughStewart) -> (f64, f64) {
     ((a / 6.0).sqrt(), (b / 6.0).sqrt())
 }
 
-fn run(obs: &[Observation], method: Method) -> Calibration {
+fn run(obs: &[Observation], method: Method) -> CalibrationEstimate {
     calibrate(obs, &CalibParams { method, ..CalibParams::default() }).expect("calibrates")
 }
 
@@ -249,29 +249,6 @@ fn an_outlier_image_is_flagged_and_huber_resists_it() {
     let (ec, ep, er) = (errors(&clean, &r.truth), errors(&plain, &r.truth), errors(&robust, &r.truth));
     println!("A error with a 0.4 mm outlier: plain {:.4} mm, Huber {:.4} mm, clean {:.4} mm", ep.0 * 1e3, er.0 * 1e3, ec.0 * 1e3);
     assert!(er.0 < 0.5 * ep.0 && er.0 < 1.5 * ec.0, "Huber {:e} vs plain {:e}, clean {:e}", er.0, ep.0, ec.0);
-}
-
-#[test]
-fn literal_eq30_over_pairs_finds_the_same_parameters() {
-    // Eq. 30 over all 2 x 496 pairs is least squares on squared lengths with
-    // free L_s²; ours fits the lengths (the ML weighting for stop scatter).
-    // On the same data they agree well inside the uncertainty.
-    let r = rig();
-    let d = r.data(&SynthSpec { seed: 5, ..SynthSpec::default() });
-    let obs = d.with_true_poses();
-    let ours = run(&obs, Method::JointFree);
-    let (pairs, _) = baseline::eq30_pairs_all(&obs, 1e-12).expect("pairs");
-    for (l, p) in ours.legs.iter().zip(&pairs) {
-        assert_eq!(p.pairs, 2 * 32 * 31 / 2);
-        let da = (l.a - p.a).norm() / l.sigma_a.norm();
-        let db = (l.b - p.b).norm() / l.sigma_b.norm();
-        assert!(da < 0.5 && db < 0.5, "leg {}: eq. 30 differs by {da:.2}σ on A, {db:.2}σ on B", l.leg);
-    }
-    // And finite-difference Jacobians reach the same minimum.
-    let fd = baseline::calibrate_finite_differences(&obs, &CalibParams::default()).expect("fd");
-    for (l, f) in ours.legs.iter().zip(&fd.legs) {
-        assert!((l.a - f.a).norm() < 1e-8 && (l.b - f.b).norm() < 1e-8);
-    }
 }
 
 #[test]
