@@ -10,6 +10,11 @@
 //! plain background-subtracted grey centroid ([`CentroidMethod::GreyWeighted`])
 //! sums the noise of every pixel of the window. The truncation is centrally
 //! symmetric about the ellipse, so it does not bias the centroid.
+//!
+//! This file holds the types and [`refine_dot`]'s passes; `ring.rs` the
+//! pixels between two ellipses and the level planes fitted over them;
+//! `edge.rs` the edge's width and the maximum-likelihood edge fit. A dot
+//! refused says why ([`DotRefusal`]).
 
 // `!(x > limit)` is deliberate below: a NaN must fail every check.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -23,7 +28,7 @@ use nalgebra::{Matrix2, Point2};
 use edge::{edge_extent, edge_fit, EXTENT_BINS, EXTENT_STEP};
 #[cfg(any(test, feature = "test-fixtures"))]
 pub(crate) use edge::pixel_coverage;
-use ring::{iceil, ifloor, Levels, RingWindow};
+use ring::{iceil, ifloor, Levels, RingWindow, Sums};
 
 /// How a dot's centroid is computed from its pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -202,45 +207,6 @@ impl DotRefusal {
 impl std::fmt::Display for DotRefusal {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.describe())
-    }
-}
-
-struct Sums {
-    n: f64,
-    sx: f64,
-    sy: f64,
-    sxx: f64,
-    sxy: f64,
-    syy: f64,
-}
-
-impl Sums {
-    fn zero() -> Self {
-        Self { n: 0.0, sx: 0.0, sy: 0.0, sxx: 0.0, sxy: 0.0, syy: 0.0 }
-    }
-    #[inline]
-    fn add(&mut self, w: f64, dx: f64, dy: f64) {
-        self.n += w;
-        self.sx += w * dx;
-        self.sy += w * dy;
-        self.sxx += w * dx * dx;
-        self.sxy += w * dx * dy;
-        self.syy += w * dy * dy;
-    }
-    /// Adds the unit-weight pixels x = a..=b of a row (dx relative, dy fixed).
-    fn add_span(&mut self, ua: f64, count: i64, dy: f64) {
-        if count <= 0 {
-            return;
-        }
-        let n = count as f64;
-        let s1 = n * ua + n * (n - 1.0) / 2.0;
-        let s2 = n * ua * ua + ua * n * (n - 1.0) + (n - 1.0) * n * (2.0 * n - 1.0) / 6.0;
-        self.n += n;
-        self.sx += s1;
-        self.sy += n * dy;
-        self.sxx += s2;
-        self.sxy += s1 * dy;
-        self.syy += n * dy * dy;
     }
 }
 

@@ -28,7 +28,9 @@
 //!   binary centroids and the Cramér-Rao bound in the tests). Each
 //!   centroid's covariance carries the noise's correlation area measured
 //!   on the ring; a dot whose edge is still spread at
-//!   [`MAX_EDGE_SPREAD_PX`] is refused (an image out of focus).
+//!   [`MAX_EDGE_SPREAD_PX`] is refused (an image out of focus). Every
+//!   refused candidate is counted by its [`DotRefusal`] in
+//!   [`DetectionDiagnostics::refused`].
 //! - [`identify`]: dots → which pattern dot each one is (any coplanar
 //!   pattern without rotational symmetry; missing dots, extra blobs, any
 //!   in-plane rotation), verified by a homography and dot sizes.

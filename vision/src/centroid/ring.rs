@@ -134,15 +134,8 @@ impl RingWindow<'_> {
                     s.sd += last as f64 - first as f64;
                     s.sdd += (2 * s2 - first * first - last * last - 2 * lag) as f64;
                 }
-                let n = row.len() as f64;
                 let ua = a as f64 - self.cx;
-                let sum_dx = n * ua + n * (n - 1.0) / 2.0;
-                s.n += n;
-                s.sx += sum_dx;
-                s.sy += n * dy;
-                s.sxx += n * ua * ua + ua * n * (n - 1.0) + (n - 1.0) * n * (2.0 * n - 1.0) / 6.0;
-                s.sxy += sum_dx * dy;
-                s.syy += n * dy * dy;
+                s.geo.add_span(ua, row.len() as i64, dy);
                 let (s0, s1) = (s0 as f64, s1 as f64);
                 s.sv += s0;
                 s.svx += s1 + ua * s0;
@@ -162,12 +155,7 @@ impl RingWindow<'_> {
                     return;
                 }
             }
-            s.n += 1.0;
-            s.sx += dx;
-            s.sy += dy;
-            s.sxx += dx * dx;
-            s.sxy += dx * dy;
-            s.syy += dy * dy;
+            s.geo.add(1.0, dx, dy);
             s.sv += v;
             s.svx += v * dx;
             s.svy += v * dy;
@@ -182,17 +170,54 @@ impl RingWindow<'_> {
     }
 }
 
+/// Weighted moment sums of pixel offsets (dx, dy): the geometry of a set
+/// of pixels, or of a coverage.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct Sums {
+    pub n: f64,
+    pub sx: f64,
+    pub sy: f64,
+    pub sxx: f64,
+    pub sxy: f64,
+    pub syy: f64,
+}
+
+impl Sums {
+    pub fn zero() -> Self {
+        Self { n: 0.0, sx: 0.0, sy: 0.0, sxx: 0.0, sxy: 0.0, syy: 0.0 }
+    }
+    #[inline]
+    pub fn add(&mut self, w: f64, dx: f64, dy: f64) {
+        self.n += w;
+        self.sx += w * dx;
+        self.sy += w * dy;
+        self.sxx += w * dx * dx;
+        self.sxy += w * dx * dy;
+        self.syy += w * dy * dy;
+    }
+    /// Adds the unit-weight pixels x = a..=b of a row (dx relative, dy fixed).
+    pub fn add_span(&mut self, ua: f64, count: i64, dy: f64) {
+        if count <= 0 {
+            return;
+        }
+        let n = count as f64;
+        let s1 = n * ua + n * (n - 1.0) / 2.0;
+        let s2 = n * ua * ua + ua * n * (n - 1.0) + (n - 1.0) * n * (2.0 * n - 1.0) / 6.0;
+        self.n += n;
+        self.sx += s1;
+        self.sy += n * dy;
+        self.sxx += s2;
+        self.sxy += s1 * dy;
+        self.syy += n * dy * dy;
+    }
+}
+
 /// Sums over the pixels between the Mahalanobis radii `s_in` (0: none)
 /// and `s_out` for a least-squares plane, and the count of clipped pixels
 /// (0 or full scale) among all of them.
 #[derive(Debug, Clone, Copy, Default)]
 pub(super) struct PlaneSums {
-    n: f64,
-    sx: f64,
-    sy: f64,
-    sxx: f64,
-    sxy: f64,
-    syy: f64,
+    geo: Sums,
     sv: f64,
     svx: f64,
     svy: f64,
@@ -229,11 +254,12 @@ impl PlaneSums {
     /// Mean and variance of the grey levels (variance 0 and the sum as the
     /// mean when fewer than 2 pixels).
     pub(super) fn level(&self) -> (f64, f64) {
-        if self.n < 2.0 {
+        let n = self.geo.n;
+        if n < 2.0 {
             return (0.0, self.sv);
         }
-        let m = self.sv / self.n;
-        (((self.svv - self.sv * m) / (self.n - 1.0)).max(0.0), m)
+        let m = self.sv / n;
+        (((self.svv - self.sv * m) / (n - 1.0)).max(0.0), m)
     }
 }
 
@@ -260,7 +286,7 @@ fn segment_sums<const LAG: bool>(row: &[u16], max: u16) -> (u64, u64, u64, u64, 
 /// Least-squares plane `v = p0 + p1 dx + p2 dy` from its sums, and the
 /// residual variance.
 pub(super) fn solve_plane(s: &PlaneSums) -> Option<(Vector3<f64>, f64)> {
-    let PlaneSums { n, sx, sy, sxx, sxy, syy, sv, svx, svy, svv, .. } = *s;
+    let PlaneSums { geo: Sums { n, sx, sy, sxx, sxy, syy }, sv, svx, svy, svv, .. } = *s;
     if n < 8.0 {
         return None;
     }
@@ -328,7 +354,7 @@ impl Levels {
     pub fn fit(win: &RingWindow<'_>, s_ring_in: f64, s_ring_out: f64, s_fg: f64, max_value: u16) -> Result<Self, DotRefusal> {
         let ring = win.plane_sums(s_ring_in, s_ring_out, None, max_value, true);
         let (plane0, res0) = solve_plane(&ring).ok_or(DotRefusal::NoBackground)?;
-        let ring_clipped = ring.clipped as f64 / ring.n.max(1.0);
+        let ring_clipped = ring.clipped as f64 / ring.geo.n.max(1.0);
         let corr_area = ring.correlation_area(res0);
         let (mut plane, mut res2) = (plane0, res0);
         // One pass over the interior gives its level and spread and its plane.
