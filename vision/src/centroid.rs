@@ -257,8 +257,7 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
             refit_ring = false;
             levels = Levels::fit(&win, s_ring_in, s_ring_out, s_fg, image.max_value)?;
         }
-        let (b_at, f_at) = (|x: f64, y: f64| levels.plate(x, y), |x: f64, y: f64| levels.dot(x, y));
-        let contrast = pol * (f_at(cx, cy) - b_at(cx, cy));
+        let contrast = pol * (levels.dot(cx, cy) - levels.plate(cx, cy));
         if !(contrast > params.min_contrast * full_scale) {
             return Err(DotRefusal::LowContrast);
         }
@@ -272,74 +271,9 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
             continue;
         }
         // Coverage moments, relative to the current centre.
-        let mut m = Sums::zero();
-        let mut band_sums = Sums::zero();
-        let mut band_clipped = 0usize;
         let s_reg_out = if band_like { s_band_out } else { 1.0 + (band + params.ring_gap_px) / b_ax };
-        for y in win.y0..=win.y1 {
-            let dy = y as f64 - cy;
-            let Some((xo0, xo1)) = win.span(dy, s_reg_out) else { continue };
-            let xa = iceil(xo0).max(0);
-            let xb = ifloor(xo1).min(w - 1);
-            let row = win.row(y);
-            let (mut ia, mut ib) = (1i64, 0i64);
-            if band_like && s_band_in > 0.0 {
-                if let Some((xi0, xi1)) = win.span(dy, s_band_in) {
-                    ia = iceil(xi0).max(xa);
-                    ib = ifloor(xi1).min(xb);
-                    if ib >= ia {
-                        m.add_span(ia as f64 - cx, ib - ia + 1, dy);
-                    }
-                }
-            }
-            let segs = if ib >= ia { [(xa, ia - 1), (ib + 1, xb)] } else { [(xa, xb), (1, 0)] };
-            for x in segs.into_iter().flat_map(|(a, b)| a..=b) {
-                let dx = x as f64 - cx;
-                let v = row[x as usize] as f64;
-                let bgv = b_at(x as f64, y as f64);
-                let cov = pol * (v - bgv) / (pol * (f_at(x as f64, y as f64) - bgv)).max(1e-9);
-                let c = match params.method {
-                    CentroidMethod::EdgeBand | CentroidMethod::EdgeModel => {
-                        // First-order signed distance to the boundary.
-                        let gx = inv[(0, 0)] * dx + inv[(0, 1)] * dy;
-                        let gy = inv[(1, 0)] * dx + inv[(1, 1)] * dy;
-                        let g = 2.0 * (gx * gx + gy * gy).sqrt();
-                        if g <= 0.0 {
-                            1.0
-                        } else {
-                            let q = dx * gx + dy * gy;
-                            let d = (q - 4.0) / g;
-                            let half = 0.5 * (gx.abs() + gy.abs()) * 2.0 / g + extra;
-                            if d < -half {
-                                1.0
-                            } else if d > half {
-                                0.0
-                            } else {
-                                band_sums.add(1.0, dx, dy);
-                                if row[x as usize] == 0 || row[x as usize] >= image.max_value {
-                                    band_clipped += 1;
-                                }
-                                cov.clamp(-0.5, 1.5)
-                            }
-                        }
-                    }
-                    CentroidMethod::GreyWeighted => {
-                        band_sums.add(1.0, dx, dy);
-                        cov
-                    }
-                    CentroidMethod::Binary => {
-                        if cov > 0.5 {
-                            1.0
-                        } else {
-                            0.0
-                        }
-                    }
-                };
-                if c != 0.0 {
-                    m.add(c, dx, dy);
-                }
-            }
-        }
+        let region = Region { s_in: s_band_in, s_out: s_reg_out, extra };
+        let Coverage { m, band: band_sums, clipped: band_clipped } = coverage(&win, &levels, &region, params.method, pol, image.max_value);
         if !(m.n > 1.0) {
             return Err(DotRefusal::Empty);
         }
@@ -382,7 +316,7 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
             moments,
             area: m.n,
             contrast,
-            background: b_at(new_center.x, new_center.y),
+            background: levels.plate(new_center.x, new_center.y),
             noise_sigma: levels.sigma2.sqrt(),
             ring_residual: levels.ring_res,
             edge_extra_px: extra,
@@ -413,6 +347,102 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
         return Err(DotRefusal::NonFinite);
     }
     Ok(r)
+}
+
+/// Where one pass measures a dot: pixels within the Mahalanobis radius
+/// `s_in` count wholly inside (edge-band methods; 0 or less: none), those
+/// out to `s_out` are measured; `extra` widens the edge band beyond the
+/// pixels a sharp edge crosses, px.
+#[derive(Debug, Clone, Copy)]
+struct Region {
+    s_in: f64,
+    s_out: f64,
+    extra: f64,
+}
+
+/// One pass's coverage moments about the window's centre (`m`), the
+/// moments of the pixels measured (`band`: they carry the noise) and how
+/// many of those are clipped.
+struct Coverage {
+    m: Sums,
+    band: Sums,
+    clipped: usize,
+}
+
+/// The coverage of each pixel of `region` from its grey level between
+/// the plate's and the dot's (`method` says how), summed.
+fn coverage(win: &RingWindow<'_>, levels: &Levels, region: &Region, method: CentroidMethod, pol: f64, max_value: u16) -> Coverage {
+    let band_like = matches!(method, CentroidMethod::EdgeBand | CentroidMethod::EdgeModel);
+    let Region { s_in: s_band_in, s_out: s_reg_out, extra } = *region;
+    let (w, cx, cy, inv) = (win.width, win.cx, win.cy, win.inv);
+    let mut m = Sums::zero();
+    let mut band_sums = Sums::zero();
+    let mut band_clipped = 0usize;
+    for y in win.y0..=win.y1 {
+        let dy = y as f64 - cy;
+        let Some((xo0, xo1)) = win.span(dy, s_reg_out) else { continue };
+        let xa = iceil(xo0).max(0);
+        let xb = ifloor(xo1).min(w - 1);
+        let row = win.row(y);
+        let (mut ia, mut ib) = (1i64, 0i64);
+        if band_like && s_band_in > 0.0 {
+            if let Some((xi0, xi1)) = win.span(dy, s_band_in) {
+                ia = iceil(xi0).max(xa);
+                ib = ifloor(xi1).min(xb);
+                if ib >= ia {
+                    m.add_span(ia as f64 - cx, ib - ia + 1, dy);
+                }
+            }
+        }
+        let segs = if ib >= ia { [(xa, ia - 1), (ib + 1, xb)] } else { [(xa, xb), (1, 0)] };
+        for x in segs.into_iter().flat_map(|(a, b)| a..=b) {
+            let dx = x as f64 - cx;
+            let v = row[x as usize] as f64;
+            let bgv = levels.plate(x as f64, y as f64);
+            let cov = pol * (v - bgv) / (pol * (levels.dot(x as f64, y as f64) - bgv)).max(1e-9);
+            let c = match method {
+                CentroidMethod::EdgeBand | CentroidMethod::EdgeModel => {
+                    // First-order signed distance to the boundary.
+                    let gx = inv[(0, 0)] * dx + inv[(0, 1)] * dy;
+                    let gy = inv[(1, 0)] * dx + inv[(1, 1)] * dy;
+                    let g = 2.0 * (gx * gx + gy * gy).sqrt();
+                    if g <= 0.0 {
+                        1.0
+                    } else {
+                        let q = dx * gx + dy * gy;
+                        let d = (q - 4.0) / g;
+                        let half = 0.5 * (gx.abs() + gy.abs()) * 2.0 / g + extra;
+                        if d < -half {
+                            1.0
+                        } else if d > half {
+                            0.0
+                        } else {
+                            band_sums.add(1.0, dx, dy);
+                            if row[x as usize] == 0 || row[x as usize] >= max_value {
+                                band_clipped += 1;
+                            }
+                            cov.clamp(-0.5, 1.5)
+                        }
+                    }
+                }
+                CentroidMethod::GreyWeighted => {
+                    band_sums.add(1.0, dx, dy);
+                    cov
+                }
+                CentroidMethod::Binary => {
+                    if cov > 0.5 {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                }
+            };
+            if c != 0.0 {
+                m.add(c, dx, dy);
+            }
+        }
+    }
+    Coverage { m, band: band_sums, clipped: band_clipped }
 }
 
 #[cfg(test)]
