@@ -6,7 +6,7 @@
 //! Needs a GPU adapter (lavapipe in CI) and fails loudly without one.
 
 use jointfree_calib::synth::{limit_observations, SynthData, SynthSpec};
-use jointfree_calib::{calibrate, covariance_from_rvec, CalibParams, Calibration, Method, Observation};
+use jointfree_calib::{calibrate, CalibParams, CalibrationEstimate, Method, Observation};
 use jointfree_render::{PatternLook, Renderer};
 use jointfree_scene::Scenario;
 
@@ -39,13 +39,13 @@ impl Bench {
             .map(|(k, (o, truth))| {
                 let frame = self.renderer.render_pattern(&self.look, truth, &self.s.image, seed * 1000 + k as u64).expect("renders");
                 let est = jointfree_vision::locate_pattern(&frame.image, &cam, &pat, &vp).unwrap_or_else(|e| panic!("image {k}: {e}"));
-                let cp = est.camera_from_pattern;
-                let cov = covariance_from_rvec(&cp.rotation.scaled_axis(), &est.covariance);
+                // Eye-to-hand: fixed_from_mobile = camera_from_pattern.
+                let sp = jointfree_rig::SensorPose::from_estimate(self.s.camera.configuration, &est);
+                let (cp, cov) = (sp.fixed_from_mobile, sp.covariance.expect("vision gives a covariance"));
                 let dt = cp.translation.vector - truth.translation.vector;
                 let dr = (cp.rotation * truth.rotation.inverse()).scaled_axis();
                 let e = nalgebra::Vector6::new(dt.x, dt.y, dt.z, dr.x, dr.y, dr.z);
                 chi2 += (e.transpose() * cov.try_inverse().unwrap_or_default() * e)[0];
-                // Eye-to-hand: fixed_from_mobile = camera_from_pattern.
                 Observation { fixed_from_mobile: cp, covariance: Some(cov), ..o.clone() }
             })
             .collect();
@@ -53,14 +53,14 @@ impl Bench {
     }
 }
 
-fn sq_errors(c: &Calibration, s: &Scenario) -> (f64, f64) {
+fn sq_errors(c: &CalibrationEstimate, s: &Scenario) -> (f64, f64) {
     let t = s.true_model();
     let a = c.legs.iter().map(|l| (l.a - t.a[l.leg]).norm_squared()).sum::<f64>() / 6.0;
     let b = c.legs.iter().map(|l| (l.b - t.b[l.leg]).norm_squared()).sum::<f64>() / 6.0;
     (a, b)
 }
 
-fn run(obs: &[Observation], method: Method) -> Calibration {
+fn run(obs: &[Observation], method: Method) -> CalibrationEstimate {
     calibrate(obs, &CalibParams { method, ..CalibParams::default() }).expect("calibrates")
 }
 

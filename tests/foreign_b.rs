@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 
-use jointfree_calib::{calibrate, covariance_from_rvec, CalibParams, Calibration, Method, Observation};
+use jointfree_calib::{calibrate, CalibParams, CalibrationEstimate, Method, Observation};
 use jointfree_kinematics::se3::pose_distance;
 use jointfree_scene::dataset::{Dataset, Truth};
 use jointfree_scene::GrayImage;
@@ -16,7 +16,7 @@ fn folder() -> PathBuf {
 }
 
 /// (RMS, max) of the A_i and B_i errors, metres.
-fn errors(c: &Calibration, t: &Truth) -> ((f64, f64), (f64, f64)) {
+fn errors(c: &CalibrationEstimate, t: &Truth) -> ((f64, f64), (f64, f64)) {
     let ea: Vec<f64> = c.legs.iter().zip(&t.legs).map(|(l, t)| (l.a - Vector3::from(t.a)).norm()).collect();
     let eb: Vec<f64> = c.legs.iter().zip(&t.legs).map(|(l, t)| (l.b - Vector3::from(t.b)).norm()).collect();
     let rms = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt();
@@ -37,8 +37,9 @@ fn foreign_b_calibrates_from_every_image_and_beats_the_plain_pipeline() {
         let img = GrayImage::load_png(&ds.image_path(entry)).expect("image loads");
         let est = jointfree_vision::locate_pattern(&img, &ds.camera, &ds.pattern, &params)
             .unwrap_or_else(|e| panic!("{}: no pose: {e}", entry.file));
-        let cp = est.camera_from_pattern;
-        let cov = covariance_from_rvec(&cp.rotation.scaled_axis(), &est.covariance);
+        // foreign-b is eye-to-hand: fixed_from_mobile = camera_from_pattern.
+        let o = jointfree_rig::SensorPose::from_estimate(ds.configuration, &est);
+        let (cp, cov) = (o.fixed_from_mobile, o.covariance.expect("vision gives a covariance"));
         let t = truth.image(&entry.file).expect("truth of every image").camera_from_pattern();
         let (dt, dr) = pose_distance(&cp, &t);
         et += dt * dt;
