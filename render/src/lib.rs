@@ -33,7 +33,7 @@
 //! < 0.06 % of a pixel per pixel at the default 4 × 4). Loop bounds and
 //! effect switches are pipeline constants, not uniforms.
 //!
-//! The sensor (`shaders/sensor.wgsl`): vignetting 1 − v·r²/r_corner² about
+//! The sensor (`render/shaders/sensor.wgsl`): vignetting 1 − v·r²/r_corner² about
 //! the principal point, exposure, shot noise (Gaussian, variance =
 //! signal / full well), saturation at full scale, read noise (σ in 8-bit
 //! levels), rounding to 8 or 16 bits. Noise is a hash of (seed, frame,
@@ -81,11 +81,11 @@ pub use jointfree_scene::{Camera, GrayImage, Pattern};
 
 /// The WGSL sources, embedded at compile time (and validated by a CPU test).
 pub mod shaders {
-    pub const PATTERN: &str = include_str!("../../shaders/pattern.wgsl");
-    pub const MESH: &str = include_str!("../../shaders/mesh.wgsl");
-    pub const EFFECTS: &str = include_str!("../../shaders/effects.wgsl");
-    pub const BASELINE: &str = include_str!("../../shaders/baseline.wgsl");
-    pub const SENSOR: &str = include_str!("../../shaders/sensor.wgsl");
+    pub const PATTERN: &str = include_str!("../shaders/pattern.wgsl");
+    pub const MESH: &str = include_str!("../shaders/mesh.wgsl");
+    pub const EFFECTS: &str = include_str!("../shaders/effects.wgsl");
+    pub const BASELINE: &str = include_str!("../shaders/baseline.wgsl");
+    pub const SENSOR: &str = include_str!("../shaders/sensor.wgsl");
 
     /// A shader that starts with `// requires: sensor.wgsl` is compiled
     /// with the sensor's functions prepended.

@@ -1,4 +1,4 @@
-//! CPU test: every WGSL file in shaders/ parses and validates with naga
+//! CPU test: every WGSL file in render/shaders/ parses and validates with naga
 //! (as the renderer compiles it: files that start with
 //! `// requires: sensor.wgsl` get the sensor prepended), so a shader error
 //! fails fast without any GPU.
@@ -7,7 +7,7 @@ use std::path::Path;
 
 #[test]
 fn every_wgsl_file_parses_and_validates() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shaders");
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
     let sensor = std::fs::read_to_string(dir.join("sensor.wgsl")).expect("shaders/sensor.wgsl");
     let mut checked = Vec::new();
     for entry in std::fs::read_dir(&dir).expect("shaders/ exists") {
@@ -29,7 +29,7 @@ fn every_wgsl_file_parses_and_validates() {
 
 #[test]
 fn the_embedded_shaders_are_the_files() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shaders");
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
     let read = |n: &str| std::fs::read_to_string(dir.join(n)).expect("readable");
     assert_eq!(jointfree_render::shaders::PATTERN, read("pattern.wgsl"));
     assert_eq!(jointfree_render::shaders::EFFECTS, read("effects.wgsl"));
