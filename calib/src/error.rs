@@ -18,4 +18,11 @@ pub enum CalibError {
     SolverFailed { leg: usize, reason: String },
     #[error("invalid parameter {name}: {reason}")]
     InvalidParameter { name: &'static str, reason: String },
+    /// Synthetic data (`synth`): a pose the truth cannot reach.
+    #[error(transparent)]
+    Kinematics(#[from] jointfree_kinematics::KinematicsError),
+    /// Synthetic data (`synth`): the pattern's dots do not fix the pose of
+    /// this image (singular Fisher information), so it has no covariance.
+    #[error("image {image}: the pattern's dots do not fix the pose (singular Fisher information), no covariance")]
+    UndeterminedPose { image: usize },
 }

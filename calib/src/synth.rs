@@ -4,13 +4,14 @@
 //! the `jointfree bench` figures; the true values come with the data.
 
 use jointfree_kinematics::limits::{limit_poses, LegState};
-use jointfree_kinematics::{GoughStewart, Isometry3, KinematicsError, LegLimits, Matrix6, Vector3, LEGS};
+use jointfree_kinematics::{GoughStewart, Isometry3, LegLimits, Matrix6, Vector3, LEGS};
+use jointfree_scene::PosePerturbation;
 use nalgebra::{Translation3, UnitQuaternion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-use crate::Observation;
+use crate::{CalibError, Observation};
 
 /// What is added to the ideal joint-limit poses.
 #[derive(Debug, Clone, PartialEq)]
@@ -84,25 +85,17 @@ pub struct PnpNoise {
 }
 
 /// Covariance (δt, δθ) of the PnP pose `camera_from_pattern` from the dots
-/// of `noise.pattern`, to first order (pinhole Jacobian, distortion ignored).
-pub fn pnp_covariance(camera_from_pattern: &Isometry3<f64>, noise: &PnpNoise) -> Matrix6<f64> {
-    let c = &noise.camera;
-    let mut info = Matrix6::zeros();
-    for d in &noise.pattern.dots {
-        let rp = camera_from_pattern.rotation * Vector3::new(d.x, d.y, 0.0);
-        let x = rp + camera_from_pattern.translation.vector;
-        let z = x.z;
-        let du = nalgebra::RowVector3::new(c.fx / z, 0.0, -c.fx * x.x / (z * z));
-        let dv = nalgebra::RowVector3::new(0.0, c.fy / z, -c.fy * x.y / (z * z));
-        // δX = δt + δθ × (R p) = δt − [Rp]× δθ.
-        let mut m = nalgebra::Matrix3x6::zeros();
-        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&nalgebra::Matrix3::identity());
-        m.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-jointfree_kinematics::se3::skew(&rp)));
-        let ju = du * m;
-        let jv = dv * m;
-        info += ju.transpose() * ju + jv.transpose() * jv;
-    }
-    info.try_inverse().unwrap_or_else(Matrix6::zeros) * noise.pixel_sigma.powi(2)
+/// of `noise.pattern`, to first order: the inverse of the camera's Fisher
+/// information of the pose ([`jointfree_scene::Camera::pose_information`],
+/// lens included). `None` when the dots do not fix the pose (singular
+/// information, e.g. collinear dots) or one is behind the camera: no
+/// covariance then, never a zero one (that would claim perfect certainty).
+pub fn pnp_covariance(camera_from_pattern: &Isometry3<f64>, noise: &PnpNoise) -> Option<Matrix6<f64>> {
+    // Unit pixel covariance, σ² applied to the inverse: a zero σ (noise-free
+    // dots) gives a zero covariance only when the pose is determined.
+    let dots: Vec<(usize, nalgebra::Matrix2<f64>)> = (0..noise.pattern.dots.len()).map(|i| (i, nalgebra::Matrix2::identity())).collect();
+    let info = noise.camera.pose_information(&noise.pattern, camera_from_pattern, &dots, PosePerturbation::TranslationRotation)?;
+    Some(jointfree_scene::invert_information(&info)? * noise.pixel_sigma.powi(2))
 }
 
 fn normal(rng: &mut ChaCha8Rng) -> f64 {
@@ -110,13 +103,15 @@ fn normal(rng: &mut ChaCha8Rng) -> f64 {
 }
 
 /// The joint-limit images of `truth` with stops at `limits`, reached from
-/// `home`, with the errors of `spec`.
+/// `home`, with the errors of `spec`. Refused when a pose is unreachable
+/// ([`CalibError::Kinematics`]) or when `spec.pnp`'s dots do not fix a pose
+/// ([`CalibError::UndeterminedPose`]).
 pub fn limit_observations(
     truth: &GoughStewart,
     limits: &LegLimits,
     home: &Isometry3<f64>,
     spec: &SynthSpec,
-) -> Result<SynthData, KinematicsError> {
+) -> Result<SynthData, CalibError> {
     let nominal = limit_poses(truth, limits, home);
     let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
     let offsets: [f64; LEGS] = std::array::from_fn(|_| spec.encoders.map_or(0.0, |(o, _)| o) * normal(&mut rng));
@@ -135,7 +130,8 @@ pub fn limit_observations(
             let mut dr = Vector3::from_fn(|k, _| spec.rotation_sigma[k] * normal(&mut rng));
             let mut cov = cov;
             if let Some(pnp) = &spec.pnp {
-                let c = pnp_covariance(&pose, pnp);
+                let image = data.observations.len();
+                let c = pnp_covariance(&pose, pnp).ok_or(CalibError::UndeterminedPose { image })?;
                 let l = c.cholesky().map(|ch| ch.l()).unwrap_or_else(Matrix6::zeros);
                 let n = l * nalgebra::Vector6::from_fn(|_, _| normal(&mut rng));
                 dt += n.fixed_rows::<3>(0);
@@ -161,4 +157,30 @@ pub fn limit_observations(
         }
     }
     Ok(data)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jointfree_scene::{Dot, Scenario};
+
+    #[test]
+    fn a_pattern_that_does_not_fix_the_pose_is_refused() {
+        let s = Scenario::default_scenario();
+        let (camera, pattern) = (s.camera_model(), s.pattern());
+        let pose = s.camera_from_pattern(&s.home_pose());
+        let good = PnpNoise { camera, pattern: pattern.clone(), pixel_sigma: 0.01 };
+        let c = pnp_covariance(&pose, &good).expect("the 9-dot grid fixes the pose");
+        assert!(c.cholesky().is_some(), "{c}");
+        // Noise-free dots that fix the pose: a true zero.
+        assert_eq!(pnp_covariance(&pose, &PnpNoise { pixel_sigma: 0.0, ..good.clone() }), Some(Matrix6::zeros()));
+        // Collinear dots through the pattern's origin: the rotation about
+        // their line is not seen. No covariance, not a zero one.
+        let line = jointfree_scene::Pattern { dots: (0..5).map(|i| Dot { x: 0.02 * i as f64 - 0.04, y: 0.0, r: 0.004 }).collect(), ..pattern };
+        let singular = PnpNoise { pattern: line, ..good };
+        assert_eq!(pnp_covariance(&pose, &singular), None);
+        let spec = SynthSpec { pnp: Some(singular), ..SynthSpec::default() };
+        let err = limit_observations(&s.true_model(), &s.true_limits(), &s.home_pose(), &spec).expect_err("must be refused");
+        assert_eq!(err, CalibError::UndeterminedPose { image: 0 });
+    }
 }

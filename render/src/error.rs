@@ -1,3 +1,4 @@
+use jointfree_scene::SceneError;
 use thiserror::Error;
 
 /// Everything that can go wrong while rendering.
@@ -18,5 +19,14 @@ pub enum RenderError {
 impl RenderError {
     pub(crate) fn invalid(what: impl Into<String>, reason: impl Into<String>) -> Self {
         RenderError::InvalidInput { what: what.into(), reason: reason.into() }
+    }
+
+    /// A value its own scene type refused (`Camera::validate`...), named as
+    /// the input `prefix` + its key (`camera.` + `fx`).
+    pub(crate) fn of_value(prefix: &str, e: SceneError) -> Self {
+        match e {
+            SceneError::InvalidValue { key, reason } => RenderError::invalid(format!("{prefix}{key}"), reason),
+            other => RenderError::invalid(prefix.trim_end_matches('.'), other.to_string()),
+        }
     }
 }

@@ -21,6 +21,15 @@
 //! vignetting, shot and read noise, exposure, saturation, 8/16-bit), each
 //! returning a [`RenderedFrame`]: the [`GrayImage`] in memory and its
 //! [`FrameTruth`]. [`dot_truth`] computes the same truth on the CPU alone.
+//! The feature `bench` adds `bench_fps` and the naive baseline renderer
+//! (`NaiveRenderer`) for `jointfree bench` and the criterion benchmark.
+//!
+//! # Layout
+//! `renderer/` (the device set-up, the two draw paths, the read-back),
+//! `dot_instances` (each dot's quad and homography, on the CPU), `sensor`
+//! (the sensor pipelines' switches and uniform), `clip` (the depth range),
+//! `robot/` (its look and solids, `mesh`, `occlusion`), `truth`; the WGSL
+//! in `render/shaders/`.
 //!
 //! # Image formation
 //! The pattern is perspective-exact and lens-exact: every sample's pixel is
@@ -64,15 +73,22 @@
 //! of the grey image), which shares the blur's reads between neighbours;
 //! the outputs' memory is the grey image's.
 
+#[cfg(feature = "bench")]
 mod bench;
+mod clip;
+mod dot_instances;
 mod error;
-mod gpu;
+mod renderer;
 mod robot;
+mod sensor;
 mod truth;
 
+/// Frame-rate figures against the naive baseline renderer: for
+/// `jointfree bench` and the criterion benchmark only (feature `bench`).
+#[cfg(feature = "bench")]
 pub use bench::{bench_fps, BenchFigures, BenchOptions, NaiveRenderer};
 pub use error::RenderError;
-pub use gpu::{RenderOptions, RenderedFrame, Renderer};
+pub use renderer::{RenderOptions, RenderedFrame, Renderer};
 pub use robot::{occluded_dots, RobotLook};
 pub use truth::{disc_moments, dot_truth, ellipse_of_disc, DotTruth, FrameTruth};
 

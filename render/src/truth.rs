@@ -1,7 +1,7 @@
 //! Ground truth of the projected dots, on the CPU in f64.
 
 use jointfree_scene::{Camera, Dot, Pattern};
-use nalgebra::{Isometry3, Matrix2, Matrix2x3, Matrix3, Point2, Point3, Vector2, Vector3};
+use nalgebra::{Isometry3, Matrix2, Matrix3, Point2, Point3, Vector2, Vector3};
 
 /// What is true about one dot in one image.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -35,38 +35,6 @@ pub(crate) const RIM_SAMPLES: usize = 64;
 /// rule converges geometrically (256 nodes reach f64 precision).
 const BOUNDARY_NODES: usize = 256;
 
-/// Pixel of a camera-frame point and the Jacobian d pixel / d point, lens
-/// distortion included; `None` behind the camera.
-pub(crate) fn project_with_jacobian(camera: &Camera, x: &Point3<f64>) -> Option<(Point2<f64>, Matrix2x3<f64>)> {
-    if x.z <= 0.0 {
-        return None;
-    }
-    let n = Vector2::new(x.x / x.z, x.y / x.z);
-    let jn = Matrix2x3::new(1.0 / x.z, 0.0, -x.x / (x.z * x.z), 0.0, 1.0 / x.z, -x.y / (x.z * x.z));
-    let jd = distortion_jacobian(camera, n);
-    let k = Matrix2::new(camera.fx, 0.0, 0.0, camera.fy);
-    Some((camera.normalized_to_pixel(camera.distort(n)), k * jd * jn))
-}
-
-/// d distort(n) / d n.
-pub(crate) fn distortion_jacobian(camera: &Camera, n: Vector2<f64>) -> Matrix2<f64> {
-    let [k1, k2, p1, p2, k3] = camera.distortion;
-    let (x, y) = (n.x, n.y);
-    let r2 = x * x + y * y;
-    let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-    let dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2);
-    let j00 = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x;
-    let j01 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y;
-    let j11 = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x;
-    Matrix2::new(j00, j01, j01, j11)
-}
-
-/// Whether the camera sees the printed face of the pattern.
-pub(crate) fn printed_face_seen(pattern: &Pattern, camera_from_pattern: &Isometry3<f64>) -> bool {
-    let camera_in_pattern = camera_from_pattern.inverse().translation.vector;
-    camera_in_pattern.z * pattern.viewed_from.sign() > 0.0
-}
-
 /// A point of the dot's rim in the camera frame.
 pub(crate) fn rim_point(dot: &Dot, camera_from_pattern: &Isometry3<f64>, theta: f64) -> Point3<f64> {
     camera_from_pattern * Point3::new(dot.x + dot.r * theta.cos(), dot.y + dot.r * theta.sin(), 0.0)
@@ -82,7 +50,7 @@ pub fn disc_moments(camera: &Camera, dot: &Dot, camera_from_pattern: &Isometry3<
     for k in 0..BOUNDARY_NODES {
         let t = 2.0 * std::f64::consts::PI * k as f64 / BOUNDARY_NODES as f64;
         let x = rim_point(dot, camera_from_pattern, t);
-        let (p, j) = project_with_jacobian(camera, &x)?;
+        let (p, j) = camera.project_with_jacobian(&x)?;
         let dx_dt = rot * Vector3::new(-dot.r * t.sin(), dot.r * t.cos(), 0.0);
         let dp = j * dx_dt;
         let (u, v) = (p.x - origin.x, p.y - origin.y);
@@ -131,7 +99,7 @@ pub fn ellipse_of_disc(camera: &Camera, dot: &Dot, camera_from_pattern: &Isometr
 /// camera, printed face seen, whole rim inside the image). Occlusion by the
 /// robot is added by [`crate::Renderer::render_scene`].
 pub fn dot_truth(camera: &Camera, pattern: &Pattern, camera_from_pattern: &Isometry3<f64>) -> Vec<DotTruth> {
-    let face = printed_face_seen(pattern, camera_from_pattern);
+    let face = pattern.viewed_from.seen_from(camera_from_pattern);
     pattern
         .dots
         .iter()

@@ -1,8 +1,60 @@
 //! A calibrated pinhole camera with Brown-Conrady distortion, in OpenCV's
-//! model and pixel convention, shared by the renderer and the estimator.
+//! model and pixel convention, shared by the renderer and the estimator:
+//! projection, its Jacobians (by the point and by the pose), and the Fisher
+//! information of a pose seen through it.
 
-use nalgebra::{Matrix3, Point2, Point3, Vector2};
+use jointfree_kinematics::se3::skew;
+use nalgebra::{Isometry3, Matrix2, Matrix2x3, Matrix2x6, Matrix3, Matrix3x6, Matrix6, Point2, Point3, Vector2};
 use serde::{Deserialize, Serialize};
+
+use crate::{Pattern, SceneError};
+
+/// How a small pose error δ = (δt, δθ) (metres, radians) moves
+/// `camera_from_pattern`; a pose's Jacobian, information or covariance means
+/// something only with it. Either way a pattern point p moves, to first
+/// order, by δt + δθ × lever, the lever named below.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PosePerturbation {
+    /// exp(δ)·camera_from_pattern (`jointfree_kinematics::se3::exp_twist`):
+    /// the rotation is about the camera's centre; lever = the point in the
+    /// camera frame. What the pose estimator steps in.
+    Left,
+    /// (t + δt, exp(δθ)·R): translation added, rotation about the pattern's
+    /// origin; lever = R p. The (δt, δθ) of a calibration observation.
+    TranslationRotation,
+}
+
+/// The largest condition number of a pose's Fisher information that
+/// [`invert_information`] inverts: beyond it the inverse is rounding noise
+/// (a collinear pattern's gave variances of 1e13 rad², some negative).
+pub const MAX_INFORMATION_CONDITION: f64 = 1e12;
+
+/// The Cramér-Rao covariance of a pose: the inverse of its Fisher
+/// information `h` ([`Camera::pose_information`]), in the same
+/// perturbation. `None` when `h` is singular to working precision (condition
+/// number above [`MAX_INFORMATION_CONDITION`], or not finite): the dots do not
+/// fix the pose, and no covariance, not even a zero one, describes that.
+pub fn invert_information(h: &Matrix6<f64>) -> Option<Matrix6<f64>> {
+    if !h.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let e = h.symmetric_eigenvalues();
+    let (lo, hi) = (e.min(), e.max());
+    // Written so that a NaN eigenvalue refuses too.
+    if !(hi > 0.0 && lo > hi / MAX_INFORMATION_CONDITION) {
+        return None;
+    }
+    h.try_inverse()
+}
+
+/// Depth below which [`Camera::project`] and
+/// [`Camera::project_with_jacobian`] say "behind the camera". One guard for
+/// both, so that a point has a pixel exactly when it has a Jacobian. The
+/// estimator's copy used 1e-9 m, the renderer's 0: no point of any real view
+/// is within a nanometre of the camera's focal plane, and a point there has
+/// a pixel 1e9 focal lengths off the image that every caller already treats
+/// as a miss (non-finite or huge residual, zero or NaN disc area).
+const MIN_DEPTH: f64 = 0.0;
 
 /// Intrinsics and distortion (OpenCV order k1 k2 p1 p2 k3). Pixel (0, 0) is
 /// the centre of the top-left pixel.
@@ -44,18 +96,11 @@ impl Camera {
     /// Inverts [`Camera::distort`] by Newton with the analytic Jacobian;
     /// converges to machine precision inside the image for realistic lenses.
     pub fn undistort(&self, d: Vector2<f64>) -> Vector2<f64> {
-        let [k1, k2, p1, p2, k3] = self.distortion;
         let mut n = d;
         for _ in 0..20 {
-            let (x, y) = (n.x, n.y);
-            let r2 = x * x + y * y;
-            let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-            let dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2); // d radial / d r2
             let e = self.distort(n) - d;
-            let j00 = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x;
-            let j01 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y;
-            let j10 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y;
-            let j11 = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x;
+            let j = self.distortion_jacobian(n);
+            let (j00, j01, j10, j11) = (j[(0, 0)], j[(0, 1)], j[(1, 0)], j[(1, 1)]);
             let det = j00 * j11 - j01 * j10;
             if det.abs() < 1e-15 {
                 break;
@@ -72,7 +117,7 @@ impl Camera {
     /// Pixel of a point in the camera frame, with distortion; `None` behind
     /// the camera.
     pub fn project(&self, p: &Point3<f64>) -> Option<Point2<f64>> {
-        if p.z <= 0.0 {
+        if p.z <= MIN_DEPTH {
             return None;
         }
         let d = self.distort(Vector2::new(p.x / p.z, p.y / p.z));
@@ -81,7 +126,76 @@ impl Camera {
 
     /// Ideal (undistorted) pixel of a point in the camera frame.
     pub fn project_ideal(&self, p: &Point3<f64>) -> Option<Point2<f64>> {
-        (p.z > 0.0).then(|| self.normalized_to_pixel(Vector2::new(p.x / p.z, p.y / p.z)))
+        (p.z > MIN_DEPTH).then(|| self.normalized_to_pixel(Vector2::new(p.x / p.z, p.y / p.z)))
+    }
+
+    /// Distorted pixel of a camera-frame point and d(pixel)/d(point); `None`
+    /// behind the camera (as [`Camera::project`]).
+    ///
+    /// The normalised point is p·(1/z), as the pose estimator always formed
+    /// it (its poses stay bit-identical); it may differ from
+    /// [`Camera::project`]'s p/z in the last bit.
+    pub fn project_with_jacobian(&self, p: &Point3<f64>) -> Option<(Point2<f64>, Matrix2x3<f64>)> {
+        if p.z <= MIN_DEPTH {
+            return None;
+        }
+        let iz = 1.0 / p.z;
+        let n = Vector2::new(p.x * iz, p.y * iz);
+        let d = self.distort(n);
+        let jd = self.distortion_jacobian(n);
+        let dn_dp = Matrix2x3::new(iz, 0.0, -p.x * iz * iz, 0.0, iz, -p.y * iz * iz);
+        let k = Matrix2::new(self.fx, 0.0, 0.0, self.fy);
+        Some((self.normalized_to_pixel(d), k * jd * dn_dp))
+    }
+
+    /// d(distorted normalised)/d(ideal normalised) of OpenCV's model.
+    pub fn distortion_jacobian(&self, n: Vector2<f64>) -> Matrix2<f64> {
+        let [k1, k2, p1, p2, k3] = self.distortion;
+        let (x, y) = (n.x, n.y);
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        let dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2); // d radial / d r2
+        let j01 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y;
+        Matrix2::new(
+            radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x,
+            j01,
+            j01,
+            radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x,
+        )
+    }
+
+    /// Pixel of the pattern point `p` seen at `camera_from_pattern`, and
+    /// d(pixel)/dδ for the pose error δ = (δt, δθ) of `perturbation`;
+    /// `None` behind the camera.
+    pub fn project_with_pose_jacobian(&self, camera_from_pattern: &Isometry3<f64>, p: &Point3<f64>, perturbation: PosePerturbation) -> Option<(Point2<f64>, Matrix2x6<f64>)> {
+        let pc = camera_from_pattern * p;
+        let (px, jp) = self.project_with_jacobian(&pc)?;
+        let lever = match perturbation {
+            PosePerturbation::Left => pc.coords,
+            PosePerturbation::TranslationRotation => camera_from_pattern.rotation * p.coords,
+        };
+        // d(point)/dδ = [I | −[lever]×].
+        let mut jpose = Matrix3x6::<f64>::zeros();
+        jpose.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
+        jpose.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-skew(&lever)));
+        Some((px, jp * jpose))
+    }
+
+    /// The Fisher information of `camera_from_pattern` (of its error δ, in
+    /// `perturbation`) from the dots `(id, covariance of its centroid, px²)`
+    /// of `pattern`: Σ Jᵢᵀ Cᵢ⁻¹ Jᵢ, lens included. Its inverse is the
+    /// Cramér-Rao bound of the pose. `None` when an id is not in the pattern,
+    /// a dot is behind the camera or a covariance is singular. The sum
+    /// itself may be singular (too few or collinear dots): invert it with
+    /// [`invert_information`], which refuses then.
+    pub fn pose_information(&self, pattern: &Pattern, camera_from_pattern: &Isometry3<f64>, dots: &[(usize, Matrix2<f64>)], perturbation: PosePerturbation) -> Option<Matrix6<f64>> {
+        let mut h = Matrix6::zeros();
+        for (id, cov) in dots {
+            let dot = pattern.dots.get(*id)?;
+            let (_, j) = self.project_with_pose_jacobian(camera_from_pattern, &Point3::new(dot.x, dot.y, 0.0), perturbation)?;
+            h += j.transpose() * cov.try_inverse()? * j;
+        }
+        Some(h)
     }
 
     pub fn normalized_to_pixel(&self, n: Vector2<f64>) -> Point2<f64> {
@@ -103,23 +217,24 @@ impl Camera {
         p.x >= -0.5 && p.y >= -0.5 && p.x <= self.width as f64 - 0.5 && p.y <= self.height as f64 - 0.5
     }
 
-    /// Checks the values a camera must have; `Err((key, reason))`.
-    pub fn validate(&self) -> Result<(), (String, String)> {
+    /// Checks the values a camera must have; the error names the key
+    /// ([`SceneError::InvalidValue`]).
+    pub fn validate(&self) -> Result<(), SceneError> {
         if self.width == 0 || self.height == 0 {
-            return Err(("width".into(), format!("image size {}x{} is empty", self.width, self.height)));
+            return Err(SceneError::value("width", format!("image size {}x{} is empty", self.width, self.height)));
         }
         for (key, v) in [("fx", self.fx), ("fy", self.fy)] {
             if !v.is_finite() || v <= 0.0 {
-                return Err((key.into(), format!("focal length must be finite and > 0, got {v}")));
+                return Err(SceneError::value(key, format!("focal length must be finite and > 0, got {v}")));
             }
         }
         for (key, v) in [("cx", self.cx), ("cy", self.cy)] {
             if !v.is_finite() {
-                return Err((key.into(), format!("must be finite, got {v}")));
+                return Err(SceneError::value(key, format!("must be finite, got {v}")));
             }
         }
         if let Some(k) = self.distortion.iter().position(|d| !d.is_finite()) {
-            return Err((format!("distortion[{k}]"), "must be finite".into()));
+            return Err(SceneError::value(format!("distortion[{k}]"), "must be finite"));
         }
         Ok(())
     }
@@ -161,9 +276,84 @@ mod tests {
     }
 
     #[test]
+    fn projection_jacobian_matches_finite_differences() {
+        let c = lens();
+        let p = Point3::new(0.05, -0.03, 0.9);
+        let (px, j) = c.project_with_jacobian(&p).expect("in front");
+        assert!((px - c.project(&p).expect("in front")).norm() < 1e-9);
+        let h = 1e-7;
+        for k in 0..3 {
+            let mut a = p;
+            let mut b = p;
+            a[k] += h;
+            b[k] -= h;
+            let fd = (c.project(&a).expect("a") - c.project(&b).expect("b")) / (2.0 * h);
+            assert!((fd - j.column(k)).norm() < 1e-4 * j.column(k).norm().max(1.0), "column {k}: {fd} vs {}", j.column(k));
+        }
+        // The same guard as project: a point has a pixel exactly when it has a Jacobian.
+        for z in [0.0, -1e-12, 1e-12, 1e-6] {
+            let q = Point3::new(0.01, 0.02, z);
+            assert_eq!(c.project(&q).is_some(), c.project_with_jacobian(&q).is_some(), "z = {z}");
+        }
+    }
+
+    fn pose() -> Isometry3<f64> {
+        Isometry3::new(nalgebra::Vector3::new(0.04, -0.03, 0.8), nalgebra::Vector3::new(2.9, 0.2, -0.1))
+    }
+
+    #[test]
+    fn pose_jacobian_matches_finite_differences_in_both_perturbations() {
+        use nalgebra::{Translation3, UnitQuaternion, Vector3, Vector6};
+        let (c, t) = (lens(), pose());
+        let p = Point3::new(0.03, -0.02, 0.0);
+        let moved = |d: &Vector6<f64>, how: PosePerturbation| {
+            let (dt, dr) = (Vector3::new(d[0], d[1], d[2]), Vector3::new(d[3], d[4], d[5]));
+            let q = match how {
+                PosePerturbation::Left => jointfree_kinematics::se3::exp_twist(d) * t,
+                PosePerturbation::TranslationRotation => Isometry3::from_parts(Translation3::from(t.translation.vector + dt), UnitQuaternion::from_scaled_axis(dr) * t.rotation),
+            };
+            c.project(&(q * p)).expect("in front")
+        };
+        for how in [PosePerturbation::Left, PosePerturbation::TranslationRotation] {
+            let (_, j) = c.project_with_pose_jacobian(&t, &p, how).expect("in front");
+            let h = 1e-7;
+            for k in 0..6 {
+                let mut d = Vector6::zeros();
+                d[k] = h;
+                let fd = (moved(&d, how) - moved(&(-d), how)) / (2.0 * h);
+                assert!((fd - j.column(k)).norm() < 1e-4 * j.column(k).norm().max(1.0), "{how:?} column {k}: {fd} vs {}", j.column(k));
+            }
+        }
+    }
+
+    #[test]
+    fn pose_information_is_singular_for_collinear_dots() {
+        use crate::{Dot, Polarity};
+        let (c, t) = (lens(), pose());
+        let cov = Matrix2::identity() * 0.01;
+        let grid = Pattern::grid(3, 0.05, 0.008, 0.012, Polarity::Dark);
+        let ids: Vec<(usize, Matrix2<f64>)> = (0..9).map(|i| (i, cov)).collect();
+        let h = c.pose_information(&grid, &t, &ids, PosePerturbation::Left).expect("all in front");
+        let cov = invert_information(&h).expect("a grid fixes the pose");
+        assert!((cov * h - Matrix6::identity()).norm() < 1e-6);
+        // Rotation about the line of the dots is not seen: refused, in
+        // either perturbation, though LU may still "invert" it.
+        let line = Pattern { dots: (0..5).map(|i| Dot { x: 0.03 * i as f64, y: 0.0, r: 0.005 }).collect(), ..grid.clone() };
+        for how in [PosePerturbation::Left, PosePerturbation::TranslationRotation] {
+            let h = c.pose_information(&line, &t, &ids[..5], how).expect("all in front");
+            let e = h.symmetric_eigenvalues();
+            assert!(e.min() < 1e-12 * e.max(), "eigenvalues {e}");
+            assert_eq!(invert_information(&h), None, "{how:?}");
+        }
+        assert_eq!(invert_information(&Matrix6::zeros()), None);
+        // An id beyond the pattern is refused, not skipped.
+        assert!(c.pose_information(&line, &t, &ids, PosePerturbation::Left).is_none());
+    }
+
+    #[test]
     fn validation_names_the_key() {
         let mut c = lens();
         c.fx = -1.0;
-        assert_eq!(c.validate().expect_err("must be refused").0, "fx");
+        assert!(matches!(c.validate().expect_err("must be refused"), SceneError::InvalidValue { key, .. } if key == "fx"));
     }
 }

@@ -105,9 +105,9 @@ impl Dataset {
         let mut distortion = [0.0; 5];
         distortion[..c.distortion.len()].copy_from_slice(&c.distortion);
         let camera = Camera { width: c.width, height: c.height, fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy, distortion };
-        camera.validate().map_err(|(k, r)| SceneError::invalid(file, format!("camera.{k}"), r))?;
+        camera.validate().map_err(|e| e.in_file(file, "camera."))?;
         let pattern = parse_pattern(&raw.pattern, file)?;
-        pattern.validate().map_err(|(k, r)| SceneError::invalid(file, format!("pattern.{k}"), r))?;
+        pattern.validate().map_err(|e| e.in_file(file, "pattern."))?;
         for (i, im) in raw.images.iter().enumerate() {
             if im.file.trim().is_empty() {
                 return Err(SceneError::invalid(file, format!("image[{i}].file"), "is empty"));

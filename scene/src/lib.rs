@@ -12,13 +12,24 @@
 //! - Poses are `Isometry3<f64>` named `a_from_b`. Units are SI; rotations
 //!   are rotation vectors u·θ.
 //! - Pixels follow OpenCV: (0, 0) is the centre of the top-left pixel.
+//! - A point is in front of the camera when z > 0 ([`Camera::project`] and
+//!   its Jacobians share the guard). A pose's Jacobian, information or
+//!   covariance is of its small error δ = (δt, δθ) as [`PosePerturbation`]
+//!   names it: `Left` (exp(δ)·T, the estimator's steps) or
+//!   `TranslationRotation` (t + δt, exp(δθ)·R).
 //!
 //! # What it takes and gives
 //! [`Scenario::from_toml_str`] / [`Scenario::load`] read a scenario and name
 //! any bad key; [`Scenario::default_scenario`] is the built-in desktop
 //! hexapod. [`Scenario::nominal_model`] and [`Scenario::true_model`] give
 //! the kinematic parameters in the sensor frames. [`dataset`] reads and writes
-//! the contract's files, atomically.
+//! the contract's files, atomically. [`Camera`] projects (with distortion)
+//! and gives the projection's Jacobians by the point and by the pose, and
+//! the pose's Fisher information from dot covariances
+//! ([`Camera::pose_information`]): the renderer's truth, the estimator and
+//! the synthetic calibration data all use these. `validate` of [`Camera`],
+//! [`Pattern`] and [`scenario::ImageSpec`] is the one check of each, with
+//! errors that name the key ([`SceneError::InvalidValue`]).
 
 pub mod camera;
 pub mod dataset;
@@ -27,7 +38,7 @@ mod error;
 pub mod pattern;
 pub mod scenario;
 
-pub use camera::Camera;
+pub use camera::{invert_information, Camera, PosePerturbation};
 pub use image::GrayImage;
 pub use error::SceneError;
 pub use pattern::{Dot, Face, Pattern, Polarity};

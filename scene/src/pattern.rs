@@ -1,6 +1,9 @@
 //! The planar dot pattern carried by the mobile platform (eye-to-hand).
 
+use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
+
+use crate::SceneError;
 
 /// Dark dots on a light plate, or bright dots on a dark one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -26,6 +29,15 @@ impl Face {
             Face::PlusZ => 1.0,
             Face::MinusZ => -1.0,
         }
+    }
+
+    /// Whether a camera at `camera_from_pattern` sees this face: the
+    /// camera's centre, in pattern coordinates, is on this side of the plane.
+    /// The one face test of the renderer (truth, dot instances, occlusion)
+    /// and the pose estimator (candidate poses).
+    pub fn seen_from(self, camera_from_pattern: &Isometry3<f64>) -> bool {
+        let camera_in_pattern = camera_from_pattern.inverse().translation.vector;
+        camera_in_pattern.z * self.sign() > 0.0
     }
 }
 
@@ -73,24 +85,24 @@ impl Pattern {
     }
 
     /// Checks radii, finiteness, overlaps and that the pattern has enough
-    /// dots; `Err((key, reason))`.
-    pub fn validate(&self) -> Result<(), (String, String)> {
+    /// dots; the error names the key ([`SceneError::InvalidValue`]).
+    pub fn validate(&self) -> Result<(), SceneError> {
         if self.dots.len() < 4 {
-            return Err(("dots".into(), format!("a pose needs at least 4 dots, the pattern has {}", self.dots.len())));
+            return Err(SceneError::value("dots", format!("a pose needs at least 4 dots, the pattern has {}", self.dots.len())));
         }
         for (i, d) in self.dots.iter().enumerate() {
             if !(d.x.is_finite() && d.y.is_finite()) {
-                return Err((format!("dots[{i}]"), "centre must be finite".into()));
+                return Err(SceneError::value(format!("dots[{i}]"), "centre must be finite"));
             }
             if !(d.r.is_finite() && d.r > 0.0) {
-                return Err((format!("dots[{i}].r"), format!("radius must be > 0, got {}", d.r)));
+                return Err(SceneError::value(format!("dots[{i}].r"), format!("radius must be > 0, got {}", d.r)));
             }
         }
         for i in 0..self.dots.len() {
             for j in i + 1..self.dots.len() {
                 let (a, b) = (self.dots[i], self.dots[j]);
                 if (a.x - b.x).hypot(a.y - b.y) <= a.r + b.r {
-                    return Err((format!("dots[{j}]"), format!("overlaps dots[{i}]")));
+                    return Err(SceneError::value(format!("dots[{j}]"), format!("overlaps dots[{i}]")));
                 }
             }
         }
@@ -117,6 +129,21 @@ mod tests {
     fn overlapping_dots_are_rejected() {
         let mut p = Pattern::grid(3, 0.06, 0.008, 0.012, Polarity::Dark);
         p.dots[1].x = p.dots[0].x + 0.01;
-        assert_eq!(p.validate().expect_err("must be refused").0, "dots[1]");
+        assert!(matches!(p.validate().expect_err("must be refused"), SceneError::InvalidValue { key, .. } if key == "dots[1]"));
+    }
+
+    #[test]
+    fn the_face_seen_is_the_side_the_camera_centre_is_on() {
+        use nalgebra::Vector3;
+        // Pattern z towards the camera (rotated by pi about x): +z is seen.
+        let flip = Isometry3::new(Vector3::new(0.0, 0.0, 1.0), Vector3::new(std::f64::consts::PI, 0.0, 0.0));
+        assert!(Face::PlusZ.seen_from(&flip) && !Face::MinusZ.seen_from(&flip));
+        let back = Isometry3::new(Vector3::new(0.0, 0.0, 1.0), Vector3::zeros());
+        assert!(!Face::PlusZ.seen_from(&back) && Face::MinusZ.seen_from(&back));
+        // Edge-on (camera in the plane) and NaN: neither face.
+        let edge = Isometry3::translation(0.3, 0.2, 0.0);
+        assert!(!Face::PlusZ.seen_from(&edge) && !Face::MinusZ.seen_from(&edge));
+        let nan = Isometry3::translation(f64::NAN, 0.0, 0.0);
+        assert!(!Face::PlusZ.seen_from(&nan) && !Face::MinusZ.seen_from(&nan));
     }
 }

@@ -157,6 +157,34 @@ impl Default for ImageSpec {
     }
 }
 
+impl ImageSpec {
+    /// The most blur the renderer's kernel holds, σ in pixels.
+    pub const MAX_BLUR_SIGMA: f64 = 20.0;
+
+    /// Checks the effects: the scenario's and the renderer's one check. The
+    /// error names the key ([`SceneError::InvalidValue`], `bit_depth`...).
+    pub fn validate(&self) -> Result<(), SceneError> {
+        if !self.exposure.is_finite() || self.exposure <= 0.0 {
+            return Err(SceneError::value("exposure", format!("must be finite and > 0, got {}", self.exposure)));
+        }
+        for (key, v) in [("blur_sigma", self.blur_sigma), ("read_noise", self.read_noise), ("full_well", self.full_well)] {
+            if !v.is_finite() || v < 0.0 {
+                return Err(SceneError::value(key, format!("must be finite and >= 0, got {v}")));
+            }
+        }
+        if self.blur_sigma > Self::MAX_BLUR_SIGMA {
+            return Err(SceneError::value("blur_sigma", format!("at most {} pixels, got {}", Self::MAX_BLUR_SIGMA, self.blur_sigma)));
+        }
+        if !(0.0..1.0).contains(&self.vignetting) {
+            return Err(SceneError::value("vignetting", format!("must be in [0, 1), got {}", self.vignetting)));
+        }
+        if self.bit_depth != 8 && self.bit_depth != 16 {
+            return Err(SceneError::value("bit_depth", format!("must be 8 or 16, got {}", self.bit_depth)));
+        }
+        Ok(())
+    }
+}
+
 /// Encoder readings for the joint-reading calibration methods: each leg
 /// reads its length plus an unknown constant offset plus noise.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -266,7 +294,6 @@ impl Scenario {
             ("servo.max_leg_speed", self.servo.max_leg_speed),
             ("servo.timeout", self.servo.timeout),
             ("pattern.plate_level", self.pattern.plate_level + 1e-300),
-            ("image.exposure", self.image.exposure),
         ];
         for (key, v) in positive {
             if !v.is_finite() || v <= 0.0 {
@@ -276,9 +303,6 @@ impl Scenario {
         let non_negative = [
             ("robot.error_sigma", r.error_sigma),
             ("robot.limit_error_sigma", r.limit_error_sigma),
-            ("image.blur_sigma", self.image.blur_sigma),
-            ("image.read_noise", self.image.read_noise),
-            ("image.full_well", self.image.full_well),
             ("encoders.offset_sigma", self.encoders.offset_sigma),
             ("encoders.noise_sigma", self.encoders.noise_sigma),
         ];
@@ -290,28 +314,19 @@ impl Scenario {
         if r.leg_max <= r.leg_min {
             return bad("robot.leg_max", format!("must exceed robot.leg_min ({} <= {})", r.leg_max, r.leg_min));
         }
-        if !(0.0..1.0).contains(&self.image.vignetting) {
-            return bad("image.vignetting", format!("must be in [0, 1), got {}", self.image.vignetting));
-        }
-        if self.image.bit_depth != 8 && self.image.bit_depth != 16 {
-            return bad("image.bit_depth", format!("must be 8 or 16, got {}", self.image.bit_depth));
-        }
+        self.image.validate().map_err(|e| e.in_file(path, "image."))?;
         for (key, v) in [("pattern.plate_level", self.pattern.plate_level), ("pattern.dot_level", self.pattern.dot_level)] {
             if !(0.0..=1.0).contains(&v) {
                 return bad(key, format!("must be in [0, 1], got {v}"));
             }
         }
-        if let Err((key, reason)) = self.camera_model().validate() {
-            return bad(&format!("camera.{key}"), reason);
-        }
+        self.camera_model().validate().map_err(|e| e.in_file(path, "camera."))?;
         if let Err(e) = self.actuators.validate() {
             return bad("actuators", e.to_string());
         }
-        let pattern = self.pattern_model().map_err(|(k, reason)| SceneError::invalid(path, format!("pattern.{k}"), reason))?;
-        if let Err((key, reason)) = pattern.validate() {
-            return bad(&format!("pattern.{key}"), reason);
-        }
-        Ok(())
+        let pattern = self.pattern_model().map_err(|e| e.in_file(path, "pattern."))?;
+        pattern.validate().map_err(|e| e.in_file(path, "pattern."))
+
     }
 
     /// The camera model.
@@ -320,23 +335,25 @@ impl Scenario {
         Camera { width: c.width, height: c.height, fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy, distortion: c.distortion }
     }
 
-    /// The dot pattern; `Err((key, reason))` when the layout is incomplete.
-    pub fn pattern_model(&self) -> Result<Pattern, (String, String)> {
+    /// The dot pattern; the error names the key of `[pattern]` when the
+    /// layout is incomplete ([`SceneError::InvalidValue`]).
+    pub fn pattern_model(&self) -> Result<Pattern, SceneError> {
         let p = &self.pattern;
+        let required = |key: &str, layout: &str| SceneError::value(key, format!("required by layout = \"{layout}\""));
         let mut pattern = match p.layout.as_str() {
             "grid" => {
-                let need = |name: &str, v: Option<f64>| v.ok_or((name.to_string(), "required by layout = \"grid\"".to_string()));
-                let n = p.grid_size.ok_or(("grid_size".to_string(), "required by layout = \"grid\"".to_string()))?;
+                let need = |name: &str, v: Option<f64>| v.ok_or_else(|| required(name, "grid"));
+                let n = p.grid_size.ok_or_else(|| required("grid_size", "grid"))?;
                 if n < 2 {
-                    return Err(("grid_size".into(), format!("must be >= 2, got {n}")));
+                    return Err(SceneError::value("grid_size", format!("must be >= 2, got {n}")));
                 }
                 Pattern::grid(n, need("spacing", p.spacing)?, need("radius", p.radius)?, need("marker_radius", p.marker_radius)?, p.polarity)
             }
             "explicit" => {
-                let dots = p.dots.clone().ok_or(("dots".to_string(), "required by layout = \"explicit\"".to_string()))?;
+                let dots = p.dots.clone().ok_or_else(|| required("dots", "explicit"))?;
                 Pattern { polarity: p.polarity, viewed_from: p.viewed_from, dots }
             }
-            other => return Err(("layout".into(), format!("unknown layout {other:?}: expected \"grid\" or \"explicit\""))),
+            other => return Err(SceneError::value("layout", format!("unknown layout {other:?}: expected \"grid\" or \"explicit\""))),
         };
         pattern.viewed_from = p.viewed_from;
         Ok(pattern)
@@ -344,7 +361,7 @@ impl Scenario {
 
     /// The pattern, for callers after validation (which checked it).
     pub fn pattern(&self) -> Pattern {
-        self.pattern_model().unwrap_or_else(|(k, r)| panic!("scenario validated but pattern.{k}: {r}"))
+        self.pattern_model().unwrap_or_else(|e| panic!("scenario validated but pattern: {e}"))
     }
 
     /// Nominal joint centres in the base and platform frames.

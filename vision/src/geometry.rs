@@ -1,38 +1,9 @@
-//! Projection with its Jacobians, the image of a dot (its area centroid,
-//! which is not the image of its centre), and homographies.
+//! The image of a dot (its area centroid, which is not the image of its
+//! centre), the centroid's Cramér-Rao bound, and homographies. Projection and
+//! its Jacobians are `jointfree_scene::Camera`'s, shared with the renderer.
 
 use jointfree_scene::{pattern::Dot, Camera};
-use nalgebra::{Isometry3, Matrix2, Matrix2x3, Matrix3, Point2, Point3, Vector2, Vector3};
-
-/// Distorted pixel of a camera-frame point and d(pixel)/d(point); `None`
-/// behind the camera.
-pub fn project_with_jacobian(camera: &Camera, p: &Point3<f64>) -> Option<(Point2<f64>, Matrix2x3<f64>)> {
-    if p.z <= 1e-9 {
-        return None;
-    }
-    let iz = 1.0 / p.z;
-    let n = Vector2::new(p.x * iz, p.y * iz);
-    let d = camera.distort(n);
-    let jd = distortion_jacobian(camera, n);
-    let dn_dp = Matrix2x3::new(iz, 0.0, -p.x * iz * iz, 0.0, iz, -p.y * iz * iz);
-    let k = Matrix2::new(camera.fx, 0.0, 0.0, camera.fy);
-    Some((camera.normalized_to_pixel(d), k * jd * dn_dp))
-}
-
-/// d(distorted normalised)/d(ideal normalised) of OpenCV's model.
-pub fn distortion_jacobian(camera: &Camera, n: Vector2<f64>) -> Matrix2<f64> {
-    let [k1, k2, p1, p2, k3] = camera.distortion;
-    let (x, y) = (n.x, n.y);
-    let r2 = x * x + y * y;
-    let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-    let dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2);
-    Matrix2::new(
-        radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x,
-        2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y,
-        2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y,
-        radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x,
-    )
-}
+use nalgebra::{Isometry3, Matrix2, Matrix3, Point2, Point3, Vector2, Vector3};
 
 /// The image of one dot at a pose: where its centre projects, and the area
 /// centroid, area and second central moments of the projected (distorted)
@@ -74,7 +45,7 @@ pub fn project_disc(camera: &Camera, camera_from_pattern: &Isometry3<f64>, dot: 
     for _ in 0..DISC_SAMPLES {
         let p = origin + ex * ca + ey * sa;
         let tangent = ey * ca - ex * sa;
-        let (q, j) = project_with_jacobian(camera, &p)?;
+        let (q, j) = camera.project_with_jacobian(&p)?;
         let dq = j * tangent;
         let (x, y) = (q.x - center.x, q.y - center.y);
         let (xd, yd) = (dq.x, dq.y);
@@ -249,13 +220,6 @@ pub fn homography_jacobian(h: &Matrix3<f64>, p: &Vector2<f64>) -> Matrix2<f64> {
     )
 }
 
-/// Whether the camera sees the pattern from the side `viewed_from` names:
-/// the camera centre in pattern coordinates has z of that sign.
-pub fn sees_face(camera_from_pattern: &Isometry3<f64>, face_sign: f64) -> bool {
-    let c = camera_from_pattern.inverse() * Point3::origin();
-    c.z * face_sign > 0.0
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -263,22 +227,6 @@ mod tests {
 
     fn cam() -> Camera {
         Camera { width: 1280, height: 1024, fx: 2200.0, fy: 2190.0, cx: 641.3, cy: 509.8, distortion: [-0.1, 0.05, 0.001, -0.0005, 0.0] }
-    }
-
-    #[test]
-    fn projection_jacobian_matches_finite_differences() {
-        let c = cam();
-        let p = Point3::new(0.05, -0.03, 0.9);
-        let (_, j) = project_with_jacobian(&c, &p).expect("in front");
-        let h = 1e-7;
-        for k in 0..3 {
-            let mut a = p;
-            let mut b = p;
-            a[k] += h;
-            b[k] -= h;
-            let fd = (c.project(&a).expect("a") - c.project(&b).expect("b")) / (2.0 * h);
-            assert!((fd - j.column(k)).norm() < 1e-4 * j.column(k).norm().max(1.0), "column {k}: {fd} vs {}", j.column(k));
-        }
     }
 
     #[test]

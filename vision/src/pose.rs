@@ -4,12 +4,12 @@
 //! centroids (perspective-bias correction), and the covariance.
 
 use jointfree_kinematics::se3::exp_twist;
-use jointfree_scene::{Camera, Pattern};
-use nalgebra::{Isometry3, Matrix2, Matrix3, Matrix6, Point2, Point3, Translation3, UnitQuaternion, Vector2, Vector3, Vector6};
+use jointfree_scene::{Camera, Pattern, PosePerturbation};
+use nalgebra::{Isometry3, Matrix2, Matrix6, Point2, Point3, Translation3, UnitQuaternion, Vector2, Vector3, Vector6};
 use opencv::core::{Mat, Point2d, Point3d, TermCriteria, Vector};
 use opencv::prelude::*;
 
-use crate::geometry::{project_disc, project_with_jacobian, sees_face};
+use crate::geometry::project_disc;
 use crate::VisionError;
 
 /// Parameters of [`estimate_pose`].
@@ -208,16 +208,11 @@ fn gauss_newton(camera: &Camera, pattern: &Pattern, dots: &[IdentifiedDot], w: &
         let mut g = Vector6::zeros();
         for (i, d) in dots.iter().enumerate() {
             let dot = &pattern.dots[d.id];
-            let pc = pose * Point3::new(dot.x, dot.y, 0.0);
-            let (px, jp) = project_with_jacobian(camera, &pc)?;
+            let (px, j) = camera.project_with_pose_jacobian(pose, &Point3::new(dot.x, dot.y, 0.0), PosePerturbation::Left)?;
             let r = d.centroid - (px + bias[i]);
             let r = Vector2::new(r.x, r.y);
             chi2 += (r.transpose() * w[i] * r)[0];
             if want_h {
-                let mut jpose = nalgebra::Matrix3x6::<f64>::zeros();
-                jpose.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
-                jpose.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-jointfree_kinematics::se3::skew(&pc.coords)));
-                let j = jp * jpose;
                 let jtw = j.transpose() * w[i];
                 h += jtw * j;
                 g += jtw * r;
@@ -337,7 +332,7 @@ pub fn estimate_pose(dots: &[IdentifiedDot], camera: &Camera, pattern: &Pattern,
     if let Some(d) = dots.iter().find(|d| d.id >= pattern.dots.len()) {
         return Err(VisionError::InvalidPattern { key: format!("dots[{}]", d.id), reason: format!("identified dot id beyond the pattern's {} dots", pattern.dots.len()) });
     }
-    let face = pattern.viewed_from.sign();
+    let face = pattern.viewed_from;
     let mut dots: Vec<IdentifiedDot> = dots.to_vec();
     let mut outliers = Vec::new();
     let mut total_it = 0;
@@ -351,12 +346,12 @@ pub fn estimate_pose(dots: &[IdentifiedDot], camera: &Camera, pattern: &Pattern,
     let zero: Vec<Vector2<f64>> = vec![Vector2::zeros(); dots.len()];
     let mut scored: Vec<(f64, Isometry3<f64>)> = Vec::new();
     for c in &cands {
-        if !sees_face(c, face) {
+        if !face.seen_from(c) {
             continue;
         }
         if let Some(f) = gauss_newton(camera, pattern, &dots, &w, &zero, c, params.max_iterations) {
             total_it += f.iterations;
-            if sees_face(&f.pose, face) && f.chi2.is_finite() {
+            if face.seen_from(&f.pose) && f.chi2.is_finite() {
                 scored.push((rms_px(camera, pattern, &dots, &zero, &f.pose), f.pose));
             }
         }
@@ -382,7 +377,7 @@ pub fn estimate_pose(dots: &[IdentifiedDot], camera: &Camera, pattern: &Pattern,
     }
     if params.opencv_refine && !fast {
         if let Ok(p) = opencv_refine(camera, pattern, &dots, &pose) {
-            if sees_face(&p, face) && rms_px(camera, pattern, &dots, &zero, &p) <= rms_px(camera, pattern, &dots, &zero, &pose) * 1.0001 {
+            if face.seen_from(&p) && rms_px(camera, pattern, &dots, &zero, &p) <= rms_px(camera, pattern, &dots, &zero, &pose) * 1.0001 {
                 pose = p;
             }
         }
@@ -435,7 +430,7 @@ pub fn estimate_pose(dots: &[IdentifiedDot], camera: &Camera, pattern: &Pattern,
         }
         bias = biases(camera, pattern, &dots, &pose);
     }
-    if !sees_face(&pose, face) {
+    if !face.seen_from(&pose) {
         return Err(VisionError::WrongFace);
     }
     let rms = rms_px(camera, pattern, &dots, &bias, &pose);
@@ -479,20 +474,11 @@ pub fn estimate_pose(dots: &[IdentifiedDot], camera: &Camera, pattern: &Pattern,
 }
 
 /// The Cramér-Rao bound of the pose (covariance of (t, r)) for dots with
-/// the given centroid covariances: the inverse Fisher information of the
-/// projection `J_i^T C_i^-1 J_i`, summed over the dots.
+/// the given centroid covariances: the inverse of the Fisher information
+/// ([`Camera::pose_information`]) carried to (t, r). `None` when the
+/// information is singular (the dots do not fix the pose) or undefined.
 pub fn pose_information_bound(camera: &Camera, pattern: &Pattern, pose: &Isometry3<f64>, dots: &[(usize, Matrix2<f64>)]) -> Option<Matrix6<f64>> {
-    let mut h = Matrix6::zeros();
-    for (id, cov) in dots {
-        let dot = pattern.dots.get(*id)?;
-        let pc = pose * Point3::new(dot.x, dot.y, 0.0);
-        let (_, jp) = project_with_jacobian(camera, &pc)?;
-        let mut jpose = nalgebra::Matrix3x6::<f64>::zeros();
-        jpose.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
-        jpose.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-jointfree_kinematics::se3::skew(&pc.coords)));
-        let j = jp * jpose;
-        h += j.transpose() * cov.try_inverse()? * j;
-    }
+    let h = camera.pose_information(pattern, pose, dots, PosePerturbation::Left)?;
     let g = perturbation_to_vectors(pose);
-    Some(g * h.try_inverse()? * g.transpose())
+    Some(g * jointfree_scene::invert_information(&h)? * g.transpose())
 }
