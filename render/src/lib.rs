@@ -90,16 +90,19 @@ pub use bench::{bench_fps, BenchFigures, BenchOptions, NaiveRenderer};
 pub use error::RenderError;
 pub use renderer::{RenderOptions, RenderedFrame, Renderer};
 pub use robot::{occluded_dots, RobotLook};
-pub use truth::{disc_moments, dot_truth, ellipse_of_disc, DotTruth, FrameTruth};
+pub use truth::{dot_truth, DotTruth, FrameTruth};
 
 pub use jointfree_scene::scenario::ImageSpec;
 pub use jointfree_scene::{Camera, GrayImage, Pattern};
 
-/// The WGSL sources, embedded at compile time (and validated by a CPU test).
-pub mod shaders {
+/// The WGSL sources of render/shaders/, embedded at compile time (and
+/// validated by a CPU test, tests/shaders.rs).
+pub(crate) mod shaders {
     pub const PATTERN: &str = include_str!("../shaders/pattern.wgsl");
     pub const MESH: &str = include_str!("../shaders/mesh.wgsl");
     pub const EFFECTS: &str = include_str!("../shaders/effects.wgsl");
+    /// The naive renderer of the benchmarks.
+    #[cfg(feature = "bench")]
     pub const BASELINE: &str = include_str!("../shaders/baseline.wgsl");
     pub const SENSOR: &str = include_str!("../shaders/sensor.wgsl");
 
@@ -107,6 +110,17 @@ pub mod shaders {
     /// with the sensor's functions prepended.
     pub fn with_sensor(source: &str) -> String {
         format!("{SENSOR}\n{source}")
+    }
+
+    #[cfg(test)]
+    mod tests {
+        #[test]
+        fn the_embedded_shaders_are_the_files() {
+            let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+            let read = |n: &str| std::fs::read_to_string(dir.join(n)).expect("readable");
+            assert_eq!(super::PATTERN, read("pattern.wgsl"));
+            assert_eq!(super::EFFECTS, read("effects.wgsl"));
+        }
     }
 }
 

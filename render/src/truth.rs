@@ -44,7 +44,7 @@ pub(crate) fn rim_point(dot: &Dot, camera_from_pattern: &Isometry3<f64>, theta: 
 /// boundary curve, lens distortion included: A = ½∮(x dy − y dx),
 /// A·c̄x = ½∮x² dy, A·c̄y = −½∮y² dx, with coordinates relative to `origin`
 /// to keep full precision. `None` when part of the rim is behind the camera.
-pub fn disc_moments(camera: &Camera, dot: &Dot, camera_from_pattern: &Isometry3<f64>, origin: Point2<f64>) -> Option<(f64, Point2<f64>)> {
+pub(crate) fn disc_moments(camera: &Camera, dot: &Dot, camera_from_pattern: &Isometry3<f64>, origin: Point2<f64>) -> Option<(f64, Point2<f64>)> {
     let rot = camera_from_pattern.rotation.to_rotation_matrix();
     let (mut a, mut sx, mut sy) = (0.0, 0.0, 0.0);
     for k in 0..BOUNDARY_NODES {
@@ -71,7 +71,7 @@ pub fn disc_moments(camera: &Camera, dot: &Dot, camera_from_pattern: &Isometry3<
 /// Q under the plane-to-image homography G = K [r1 r2 t]. The area centroid
 /// of a filled ellipse is its centre. `None` when the conic is not an
 /// ellipse (the disc crosses the camera's focal plane).
-pub fn ellipse_of_disc(camera: &Camera, dot: &Dot, camera_from_pattern: &Isometry3<f64>) -> Option<(f64, Point2<f64>)> {
+pub(crate) fn ellipse_of_disc(camera: &Camera, dot: &Dot, camera_from_pattern: &Isometry3<f64>) -> Option<(f64, Point2<f64>)> {
     let r = camera_from_pattern.rotation.to_rotation_matrix();
     let t = camera_from_pattern.translation.vector;
     let m = r.matrix();

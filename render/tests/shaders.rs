@@ -28,14 +28,6 @@ fn every_wgsl_file_parses_and_validates() {
 }
 
 #[test]
-fn the_embedded_shaders_are_the_files() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
-    let read = |n: &str| std::fs::read_to_string(dir.join(n)).expect("readable");
-    assert_eq!(jointfree_render::shaders::PATTERN, read("pattern.wgsl"));
-    assert_eq!(jointfree_render::shaders::EFFECTS, read("effects.wgsl"));
-}
-
-#[test]
 fn the_renderer_can_move_to_the_loop_thread() {
     fn send<T: Send>() {}
     send::<jointfree_render::Renderer>();
