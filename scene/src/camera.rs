@@ -49,11 +49,13 @@ pub fn invert_information(h: &Matrix6<f64>) -> Option<Matrix6<f64>> {
 
 /// Depth below which [`Camera::project`] and
 /// [`Camera::project_with_jacobian`] say "behind the camera". One guard for
-/// both, so that a point has a pixel exactly when it has a Jacobian. The
-/// estimator's copy used 1e-9 m, the renderer's 0: no point of any real view
-/// is within a nanometre of the camera's focal plane, and a point there has
-/// a pixel 1e9 focal lengths off the image that every caller already treats
-/// as a miss (non-finite or huge residual, zero or NaN disc area).
+/// both, so that a point has a pixel exactly when it has a Jacobian (the
+/// estimator's disc model took its centre from one and its rim from the
+/// other). The estimator's copy used 1e-9 m, the renderer's 0. They differ
+/// only for a point within a nanometre in front of the focal plane, whose
+/// pixel is some 1e9 focal lengths off the image: no view the estimator or
+/// the renderer meets has one (its outputs on the baseline data are
+/// bit-identical), and z > 0 is what "in front" means.
 const MIN_DEPTH: f64 = 0.0;
 
 /// Intrinsics and distortion (OpenCV order k1 k2 p1 p2 k3). Pixel (0, 0) is
