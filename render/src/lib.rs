@@ -21,6 +21,15 @@
 //! vignetting, shot and read noise, exposure, saturation, 8/16-bit), each
 //! returning a [`RenderedFrame`]: the [`GrayImage`] in memory and its
 //! [`FrameTruth`]. [`dot_truth`] computes the same truth on the CPU alone.
+//! The feature `bench` adds `bench_fps` and the naive baseline renderer
+//! (`NaiveRenderer`) for `jointfree bench` and the criterion benchmark.
+//!
+//! # Layout
+//! `renderer/` (the device set-up, the two draw paths, the read-back),
+//! `dot_instances` (each dot's quad and homography, on the CPU), `sensor`
+//! (the sensor pipelines' switches and uniform), `clip` (the depth range),
+//! `robot/` (its look and solids, `mesh`, `occlusion`), `truth`; the WGSL
+//! in `render/shaders/`.
 //!
 //! # Image formation
 //! The pattern is perspective-exact and lens-exact: every sample's pixel is
@@ -33,7 +42,7 @@
 //! < 0.06 % of a pixel per pixel at the default 4 × 4). Loop bounds and
 //! effect switches are pipeline constants, not uniforms.
 //!
-//! The sensor (`shaders/sensor.wgsl`): vignetting 1 − v·r²/r_corner² about
+//! The sensor (`render/shaders/sensor.wgsl`): vignetting 1 − v·r²/r_corner² about
 //! the principal point, exposure, shot noise (Gaussian, variance =
 //! signal / full well), saturation at full scale, read noise (σ in 8-bit
 //! levels), rounding to 8 or 16 bits. Noise is a hash of (seed, frame,
@@ -64,33 +73,54 @@
 //! of the grey image), which shares the blur's reads between neighbours;
 //! the outputs' memory is the grey image's.
 
+#[cfg(feature = "bench")]
 mod bench;
+mod clip;
+mod dot_instances;
 mod error;
-mod gpu;
+mod renderer;
 mod robot;
+mod sensor;
 mod truth;
 
+/// Frame-rate figures against the naive baseline renderer: for
+/// `jointfree bench` and the criterion benchmark only (feature `bench`).
+#[cfg(feature = "bench")]
 pub use bench::{bench_fps, BenchFigures, BenchOptions, NaiveRenderer};
 pub use error::RenderError;
-pub use gpu::{RenderOptions, RenderedFrame, Renderer};
+pub use renderer::{RenderOptions, RenderedFrame, Renderer};
 pub use robot::{occluded_dots, RobotLook};
-pub use truth::{disc_moments, dot_truth, ellipse_of_disc, DotTruth, FrameTruth};
+pub use truth::{dot_truth, DotTruth, FrameTruth};
 
 pub use jointfree_scene::scenario::ImageSpec;
 pub use jointfree_scene::{Camera, GrayImage, Pattern};
 
-/// The WGSL sources, embedded at compile time (and validated by a CPU test).
-pub mod shaders {
-    pub const PATTERN: &str = include_str!("../../shaders/pattern.wgsl");
-    pub const MESH: &str = include_str!("../../shaders/mesh.wgsl");
-    pub const EFFECTS: &str = include_str!("../../shaders/effects.wgsl");
-    pub const BASELINE: &str = include_str!("../../shaders/baseline.wgsl");
-    pub const SENSOR: &str = include_str!("../../shaders/sensor.wgsl");
+/// The WGSL sources of render/shaders/, embedded at compile time (and
+/// validated by a CPU test, tests/shaders.rs).
+pub(crate) mod shaders {
+    pub const PATTERN: &str = include_str!("../shaders/pattern.wgsl");
+    pub const MESH: &str = include_str!("../shaders/mesh.wgsl");
+    pub const EFFECTS: &str = include_str!("../shaders/effects.wgsl");
+    /// The naive renderer of the benchmarks.
+    #[cfg(feature = "bench")]
+    pub const BASELINE: &str = include_str!("../shaders/baseline.wgsl");
+    pub const SENSOR: &str = include_str!("../shaders/sensor.wgsl");
 
     /// A shader that starts with `// requires: sensor.wgsl` is compiled
     /// with the sensor's functions prepended.
     pub fn with_sensor(source: &str) -> String {
         format!("{SENSOR}\n{source}")
+    }
+
+    #[cfg(test)]
+    mod tests {
+        #[test]
+        fn the_embedded_shaders_are_the_files() {
+            let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+            let read = |n: &str| std::fs::read_to_string(dir.join(n)).expect("readable");
+            assert_eq!(super::PATTERN, read("pattern.wgsl"));
+            assert_eq!(super::EFFECTS, read("effects.wgsl"));
+        }
     }
 }
 
