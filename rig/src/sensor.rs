@@ -92,11 +92,17 @@ impl VisionSensor {
     const RECENT: usize = 25;
 
     pub fn new(scenario: &Scenario) -> Self {
+        Self::for_camera(scenario.camera_model(), scenario.pattern())
+    }
+
+    /// For a camera and pattern described elsewhere (a real rig's
+    /// dataset.toml, say): the tracker with the default vision parameters.
+    pub fn for_camera(camera: jointfree_scene::Camera, pattern: jointfree_scene::Pattern) -> Self {
         let params = jointfree_vision::VisionParams::default();
         Self {
-            tracker: jointfree_vision::Tracker::new(scenario.camera_model(), scenario.pattern(), params.clone()),
-            camera: scenario.camera_model(),
-            pattern: scenario.pattern(),
+            tracker: jointfree_vision::Tracker::new(camera, pattern.clone(), params.clone()),
+            camera,
+            pattern,
             params,
             mode: PatternSearch::Track,
             max_reprojection_px: Self::DEFAULT_MAX_REPROJECTION_PX,
