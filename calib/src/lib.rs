@@ -11,7 +11,9 @@
 //!   (modelled minus expected).
 //! - Pose covariances are 6x6 over (δt, δθ), translation first: the true
 //!   pose is `(exp([δθ]×)·R, t + δt)`, both in the fixed frame.
-//!   [`covariance_from_rvec`] converts OpenCV's (tvec, rvec) covariance.
+//!   This is the one convention of every crate: vision's `PoseEstimate`
+//!   gives it, and `jointfree_rig::SensorPose` carries it to
+//!   `fixed_from_mobile` (the inverse's, eye-in-hand).
 //!
 //! # What it takes and gives
 //! [`calibrate`] takes one [`Observation`] per image (pose, optional
@@ -72,5 +74,4 @@ pub use error::CalibError;
 pub use model::{
     CalibParams, CalibrationEstimate, Identifiability, ImageResidual, LegCalibration, Method, Observation, Param, Start, WeakDirection,
 };
-pub use jointfree_kinematics::se3::{covariance_from_rvec, covariance_of_inverse};
 pub use solve::{calibrate, calibrate_leg};

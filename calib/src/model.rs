@@ -15,7 +15,7 @@ pub struct Observation {
     pub fixed_from_mobile: Isometry3<f64>,
     /// Covariance of the pose error, order (δt, δθ): the true pose is
     /// `(exp([δθ]×)·R, t + δt)`, both perturbations in the fixed frame
-    /// (see [`crate::covariance_from_rvec`] for OpenCV's (tvec, rvec) one).
+    /// (vision's `PoseEstimate::covariance`, carried to `fixed_from_mobile` by `jointfree_rig::SensorPose`; `jointfree_kinematics::se3::covariance_from_rvec` converts OpenCV's (tvec, rvec) one).
     pub covariance: Option<Matrix6<f64>>,
     /// Which limit each leg is held at (`Free`: anywhere).
     pub legs: [LegState; LEGS],

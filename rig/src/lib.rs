@@ -26,8 +26,9 @@
 //!   `camera_from_pattern`; [`SensorPose`] (the observation adapter) turns
 //!   it into `fixed_from_mobile` — the measurement itself eye-to-hand
 //!   (eq. 16), its inverse eye-in-hand (eq. 17) — and carries vision's
-//!   (tvec, rvec) covariance into the (δt, δθ) fixed-frame covariance that
-//!   calibration takes (translation first, `(exp([δθ]×)·R, t + δt)`).
+//!   covariance along: one convention in every crate, 6x6 over the
+//!   fixed-frame error (δt, δθ), translation first, the true pose being
+//!   `(exp([δθ]×)·R, t + δt)`; eye-in-hand it is that of the inverse.
 //! - SI units: seconds, metres, radians; leg velocities in m/s, legs in
 //!   order 1..6 (index 0..5).
 //!

@@ -1,9 +1,10 @@
-//! The observation adapter: a measured `camera_from_pattern` with OpenCV's
-//! (tvec, rvec) covariance → the sensor pose `fixed_from_mobile` that
-//! calibration and control take, with its (δt, δθ) covariance. Written once
-//! here; `jointfree calibrate`, the loop and the tests all call it.
+//! The observation adapter: a measured `camera_from_pattern` with its
+//! (δt, δθ) covariance → the sensor pose `fixed_from_mobile` that
+//! calibration and control take, with the covariance of that pose (the
+//! same convention; eye-in-hand, of the inverse). Written once here;
+//! `jointfree calibrate`, the loop and the tests all call it.
 
-use jointfree_kinematics::se3::{covariance_from_rvec, covariance_of_inverse};
+use jointfree_kinematics::se3::covariance_of_inverse;
 use jointfree_kinematics::{Isometry3, Matrix6};
 use jointfree_scene::Configuration;
 use jointfree_vision::PoseEstimate;
@@ -20,14 +21,12 @@ pub struct SensorPose {
 
 impl SensorPose {
     /// From a measured `camera_from_pattern` and, where known, the
-    /// covariance of its (tvec, rvec) as vision and OpenCV give it.
-    pub fn from_camera(configuration: Configuration, camera_from_pattern: &Isometry3<f64>, covariance_tvec_rvec: Option<&Matrix6<f64>>) -> Self {
-        let covariance = covariance_tvec_rvec.map(|c| {
-            let cov = covariance_from_rvec(&camera_from_pattern.rotation.scaled_axis(), c);
-            match configuration {
-                Configuration::EyeToHand => cov,
-                Configuration::EyeInHand => covariance_of_inverse(camera_from_pattern, &cov),
-            }
+    /// covariance of its camera-frame error (δt, δθ), as vision gives it
+    /// ([`PoseEstimate::covariance`]).
+    pub fn from_camera(configuration: Configuration, camera_from_pattern: &Isometry3<f64>, covariance: Option<&Matrix6<f64>>) -> Self {
+        let covariance = covariance.map(|c| match configuration {
+            Configuration::EyeToHand => *c,
+            Configuration::EyeInHand => covariance_of_inverse(camera_from_pattern, c),
         });
         Self { fixed_from_mobile: configuration.fixed_from_mobile(camera_from_pattern), covariance }
     }
@@ -50,7 +49,7 @@ mod tests {
         let cov = Matrix6::from_diagonal(&jointfree_kinematics::Vector6::new(1e-10, 2e-10, 4e-9, 1e-8, 2e-8, 5e-9));
         let e2h = SensorPose::from_camera(Configuration::EyeToHand, &cp, Some(&cov));
         let e2h_cov = e2h.covariance.expect("covariance");
-        assert_eq!(e2h.fixed_from_mobile, cp);
+        assert_eq!((e2h.fixed_from_mobile, e2h_cov), (cp, cov), "eye-to-hand: the measurement itself");
         let eih = SensorPose::from_camera(Configuration::EyeInHand, &cp, Some(&cov));
         assert!((eih.fixed_from_mobile * cp).to_homogeneous().relative_eq(&nalgebra::Matrix4::identity(), 1e-12, 1e-12));
         let eih_cov = eih.covariance.expect("covariance");

@@ -198,7 +198,16 @@ fn put_f64s(out: &mut Vec<u8>, v: &[f64]) {
 
 /// The bytes of one message, header included.
 pub fn encode(msg: &Message) -> Vec<u8> {
-    let mut p = Vec::new();
+    // The header first, its length patched in at the end: a frame's pixels
+    // are copied once.
+    let mut p = Vec::with_capacity(HEADER_LEN + match msg {
+        Message::Frame(FrameMsg { image: Some(img), .. }) => img.data.len() * if img.max_value <= 255 { 1 } else { 2 } + 128,
+        _ => 64,
+    });
+    p.extend_from_slice(&MAGIC);
+    p.push(VERSION);
+    p.push(msg.kind());
+    p.extend_from_slice(&[0, 0, 0, 0, 0, 0]);
     match msg {
         Message::Hello { name } => put_str(&mut p, name),
         Message::Welcome(w) => {
@@ -254,14 +263,9 @@ pub fn encode(msg: &Message) -> Vec<u8> {
         }
         Message::Bye { reason } => put_str(&mut p, reason),
     }
-    let mut out = Vec::with_capacity(HEADER_LEN + p.len());
-    out.extend_from_slice(&MAGIC);
-    out.push(VERSION);
-    out.push(msg.kind());
-    out.extend_from_slice(&[0, 0]);
-    out.extend_from_slice(&(p.len() as u32).to_le_bytes());
-    out.extend_from_slice(&p);
-    out
+    let len = (p.len() - HEADER_LEN) as u32;
+    p[8..12].copy_from_slice(&len.to_le_bytes());
+    p
 }
 
 /// A payload being read, with its kind for the error messages.

@@ -22,8 +22,8 @@ pub struct Measurement {
     pub reprojection_rms_px: Option<f64>,
     /// Identified dots: pattern index and measured centroid (distorted px).
     pub dots: Vec<(usize, [f64; 2])>,
-    /// Covariance of `camera_from_pattern`'s (tvec, rvec), as vision gives
-    /// it; `None` from a sensor without one.
+    /// Covariance of `camera_from_pattern`'s camera-frame error (δt, δθ), as
+    /// vision gives it; `None` from a sensor without one.
     pub covariance: Option<Matrix6<f64>>,
 }
 

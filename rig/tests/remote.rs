@@ -108,6 +108,7 @@ fn the_watchdog_stops_the_legs_when_commands_stop() {
     assert_eq!(summary.commands, 10);
     assert_eq!(summary.watchdog_stops, 1, "{summary:?}");
     let stop = summary.stop_after_ms.expect("stop time");
+    println!("watchdog {watchdog:?}: legs stopped {stop:.2} ms after the last command");
     // From the last command to the stop: at most the watchdog, plus the
     // frame's own simulation and sending (no renderer here).
     assert!(stop <= watchdog.as_secs_f64() * 1e3 + 40.0, "legs stopped {stop:.1} ms after the last command (watchdog {watchdog:?})");

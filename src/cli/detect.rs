@@ -78,7 +78,7 @@ fn finite_or_null(v: f64) -> Value {
 fn summary(file: &str, est: &PoseEstimate) -> Value {
     let t = est.translation();
     let r = est.rotation_vector();
-    let cov: Vec<Vec<Value>> = (0..6).map(|i| (0..6).map(|j| finite_or_null(est.covariance[(i, j)])).collect()).collect();
+    let cov: Vec<Vec<Value>> = (0..6).map(|i| (0..6).map(|j| finite_or_null(est.covariance_tvec_rvec[(i, j)])).collect()).collect();
     json!({
         "file": file,
         "ok": true,

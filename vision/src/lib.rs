@@ -12,8 +12,13 @@
 //!   the camera model ([`jointfree_scene::Camera`]) maps them.
 //! - Units: metres, radians, pixels; grey levels on the image's own scale
 //!   (`0..=max_value`) unless a field says otherwise.
-//! - Covariances of a pose are 6x6, translation (m) then rotation vector
-//!   u·θ (rad), of the reported `camera_from_pattern`'s own (t, r).
+//! - Covariances of a pose are 6x6, translation (m) first, over the
+//!   fixed-frame error (δt, δθ): the true pose is `(exp([δθ]×)·R, t + δt)`,
+//!   the one convention of every crate (calib and control take the same
+//!   over `fixed_from_mobile`; `jointfree_rig::SensorPose` does the
+//!   eye-in-hand inverse). [`PoseEstimate::covariance_tvec_rvec`] gives
+//!   OpenCV's (tvec, rvec) form beside it; the conversion is
+//!   `jointfree_kinematics::se3::covariance_from_rvec`.
 //! - `viewed_from` decides which of a planar match and its mirror image is
 //!   the pattern: only poses that see the printed face from that side are
 //!   returned.

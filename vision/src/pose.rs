@@ -95,8 +95,14 @@ pub struct PoseDiagnostics {
 #[derive(Debug, Clone, PartialEq)]
 pub struct PoseEstimate {
     pub camera_from_pattern: Isometry3<f64>,
-    /// Covariance of (translation m, rotation vector rad) of `camera_from_pattern`.
+    /// Covariance of the camera-frame error (δt, δθ) of `camera_from_pattern`,
+    /// translation (m) first: the true pose is `(exp([δθ]×)·R, t + δt)`, the
+    /// convention calibration and control take (see the crate's Conventions).
     pub covariance: Matrix6<f64>,
+    /// The same uncertainty as OpenCV states it: the covariance of
+    /// (tvec m, rvec rad) of `camera_from_pattern` (what `jointfree detect
+    /// --json` writes).
+    pub covariance_tvec_rvec: Matrix6<f64>,
     pub dots: Vec<IdentifiedDot>,
     /// RMS of the residuals, px.
     pub reprojection_rms_px: f64,
@@ -442,7 +448,8 @@ pub fn estimate_pose(dots: &[IdentifiedDot], camera: &Camera, pattern: &Pattern,
     let scale = if dof > 0 { (fit.chi2 / dof as f64).max(1.0) } else { 1.0 };
     let cov_delta = fit.h.try_inverse().ok_or_else(|| VisionError::NoConvergence { reason: "singular normal matrix".into() })?;
     let g = perturbation_to_vectors(&pose);
-    let covariance = g * cov_delta * g.transpose() * scale;
+    let covariance_tvec_rvec = g * cov_delta * g.transpose() * scale;
+    let covariance = jointfree_kinematics::se3::covariance_from_rvec(&pose.rotation.scaled_axis(), &covariance_tvec_rvec);
     for (i, d) in dots.iter_mut().enumerate() {
         let dot = &pattern.dots[d.id];
         d.bias = bias[i];
@@ -454,6 +461,7 @@ pub fn estimate_pose(dots: &[IdentifiedDot], camera: &Camera, pattern: &Pattern,
     Ok(PoseEstimate {
         camera_from_pattern: pose,
         covariance,
+        covariance_tvec_rvec,
         dots,
         reprojection_rms_px: rms,
         dots_found: n,

@@ -36,7 +36,7 @@ fn error_vector(est: &Isometry3<f64>, truth: &Isometry3<f64>) -> Vector6<f64> {
 
 fn mahalanobis(est: &PoseEstimate, truth: &Isometry3<f64>) -> f64 {
     let e = error_vector(&est.camera_from_pattern, truth);
-    match est.covariance.try_inverse() {
+    match est.covariance_tvec_rvec.try_inverse() {
         Some(inv) => (e.transpose() * inv * e)[0].max(0.0).sqrt(),
         None => f64::INFINITY,
     }

@@ -77,7 +77,7 @@ fn pose_stats(s: &Scenario) -> PoseStats {
             let e = error_vector(&est.camera_from_pattern, pose);
             let u = error_vector(&est.diagnostics.uncorrected, pose);
             st.corrected.add(&e, &bound);
-            st.reported.add(&e, &est.covariance);
+            st.reported.add(&e, &est.covariance_tvec_rvec);
             st.uncorrected.add(&u, &bound);
             if k > 0 {
                 st.corrected_tilted.add(&e, &bound);
