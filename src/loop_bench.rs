@@ -111,9 +111,7 @@ pub fn bench_remote_loop(scenario: &Scenario, frames: usize) -> Result<RemoteLoo
     if let Outcome::Error(e) = &run.outcome {
         return Err(anyhow!("remote loop benchmark failed: {e}"));
     }
-    let mut lat = summary.latency_ms.clone();
-    lat.sort_by(f64::total_cmp);
-    let pct = |p: f64| lat.get(((lat.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(f64::NAN);
+    let pct = |p: f64| summary.latency_quantile_ms(p).unwrap_or(f64::NAN);
     let n = run.records.len().max(1);
     Ok(RemoteLoopBench { frames: n, loop_hz: n as f64 / run.wall_s, latency_p50_ms: pct(0.5), latency_p99_ms: pct(0.99) })
 }

@@ -101,6 +101,16 @@ pub struct ServeSummary {
     pub latency_ms: Vec<f64>,
 }
 
+impl ServeSummary {
+    /// The `p`-quantile (0..=1, nearest rank) of the capture-to-command
+    /// latency, ms; `None` before any command.
+    pub fn latency_quantile_ms(&self, p: f64) -> Option<f64> {
+        let mut v = self.latency_ms.clone();
+        v.sort_by(f64::total_cmp);
+        v.get(((v.len() as f64 - 1.0) * p.clamp(0.0, 1.0)).round() as usize).copied()
+    }
+}
+
 /// A listening rig.
 #[derive(Debug)]
 pub struct RigServer {

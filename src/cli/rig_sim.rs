@@ -73,9 +73,6 @@ pub fn run(args: Args) -> Result<()> {
     }
     let drift = rig.robot().leg_lengths().iter().zip(&q_rest).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
     let e = ErrorNorms::of(&servo_error(&rig.robot().pose(), &goal));
-    let mut latency = summary.latency_ms.clone();
-    latency.sort_by(f64::total_cmp);
-    let pct = |p: f64| latency.get(((latency.len() as f64 - 1.0) * p).round() as usize).copied();
     let v = json!({
         "final_true": {"translation_error": e.translation, "rotation_error": e.rotation},
         "commands": summary.commands,
@@ -87,7 +84,7 @@ pub fn run(args: Args) -> Result<()> {
         "end_detail": summary.last_end.as_ref().map(|e| format!("{e:?}")),
         "stop_after_ms": summary.stop_after_ms,
         "leg_drift_after_stop_m": drift,
-        "latency_ms": {"p50": pct(0.5), "p99": pct(0.99), "max": latency.last()},
+        "latency_ms": {"p50": summary.latency_quantile_ms(0.5), "p99": summary.latency_quantile_ms(0.99), "max": summary.latency_quantile_ms(1.0)},
         "simulated_s": rig.robot().time(),
     });
     if args.json {
