@@ -5,7 +5,9 @@
 //! inside the robot's limits and write no NaN. The per-frame CSV log is the
 //! witness: after the stop every commanded leg velocity is zero.
 //! (The controller's own unit tests, control/src/closed_loop_tests.rs, and
-//! the loop's, src/servo_loop/tests.rs, cover the same stops on the API.)
+//! the loop's, rig/src/servo_tests.rs, cover the same stops on the API.)
+//! Bad input to `servo` (calibration, goal, rig address) is refused before
+//! any motion, with a message that names it.
 
 use std::path::Path;
 use std::process::Command;
@@ -169,4 +171,38 @@ fn a_pose_past_the_conditioning_threshold_stops_the_legs() {
         assert!(log.q_dot_zero(r), "frame {r}: legs commanded after the stop");
     }
     assert_legs_within_limits(&log);
+}
+
+/// Runs `jointfree servo ARGS`, which must fail; its stderr.
+fn servo_refusal(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_jointfree")).arg("servo").args(args).env("RUST_BACKTRACE", "0").output().expect("jointfree runs");
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(1), "jointfree servo {args:?} should refuse:\n{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(out.stdout.is_empty(), "nothing on stdout when refused");
+    err
+}
+
+#[test]
+fn bad_calibration_goal_or_rig_is_refused_naming_it() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let missing = dir.path().join("nope.toml");
+    let err = servo_refusal(&["--calib", missing.to_str().expect("path")]);
+    assert!(err.contains(&format!("Error: reading the calibration {}", missing.display())), "{err}");
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "format = [[[").expect("write");
+    let err = servo_refusal(&["--calib", bad.to_str().expect("path")]);
+    assert!(err.contains("bad.toml: TOML parse error at line 1, column"), "{err}");
+    // A goal image of another size than the camera's.
+    let small = dir.path().join("wrongsize.png");
+    jointfree_scene::GrayImage::new(1024, 768, 255).save_png(&small).expect("png");
+    let err = servo_refusal(&["--goal-image", small.to_str().expect("path")]);
+    assert!(err.contains(&format!("Error: no pattern pose in the goal image {}", small.display())), "{err}");
+    assert!(err.contains("image is 1024x768 but the camera is 1280x1024"), "{err}");
+    let err = servo_refusal(&["--goal-pose", "1,2,nan"]);
+    assert!(err.contains("Error: --goal-pose \"1,2,nan\": expected 6 finite comma-separated numbers"), "{err}");
+    // No rig listening there (port 1 on the loopback is closed).
+    let err = servo_refusal(&["--rig", "127.0.0.1:1"]);
+    assert!(err.contains("Error: connecting to the rig at 127.0.0.1:1"), "{err}");
+    assert!(err.contains("rig 127.0.0.1:1: cannot open the camera source: Connection refused"), "{err}");
 }
