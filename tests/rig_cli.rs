@@ -9,6 +9,11 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+/// The two tests run one after the other: each starts two or three
+/// processes that render and run vision, and the kill test's bound holds
+/// for a machine that is not also running the other.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn jointfree() -> Command {
     Command::new(env!("CARGO_BIN_EXE_jointfree"))
 }
@@ -60,6 +65,7 @@ fn num(v: &Value, path: &[&str]) -> f64 {
 
 #[test]
 fn servo_over_the_protocol_follows_the_in_process_run() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     // A long watchdog, so that a loaded machine stops no leg: the two runs
     // must then be the same run, frame for frame.
     // Ideal actuators, so that the rig's own rest after the run moves nothing.
@@ -91,6 +97,7 @@ fn servo_over_the_protocol_follows_the_in_process_run() {
 
 #[test]
 fn a_killed_controller_leaves_the_legs_stopped_within_the_watchdog() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     // The default watchdog: 3 frame periods, 30 ms at 100 fps.
     let (child, addr, _err) = rig_sim(&[]);
     let mut servo = jointfree()

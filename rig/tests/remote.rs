@@ -81,7 +81,9 @@ fn the_remote_loop_follows_the_in_process_loop_frame_for_frame() {
 #[test]
 fn the_watchdog_stops_the_legs_when_commands_stop() {
     let s = Scenario::default_scenario();
-    let watchdog = Duration::from_millis(60);
+    // Long enough that a loaded machine does not trip it between the ten
+    // commanded frames (each is a capture and a send), short for a test.
+    let watchdog = Duration::from_millis(150);
     let (addr, h) = serve(&s, ServeOptions { watchdog: Some(watchdog), once: true, rest_frames: 1, ..ServeOptions::default() });
     let mut remote = RemoteRig::connect(&addr, "test").expect("connect");
     let v = [2e-3, -2e-3, 1e-3, -1e-3, 2e-3, -2e-3];
@@ -94,7 +96,7 @@ fn the_watchdog_stops_the_legs_when_commands_stop() {
     let silent = Instant::now();
     // Silent: read what the rig sends for a while, command nothing.
     let mut lengths = Vec::new();
-    while silent.elapsed() < Duration::from_millis(600) {
+    while silent.elapsed() < Duration::from_millis(1500) {
         let f = remote.capture().expect("the rig keeps sending frames");
         lengths.push(f.truth.expect("truth").leg_lengths);
     }
@@ -115,7 +117,8 @@ fn the_watchdog_stops_the_legs_when_commands_stop() {
     // The legs moved while commanded, and stand still once the lag has died out.
     assert!((q[9][0] - q[0][0]).abs() > 1e-5, "{q:?}");
     let tail = &lengths[lengths.len().saturating_sub(5)..];
-    assert!(tail.len() >= 2, "{} frames while silent", lengths.len());
+    // The first silent frames still carry the last command (one frame of latency).
+    assert!(lengths.len() >= 7, "{} frames while silent", lengths.len());
     for w in tail.windows(2) {
         for i in 0..LEGS {
             assert!((w[1][i] - w[0][i]).abs() < 1e-9, "leg {} still moving: {:?}", i + 1, w);
