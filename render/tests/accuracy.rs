@@ -82,18 +82,18 @@ fn distorted_centroids_match_the_truth_and_show_the_bias_against_projected_centr
         tilted(0.95, 0.7, 4.0, [-0.1, -0.1]),
         tilted(1.0, 0.0, 0.0, [0.16, -0.11]),
     ];
-    let (mut worst, mut bias_max, mut resid_max) = (0.0f64, 0.0f64, 0.0f64);
+    let (mut worst, mut bias_max, mut opencv_max) = (0.0f64, 0.0f64, 0.0f64);
     for (k, p) in poses.iter().enumerate() {
         let f = r.render_pattern(&l, p, &exact16(), 0).expect("render");
         for d in f.truth.dots.iter().filter(|d| d.visible) {
             let (c, _) = measure(&f.image, &l, window(&cam, &l.pattern.dots[d.id], p, 3.0));
-            // OpenCV's projectPoints of the centre is Camera::project (same model).
-            let centre = cam.project(&(p * Point3::new(l.pattern.dots[d.id].x, l.pattern.dots[d.id].y, 0.0))).expect("front");
-            assert!((centre - d.center_px).norm() < 1e-9);
+            // The truth's projected centre against OpenCV's projectPoints,
+            // an independent implementation of the same lens model.
+            let dot = &l.pattern.dots[d.id];
+            let centre = opencv_project(&cam, p, [dot.x, dot.y]);
+            opencv_max = opencv_max.max((centre - d.center_px).norm());
             let bias = d.centroid_px - centre;
             let err = (c - d.centroid_px).norm();
-            // Rendered minus projected centre is the known bias.
-            resid_max = resid_max.max(((c - centre) - bias).norm());
             worst = worst.max(err);
             bias_max = bias_max.max(bias.norm());
             if err > 0.002 {
@@ -101,7 +101,9 @@ fn distorted_centroids_match_the_truth_and_show_the_bias_against_projected_centr
             }
         }
     }
-    eprintln!("distorted lens: worst centroid error {worst:.5} px (limit 0.002); bias centroid - projected centre up to {bias_max:.3} px; residual after the bias {resid_max:.5} px");
+    eprintln!("distorted lens: worst centroid error {worst:.5} px (limit 0.002); bias centroid - projected centre up to {bias_max:.3} px; truth's centre vs OpenCV's projectPoints {opencv_max:.2e} px");
+    // projectPoints computes in doubles too: only rounding separates them.
+    assert!(opencv_max < 1e-9, "the truth's projected centre is {opencv_max} px from OpenCV's");
     assert!(worst <= 0.002, "distorted centroid error {worst}");
     assert!(bias_max > 0.05, "the bias should be visible, got {bias_max}");
 }
@@ -253,4 +255,21 @@ fn dots_closer_than_their_footprints_are_still_exact() {
     let (ec, ea) = ((c.coords - centroid).norm(), (a / area - 1.0).abs());
     eprintln!("two dots {gap_px} px apart: joint centroid error {ec:.5} px, area error {:.4} %", ea * 100.0);
     assert!(ec <= 0.002 && ea <= 1e-3, "centroid {ec}, area {ea}; image {}", dump(&f.image, "close-dots"));
+}
+
+/// OpenCV's `projectPoints` of a pattern point (z = 0) at `camera_from_pattern`.
+fn opencv_project(cam: &Camera, camera_from_pattern: &nalgebra::Isometry3<f64>, xy: [f64; 2]) -> nalgebra::Point2<f64> {
+    use opencv::core::{Mat, Point2d, Point3d, Vector};
+    use opencv::prelude::*;
+    let r = camera_from_pattern.rotation.scaled_axis();
+    let t = camera_from_pattern.translation.vector;
+    let rvec = Mat::from_slice(&[r.x, r.y, r.z]).expect("rvec").try_clone().expect("rvec");
+    let tvec = Mat::from_slice(&[t.x, t.y, t.z]).expect("tvec").try_clone().expect("tvec");
+    let k = Mat::from_slice_2d(&[[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]]).expect("K");
+    let dist = Mat::from_slice(&cam.distortion).expect("distortion").try_clone().expect("distortion");
+    let obj: Vector<Point3d> = Vector::from_iter([Point3d::new(xy[0], xy[1], 0.0)]);
+    let mut img: Vector<Point2d> = Vector::new();
+    opencv::calib3d::project_points(&obj, &rvec, &tvec, &k, &dist, &mut img, &mut opencv::core::no_array(), 0.0).expect("projectPoints");
+    let q = img.get(0).expect("one point");
+    nalgebra::Point2::new(q.x, q.y)
 }

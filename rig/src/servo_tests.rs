@@ -75,9 +75,13 @@ fn table1_with_ideal_actuators_reaches_the_goal() {
         assert!(r.converged, "{name}: {}", r.stopped_because());
         let f = r.final_true().expect("truth");
         assert!(f.translation <= 0.05e-3 && f.rotation <= 0.2e-3, "{name}: final true {f:?}");
-        // The rest frame confirms the legs stayed put after the last command.
-        let m = r.final_measured().expect("measured");
-        assert!((m.translation - f.translation).abs() < 1e-12);
+        // Converged means at rest: from the last controlled frame to the
+        // frame after the rest commands the platform moves by less than
+        // the tolerance's tenth (the last commands act one frame late).
+        let last = r.records.last().and_then(|x| x.truth).expect("truth");
+        let rest = r.final_frame.as_ref().and_then(|x| x.truth).expect("truth");
+        let (dt, dr) = jointfree_kinematics::se3::pose_distance(&last, &rest);
+        assert!(dt < 2e-6 && dr < 1e-5, "{name}: moved {dt:e} m, {dr:e} rad after converging");
     }
 }
 

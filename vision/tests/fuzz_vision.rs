@@ -418,7 +418,18 @@ fn the_corpus_of_pathological_pngs_loads_or_fails_by_name() {
     for e in std::fs::read_dir(&dir).expect("tests/corpus") {
         let p = e.expect("entry").path();
         n += 1;
-        match GrayImage::load_png(&p) {
+        let name = p.file_name().and_then(|s| s.to_str()).unwrap_or_default().to_string();
+        // These must be refused (and named): a header claiming 65000 x
+        // 65000 pixels is stopped by the decoder's memory limit before any
+        // allocation; a truncated header and a zero width are not PNGs.
+        let must_fail = matches!(name.as_str(), "huge_header.png" | "truncated_header.png" | "zero_width.png");
+        let loaded = GrayImage::load_png(&p);
+        assert_eq!(loaded.is_err(), must_fail, "{name}: {:?}", loaded.as_ref().err());
+        if name == "huge_header.png" {
+            let e = loaded.as_ref().err().map(ToString::to_string).unwrap_or_default();
+            assert!(e.ends_with("huge_header.png: cannot decode image: Memory limit exceeded"), "{name}: refused for another reason: {e}");
+        }
+        match loaded {
             Ok(img) => {
                 assert_eq!(img.data.len(), img.width as usize * img.height as usize, "{}", p.display());
                 let det = detect_dots(&img, &DotParams::default());
@@ -430,11 +441,8 @@ fn the_corpus_of_pathological_pngs_loads_or_fails_by_name() {
                     check_pose(&est, &pat);
                 }
             }
-            Err(e) => {
-                let name = p.file_name().and_then(|s| s.to_str()).unwrap_or_default().to_string();
-                assert!(e.to_string().contains(&name), "{e}");
-            }
+            Err(e) => assert!(e.to_string().contains(&name), "{e}"),
         }
     }
-    assert!(n >= 4, "corpus has {n} files");
+    assert!(n >= 6, "corpus has {n} files");
 }

@@ -279,6 +279,13 @@ fn exercise(kinds: &[&str]) {
         // Heavy blur.
         for sigma in if want("heavy blur") { vec![1.0, 2.5, 5.0] } else { vec![] } {
             let img = gaussian_blur(&f.image, sigma);
+            if sigma >= 5.0 {
+                // Out of focus: refused as such, not posed and not any other error.
+                match locate_pattern(&img, &cam, &pat, &params) {
+                    Err(e) => assert!(e.to_string().starts_with("image too blurred: the edges of "), "pose {k}, blur {sigma} px: {e}"),
+                    Ok(est) => panic!("pose {k}, blur {sigma} px: posed ({} dots) where it must refuse as too blurred", est.dots_identified),
+                }
+            }
             check("heavy blur", false, &img, &truth, &mut tallies);
         }
         // Low contrast: levels squeezed towards the plate's, then requantised.
