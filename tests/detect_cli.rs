@@ -43,5 +43,6 @@ fn detect_poses_every_foreign_image_better_than_the_plain_pipeline() {
     let (rt, rr) = ((st / 68.0).sqrt(), (sr / 68.0).sqrt());
     eprintln!("foreign-b via the CLI: {:.4} mm, {:.3} mrad RMS", rt * 1e3, rr * 1e3);
     // The README's plain pipeline: 61 of 68 posed, 0.028 mm and 0.31 mrad RMS.
-    assert!(rt < 0.028e-3 && rr < 0.31e-3, "{rt} m, {rr} rad RMS");
+    // The same figure as vision/tests/foreign_b.rs, through the CLI's JSON.
+    assert!(rt < 1.02 * 0.01066e-3 && rr < 1.02 * 0.1978e-3, "{rt} m, {rr} rad RMS (README: 0.01066 mm, 0.1978 mrad)");
 }

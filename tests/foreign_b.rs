@@ -63,7 +63,7 @@ fn foreign_b_calibrates_from_every_image_and_beats_the_plain_pipeline() {
     let n = ds.images.len() as f64;
     let (pose_t, pose_r) = ((et / n).sqrt(), (er / n).sqrt());
     println!("images posed: {} of {}", obs.len(), ds.images.len());
-    println!("pose error RMS: {:.4} mm, {:.3} mrad; mean χ² against the reported covariance {:.2} (6 expected)", pose_t * 1e3, pose_r * 1e3, chi2 / n);
+    println!("pose error RMS: {:.5} mm, {:.4} mrad; mean χ² against the reported covariance {:.2} (6 expected)", pose_t * 1e3, pose_r * 1e3, chi2 / n);
 
     let run = |o: &[Observation], method| calibrate(o, &CalibParams { method, ..CalibParams::default() }).expect("calibrates");
     let jf = run(&obs, Method::JointFree);
@@ -73,9 +73,9 @@ fn foreign_b_calibrates_from_every_image_and_beats_the_plain_pipeline() {
     let ((fa_rms, fa_max), (fb_rms, fb_max)) = errors(&floor, &truth);
     let ((ja, _), (jb, _)) = errors(&jr, &truth);
     let disagreement = jf.legs.iter().zip(&jr.legs).map(|(l, m)| (l.a - m.a).norm().max((l.b - m.b).norm())).fold(0.0f64, f64::max);
-    println!("joint-free A_i RMS (max): {:.3} mm ({:.3}); floor {:.3} ({:.3})", a_rms * 1e3, a_max * 1e3, fa_rms * 1e3, fa_max * 1e3);
-    println!("joint-free B_i RMS (max): {:.3} mm ({:.3}); floor {:.3} ({:.3})", b_rms * 1e3, b_max * 1e3, fb_rms * 1e3, fb_max * 1e3);
-    println!("joint-reading A_i / B_i RMS: {:.3} / {:.3} mm", ja * 1e3, jb * 1e3);
+    println!("joint-free A_i RMS (max): {:.4} mm ({:.4}); floor {:.4} ({:.4})", a_rms * 1e3, a_max * 1e3, fa_rms * 1e3, fa_max * 1e3);
+    println!("joint-free B_i RMS (max): {:.4} mm ({:.4}); floor {:.4} ({:.4})", b_rms * 1e3, b_max * 1e3, fb_rms * 1e3, fb_max * 1e3);
+    println!("joint-reading A_i / B_i RMS: {:.4} / {:.4} mm", ja * 1e3, jb * 1e3);
     println!("largest disagreement: {:.3} mm", disagreement * 1e3);
     println!("solve: joint-free {:.2} ms, joints {:.2} ms", jf.solve_seconds * 1e3, jr.solve_seconds * 1e3);
 
@@ -98,11 +98,16 @@ fn foreign_b_calibrates_from_every_image_and_beats_the_plain_pipeline() {
     assert_eq!(jr.images_used().len(), 68);
     // Our floor is the README's (same data, same information).
     assert!((fa_rms - 0.15e-3).abs() < 0.01e-3 && (fb_rms - 0.038e-3).abs() < 0.005e-3, "floor {fa_rms:e} / {fb_rms:e}");
-    // The README's plain pipeline, row by row.
-    assert!(pose_t < 0.028e-3 && pose_r < 0.31e-3, "pose error {pose_t:e} m, {pose_r:e} rad");
-    assert!(a_rms < 0.27e-3 && a_max < 0.46e-3, "joint-free A {a_rms:e} ({a_max:e})");
-    assert!(b_rms < 0.17e-3 && b_max < 0.25e-3, "joint-free B {b_rms:e} ({b_max:e})");
-    assert!(ja < 0.23e-3 && jb < 0.17e-3, "joint-reading A {ja:e}, B {jb:e}");
+    // foreign-b is fixed data and vision and calibration are deterministic:
+    // the figures do not spread over runs. The bounds are the README's
+    // figures (0.01066 mm, 0.1978 mrad; A 0.2359 (0.3711), B 0.0378
+    // (0.0559), joints 0.1401 / 0.0234 mm) plus 2 % for floating-point
+    // differences between machines; the plain pipeline's figures
+    // (0.028 mm, 0.31 mrad, A 0.27, B 0.17) are far above them.
+    assert!(pose_t < 1.02 * 0.01066e-3 && pose_r < 1.02 * 0.1978e-3, "pose error {pose_t:e} m, {pose_r:e} rad");
+    assert!(a_rms < 1.02 * 0.2359e-3 && a_max < 1.02 * 0.3711e-3, "joint-free A {a_rms:e} ({a_max:e})");
+    assert!(b_rms < 1.02 * 0.0378e-3 && b_max < 1.02 * 0.0559e-3, "joint-free B {b_rms:e} ({b_max:e})");
+    assert!(ja < 1.02 * 0.1401e-3 && jb < 1.02 * 0.0234e-3, "joint-reading A {ja:e}, B {jb:e}");
     // The README's 0.23 mm disagreement is below what the true poses give
     // (0.26 mm): no pipeline can reliably beat it. The methods must agree
     // within their combined 2σ and within 1.15x the true-pose disagreement.
