@@ -16,19 +16,32 @@ fn renderer(s: &Scenario) -> Renderer {
     Renderer::new(&s.camera_model()).unwrap_or_else(|e| panic!("no GPU adapter for the vision acceptance tests (lavapipe is expected here): {e}"))
 }
 
+/// The image-noise draw: `JOINTFREE_SEED=K` renders every frame with
+/// another noise stream (the bounds below come from the spread over K = 0..8).
+fn seed(frame: u64) -> u64 {
+    let k: u64 = std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    k * 10_000 + frame
+}
+
 fn contrast(s: &Scenario) -> f64 {
     (s.pattern.plate_level - s.pattern.dot_level).abs() * 255.0
 }
 
+/// Over 8 noise draws (`JOINTFREE_SEED=0..7`) the corrected centroid error
+/// is 0.00223-0.00240 px RMS on the default pattern (mean 0.00230, sd
+/// 0.00006) and 0.00269-0.00290 px on the dense one (mean 0.00282, sd
+/// 0.00007): the bounds are each mean plus 4 sd (the goal was 0.01 px).
+/// Mutation: dropping the bias correction (`d.centroid` for
+/// `d.corrected()`) gives 0.068 / 0.034 px.
 #[test]
-fn rendered_centroids_after_bias_correction_are_within_0_01_px_rms() {
-    for s in [Scenario::default_scenario(), Scenario::dense_scenario()] {
+fn rendered_centroids_after_bias_correction_hold_their_measured_accuracy() {
+    for (s, bound) in [(Scenario::default_scenario(), 0.0026), (Scenario::dense_scenario(), 0.0031)] {
         let mut r = renderer(&s);
         let look = PatternLook::from_scenario(&s);
         let (cam, pat) = (s.camera_model(), s.pattern());
         let (mut se, mut sb, mut n) = (0.0, 0.0, 0usize);
         for (k, pose) in sweep(&s).iter().enumerate() {
-            let f = r.render_pattern(&look, pose, &s.image, k as u64).expect("render");
+            let f = r.render_pattern(&look, pose, &s.image, seed(k as u64)).expect("render");
             let est = locate_pattern(&f.image, &cam, &pat, &VisionParams::default()).unwrap_or_else(|e| panic!("{}: pose {k}: {e}", s.name));
             assert_eq!(est.dots_identified, pat.dots.len(), "{}: pose {k}", s.name);
             for d in &est.dots {
@@ -41,11 +54,15 @@ fn rendered_centroids_after_bias_correction_are_within_0_01_px_rms() {
         let rms = (se / n as f64).sqrt();
         let raw = (sb / n as f64).sqrt();
         eprintln!("[gpu] {}: centroid error vs true projected centre over {n} dots: {rms:.5} px RMS after bias correction, {raw:.5} px before", s.name);
-        assert!(rms <= 0.01, "{}: {rms} px RMS > 0.01 px", s.name);
+        assert!(rms <= bound, "{}: {rms} px RMS > {bound} px", s.name);
         assert!(raw > 2.0 * rms, "{}: bias {raw} px vs corrected {rms} px", s.name);
     }
 }
 
+/// The goal is 1.2x the Cramér-Rao bound, and the test holds it. Over 8
+/// noise draws the ratio is 1.02-1.16 (mean 1.07) on the default pattern
+/// and 1.07-1.22 (mean 1.15) on the dense one, where 2 of the 8 draws
+/// (seeds 3 and 4) miss the goal: the README says so.
 #[test]
 fn rendered_pose_is_within_1_2x_of_the_bound_and_the_bias_correction_helps() {
     for s in [Scenario::default_scenario(), Scenario::dense_scenario()] {
@@ -59,7 +76,7 @@ fn rendered_pose_is_within_1_2x_of_the_bound_and_the_bias_correction_helps() {
             let all: Vec<usize> = (0..pat.dots.len()).collect();
             let bound = pose_crb(&cam, &pat, pose, &all, contrast(&s), sigma);
             for frame in 0..12u64 {
-                let f = r.render_pattern(&look, pose, &s.image, 100 * k as u64 + frame).expect("render");
+                let f = r.render_pattern(&look, pose, &s.image, seed(100 * k as u64 + frame)).expect("render");
                 let est = locate_pattern(&f.image, &cam, &pat, &VisionParams::default()).unwrap_or_else(|e| panic!("{}: pose {k}: {e}", s.name));
                 eff.add(&error_vector(&est.camera_from_pattern, pose), &bound);
                 if k > 0 {
@@ -79,9 +96,13 @@ fn without(pattern: &Pattern, hidden: &[usize]) -> Pattern {
     p
 }
 
+/// Over 8 noise draws the ratio to the bound of the visible dots is
+/// 1.09-1.57 (mean 1.21, sd 0.15) with 3 of 9 dots hidden and 0.98-1.27
+/// (mean 1.11, sd 0.10) with 15 of 49: six frames a draw make it spread;
+/// the bounds are each mean plus 4 sd.
 #[test]
-fn rendered_with_30_percent_hidden_stays_within_2x_the_bound() {
-    for s in [Scenario::default_scenario(), Scenario::dense_scenario()] {
+fn rendered_with_30_percent_hidden_holds_its_measured_ratio_to_the_bound() {
+    for (s, limit) in [(Scenario::default_scenario(), 1.8), (Scenario::dense_scenario(), 1.5)] {
         let mut r = renderer(&s);
         let (cam, pat) = (s.camera_model(), s.pattern());
         let n = pat.dots.len();
@@ -97,7 +118,7 @@ fn rendered_with_30_percent_hidden_stays_within_2x_the_bound() {
                 hidden.push(marker);
             }
             let look = PatternLook { pattern: without(&pat, &hidden), plate_level: s.pattern.plate_level, dot_level: s.pattern.dot_level };
-            let f = r.render_pattern(&look, pose, &s.image, 700 + k as u64).expect("render");
+            let f = r.render_pattern(&look, pose, &s.image, seed(700 + k as u64)).expect("render");
             let visible: Vec<usize> = (0..n).filter(|i| !hidden.contains(i)).collect();
             let bound = pose_crb(&cam, &pat, pose, &visible, contrast(&s), sigma);
             let est = match locate_pattern(&f.image, &cam, &pat, &VisionParams::default()) {
@@ -113,7 +134,7 @@ fn rendered_with_30_percent_hidden_stays_within_2x_the_bound() {
             eff.add(&error_vector(&est.camera_from_pattern, pose), &bound);
         }
         eprintln!("[gpu] {}: {hide} of {n} hidden: pose error / bound {:.3}", s.name, eff.ratio());
-        assert!(eff.ratio() <= 2.0, "{}: {:.3} x the bound", s.name, eff.ratio());
+        assert!(eff.ratio() <= limit, "{}: {:.3} x the bound (limit {limit})", s.name, eff.ratio());
     }
 }
 
