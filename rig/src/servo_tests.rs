@@ -197,7 +197,11 @@ fn calibration_error_sweep() {
     // point of the nominal model is moved by a Gaussian of σ per axis.
     let s = scenario();
     let truth = s.true_model();
-    let mut worst_ok = 0.0;
+    // The README's figure: every seed converges up to 50 mm, not at 60 mm
+    // (1 of 3) nor 80 mm (0 of 3). The seeds are fixed, so this is the
+    // figure itself, not a draw: a change of the law that moves it must
+    // change the README too.
+    let mut all_ok = Vec::new();
     for sigma in [0.005, 0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.08] {
         let mut results = Vec::new();
         for seed in 0..3u64 {
@@ -216,16 +220,18 @@ fn calibration_error_sweep() {
             })
             .collect();
         println!("σ = {:5.1} mm per axis: {ok}/3 converged ({})", sigma * 1e3, times.join(", "));
-        if sigma <= 0.02 {
-            assert_eq!(ok, 3, "σ = {sigma}: {times:?}");
+        if ok == 3 {
             for r in &results {
                 let f = r.final_true().expect("truth");
-                assert!(f.translation <= 0.05e-3 && f.rotation <= 0.2e-3, "σ = {sigma}: {f:?}");
+                assert!(f.translation <= 0.05e-3 && f.rotation <= 0.2e-3, "σ = {sigma}: converged to {f:?}");
             }
-            worst_ok = sigma;
+            all_ok.push(sigma);
+        }
+        if sigma == 0.06 {
+            assert_eq!(ok, 1, "σ = 60 mm: {times:?}");
         }
     }
-    assert!(worst_ok >= 0.02);
+    assert_eq!(all_ok, vec![0.005, 0.01, 0.02, 0.03, 0.04, 0.05], "σ at which all 3 seeds converge");
 }
 
 #[test]
