@@ -103,3 +103,33 @@ fn eye_in_hand_servo_from_rendered_pixels() {
     let end = pose(&v["final_pose_true"]);
     assert!((end.translation.vector.z - 0.30).abs() < 0.03, "{end}");
 }
+
+/// The demo's Table 1 with the joint-free calibration, from rendered pixels
+/// all the way: `jointfree dataset`, `jointfree calibrate` (eq. 30, no joint
+/// readings), then `jointfree servo --calib` with ideal actuators at each
+/// gain. Everything is seeded, so the figures are the README's to within
+/// 2 % for floating point: λ = 3: 0.01624 mm / 0.05666 mrad; λ = 8:
+/// 0.01060 / 0.03711; adaptive: 0.01058 / 0.04139. The paper's goal is
+/// 1.7 mm / 8 mrad at λ = 3. Mutation: servoing with the CAD model instead
+/// (no --calib) ends at 0.01117 mm at λ = 8 and fails its bound.
+#[test]
+fn table_1_with_the_joint_free_calibration_from_rendered_images() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let run = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_jointfree")).args(args).output().expect("jointfree runs");
+        assert!(out.status.success(), "jointfree {args:?} failed:\n{}", String::from_utf8_lossy(&out.stderr));
+        out.stdout
+    };
+    let ds = dir.path().join("ds");
+    let calib = dir.path().join("calib.toml");
+    run(&["dataset", "--out", ds.to_str().expect("path")]);
+    run(&["calibrate", ds.to_str().expect("path"), "--out", calib.to_str().expect("path")]);
+    for (gain, t, r) in [("3", 0.01624e-3, 0.05666e-3), ("8", 0.01060e-3, 0.03711e-3), ("adaptive", 0.01058e-3, 0.04139e-3)] {
+        let v: Value = serde_json::from_slice(&run(&["servo", "--calib", calib.to_str().expect("path"), "--gain", gain, "--ideal", "--json"])).expect("JSON");
+        assert_eq!(v["stopped_because"], "converged", "λ = {gain}: {v:#}");
+        assert!(v["model"].as_str().is_some_and(|m| m.starts_with("calibrated (joint-free")), "{}", v["model"]);
+        let (tf, rf) = (num(&v, &["final_true", "translation_error"]), num(&v, &["final_true", "rotation_error"]));
+        println!("joint-free calibration, λ = {gain}: final true {:.5} mm, {:.5} mrad", tf * 1e3, rf * 1e3);
+        assert!(tf <= 1.02 * t && rf <= 1.02 * r, "λ = {gain}: final true {tf} m, {rf} rad (README: {t}, {r})");
+    }
+}
