@@ -1,6 +1,7 @@
 //! Faults of the closed loop, end to end through `jointfree servo`: vision
 //! lost mid-run, a goal outside the workspace (a leg driven to its limit),
-//! a pose past the conditioning threshold. Each run must stop the legs, say
+//! a pose past the conditioning threshold, all from rendered pixels through
+//! vision (the sensor of every row). Each run must stop the legs, say
 //! why (`stopped_because` and its `detail`), keep every true leg length
 //! inside the robot's limits and write no NaN. The per-frame CSV log is the
 //! witness: after the stop every commanded leg velocity is zero.
@@ -119,7 +120,7 @@ fn a_goal_outside_the_workspace_stops_at_a_leg_limit_and_says_which() {
     // 3 m from the camera: 2 m beyond any leg's reach; and 0.2 m sideways, just past it.
     for goal in ["--goal-pose=0,0,3.0,-3.14159,0,0", "--goal-pose=0.2,0,1.0,-3.14159,0,0"] {
         let log = dir.path().join("run.csv");
-        let v = servo(&["--sensor", "truth", "--timeout", "4", goal], &log);
+        let v = servo(&["--timeout", "4", goal], &log);
         assert_eq!(v["stopped_because"], "leg_limit", "{goal}: {v:#}");
         assert_eq!(v["converged"], false);
         let detail = v["detail"].as_str().expect("detail");
@@ -148,7 +149,7 @@ fn a_pose_past_the_conditioning_threshold_stops_the_legs() {
     // once with the threshold halfway between the start's and the worst.
     let goal = "--goal-pose=0.1,0.1,0.95,-3.14159,0,0";
     let log = dir.path().join("free.csv");
-    servo(&["--sensor", "truth", "--timeout", "3", "--no-limit-stop", goal], &log);
+    servo(&["--timeout", "3", "--no-limit-stop", goal], &log);
     let free = Log::read(&log);
     let cond: Vec<f64> = (0..free.rows.len()).filter_map(|r| free.num(r, "condition")).collect();
     let (start, worst) = (cond[0], cond.iter().copied().fold(f64::NEG_INFINITY, f64::max));
@@ -156,7 +157,7 @@ fn a_pose_past_the_conditioning_threshold_stops_the_legs() {
     let threshold = 0.5 * (start + worst);
     let log = dir.path().join("stopped.csv");
     let t = format!("{threshold}");
-    let v = servo(&["--sensor", "truth", "--timeout", "3", "--no-limit-stop", "--max-condition", &t, goal], &log);
+    let v = servo(&["--timeout", "3", "--no-limit-stop", "--max-condition", &t, goal], &log);
     assert_eq!(v["stopped_because"], "ill_conditioned", "{v:#}");
     assert!(v["detail"].as_str().is_some_and(|d| d.contains("condition number") && d.contains("exceeds")), "{v:#}");
     let log = Log::read(&log);
