@@ -4,9 +4,7 @@
 
 use anyhow::{anyhow, Result};
 use jointfree_kinematics::se3::exp_twist;
-use jointfree_kinematics::Vector6;
 use jointfree_render::{BenchOptions, PatternLook, Renderer, RobotLook};
-use rand::{Rng, SeedableRng};
 use serde_json::{json, Map, Value};
 
 /// Arguments of `jointfree bench`.
@@ -63,12 +61,15 @@ pub fn run(args: Args) -> Result<()> {
     rows.push(("render", "speed-up over the one-disc baseline".into(), r.pattern_fps / r.baseline_single_disc_fps, "x"));
 
     tracing::info!("vision benchmark");
-    // Images along the servo task's workspace, with the scenario's noise.
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    // Frames of the pattern moving along the servo task's path from its
+    // start, at the scenario's noise: 0.47 mm and 1.6 mrad a frame (the
+    // path in 200 frames, about the loop's pace), so that tracking runs
+    // from the previous frame's pose as in the loop.
+    let (_, start) = s.servo_poses();
+    let step = jointfree_kinematics::se3::log_pose(&(start.inverse() * goal)) / 200.0;
     let (mut images, mut truth) = (Vec::new(), Vec::new());
     for k in 0..args.images.max(2) {
-        let tw = Vector6::from_fn(|i, _| if i < 3 { rng.random_range(-0.04..0.04) } else { rng.random_range(-0.25..0.25) });
-        let pose = goal * exp_twist(&tw);
+        let pose = start * exp_twist(&(step * k as f64));
         let cp = s.camera_from_pattern(&pose);
         let f = renderer.render_pattern(&look, &cp, &s.image, k as u64)?;
         images.push(f.image);

@@ -20,10 +20,13 @@ fn frames(s: &Scenario) -> (Vec<GrayImage>, Vec<Isometry3<f64>>) {
     let (cam, pat) = (s.camera_model(), s.pattern());
     let home = s.camera_from_pattern(&s.home_pose());
     let look = SyntheticParams { plate_level: s.pattern.plate_level, dot_level: s.pattern.dot_level, noise_sigma: s.image.read_noise, ..Default::default() };
+    // A moving pattern, in frame order, at about the loop's pace (half a
+    // millimetre and a few milliradians a frame), so that tracking runs
+    // from the previous frame's pose.
     let mut imgs = Vec::new();
     let mut poses = Vec::new();
-    for k in 0..6 {
-        let a = k as f64 / 5.0;
+    for k in 0..30 {
+        let a = k as f64 / 100.0;
         let tilt = UnitQuaternion::from_scaled_axis(Vector3::new(0.6, 0.8, 0.0) * (0.6 * a - 0.3) + Vector3::z() * (1.2 * a));
         let pose = Translation3::new(0.03 * a - 0.015, -0.02 * a + 0.01, 0.02 * a) * home * Isometry3::from_parts(Translation3::identity(), tilt);
         let (img, _) = render(&cam, &pat, &pose, &SyntheticParams { seed: k, ..look.clone() });
@@ -60,16 +63,15 @@ fn benches(c: &mut Criterion) {
                 black_box(locate_pattern(&imgs[k], &cam, &pat, &params).ok())
             })
         });
-        let seeds: Vec<Option<Isometry3<f64>>> = imgs.iter().map(|i| locate_pattern(i, &cam, &pat, &params).ok().map(|e| e.camera_from_pattern)).collect();
+        // Frame k from the tracker's own pose of frame k − 1, forth and back
+        // along the path (never a jump).
         let mut tracker = Tracker::new(cam, pat.clone(), params.clone());
+        let n = imgs.len();
         g.bench_function("tracking", |b| {
             let mut k = 0;
             b.iter(|| {
-                k = (k + 1) % imgs.len();
-                if let Some(p) = seeds[k] {
-                    tracker.set_pose(p);
-                }
-                black_box(tracker.update(&imgs[k]).ok())
+                k = (k + 1) % (2 * n - 2);
+                black_box(tracker.update(&imgs[if k < n { k } else { 2 * n - 2 - k }]).ok())
             })
         });
         g.bench_function("opencv_baseline", |b| {

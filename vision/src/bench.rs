@@ -73,13 +73,32 @@ fn rms(v: &[(f64, f64)]) -> (f64, f64) {
 }
 
 /// Runs the three pipelines `repeats` times on each image (truth: the true
-/// camera_from_pattern of each) and returns the figures.
+/// camera_from_pattern of each) and returns the figures. `images` are the
+/// frames of a moving pattern, in order: tracking runs as the loop runs it,
+/// frame k from the tracker's own pose of frame k − 1 (each repeat from a
+/// fresh tracker, whose first frame is a detection and is not timed), never
+/// from the answer.
 pub fn bench_figures(images: &[GrayImage], truth: &[Isometry3<f64>], camera: &Camera, pattern: &Pattern, repeats: usize) -> VisionBench {
     let params = VisionParams::default();
     let repeats = repeats.max(1);
     let (mut td, mut tt, mut tb) = (Vec::new(), Vec::new(), Vec::new());
     let (mut ed, mut et, mut eb) = (Vec::new(), Vec::new(), Vec::new());
-    let mut tracker = Tracker::new(*camera, pattern.clone(), params.clone());
+    for rep in 0..repeats {
+        let mut tracker = Tracker::new(*camera, pattern.clone(), params.clone());
+        for (img, t) in images.iter().zip(truth) {
+            let s = Instant::now();
+            let r = tracker.update(img);
+            let dt = s.elapsed().as_secs_f64() * 1e3;
+            if let Ok(e) = r {
+                if e.mode == PoseSource::Tracking {
+                    tt.push(dt);
+                    if rep == 0 {
+                        et.push(pose_distance(&e.camera_from_pattern, t));
+                    }
+                }
+            }
+        }
+    }
     for (img, t) in images.iter().zip(truth) {
         let mut seed = None;
         for _ in 0..repeats {
@@ -92,20 +111,6 @@ pub fn bench_figures(images: &[GrayImage], truth: &[Isometry3<f64>], camera: &Ca
         }
         if let Some(p) = seed {
             ed.push(pose_distance(&p, t));
-            for _ in 0..repeats {
-                tracker.set_pose(p);
-                let s = Instant::now();
-                let r = tracker.update(img);
-                let dt = s.elapsed().as_secs_f64() * 1e3;
-                if let Ok(e) = r {
-                    if e.mode == PoseSource::Tracking {
-                        tt.push(dt);
-                        if et.len() < ed.len() {
-                            et.push(pose_distance(&e.camera_from_pattern, t));
-                        }
-                    }
-                }
-            }
         }
         let mut bp = None;
         for _ in 0..repeats {
