@@ -121,3 +121,25 @@ fn a_killed_controller_leaves_the_legs_stopped_within_the_watchdog() {
     // And they stay stopped: no drift of any leg over 10 more frame periods.
     assert!(num(&rig, &["leg_drift_after_stop_m"]) < 1e-6, "{rig:#}");
 }
+
+#[test]
+fn a_rig_whose_camera_differs_from_the_scenario_is_refused_before_any_command() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (child, addr, _err) = rig_sim(&[]);
+    // The controller's scenario: the default one with a 640x512 camera.
+    let text = String::from_utf8(jointfree().args(["scenario"]).output().expect("scenario").stdout).expect("UTF-8");
+    let text = text.replace("width = 1280", "width = 640").replace("height = 1024", "height = 512");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("small.toml");
+    std::fs::write(&path, text).expect("write");
+    let out = jointfree().args(["servo", "--scenario", path.to_str().expect("path"), "--rig", &addr]).output().expect("servo runs");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains(&format!("Error: the rig at {addr} has a 1280x1024 eye-to-hand camera but the scenario's is 640x512 eye-to-hand")), "{err}");
+    let rig = finish(child, Duration::from_secs(10));
+    assert_eq!(num(&rig, &["commands"]), 0.0, "{rig:#}");
+    // The controller says bye and closes while the rig sends its first
+    // frame: the rig sees one or the other first.
+    assert!(rig["ended"] == "controller_left" || rig["ended"] == "connection_lost", "{rig:#}");
+    assert!(num(&rig, &["leg_drift_after_stop_m"]) < 1e-9, "{rig:#}");
+}
