@@ -3,7 +3,8 @@
 use anyhow::{anyhow, Result};
 use jointfree_control::Controller;
 use jointfree_render::Renderer;
-use jointfree_rig::{run_servo, CameraSource, Goal, LoopConfig, Outcome, SimulatedRig, VisionSensor};
+use jointfree_kinematics::Isometry3;
+use jointfree_rig::{run_servo, CameraSource, Goal, LoopConfig, Outcome, RigIo, ServoRun, SimulatedRig, VisionSensor};
 use jointfree_scene::Scenario;
 
 /// Closed-loop rate of the simulated rig, rendering included.
@@ -19,6 +20,22 @@ pub struct LoopBench {
     pub other_ms: f64,
 }
 
+/// `frames` iterations of the scenario's servo task from `rig`'s frames:
+/// vision's tracker, the nominal model, tolerances that never stop it (the
+/// benchmarks time frames, they do not stop at the goal).
+fn timed_run(scenario: &Scenario, rig: &mut dyn RigIo, goal: Isometry3<f64>, period: f64, frames: usize) -> Result<ServoRun> {
+    let mut sensor = VisionSensor::new(scenario);
+    let config = jointfree_control::ControllerConfig { max_leg_speed: scenario.servo.max_leg_speed, tolerance_translation: 1e-12, tolerance_rotation: 1e-12, ..Default::default() };
+    let mut controller = Controller::new(scenario.nominal_model(), goal, config)?;
+    let loop_config = LoopConfig { configuration: scenario.camera.configuration, period, timeout: frames.saturating_sub(1) as f64 * period, stop_when_converged: false, rest_frames: 1, stall_seconds: None };
+    let g = Goal { fixed_from_goal: goal, true_fixed_from_goal: Some(goal) };
+    let run = run_servo(rig, &mut sensor, &mut controller, &g, &loop_config, |_, _| {});
+    match &run.outcome {
+        Outcome::Error(e) => Err(anyhow!("{e}")),
+        _ => Ok(run),
+    }
+}
+
 /// Runs `frames` closed-loop iterations of the scenario's servo task with
 /// vision's tracker on the pattern-only render (or, `full_scene`, the whole
 /// robot), and times them (for `jointfree bench`: `loop_hz`).
@@ -29,31 +46,11 @@ pub fn bench_loop(scenario: &Scenario, frames: usize, full_scene: bool) -> Resul
     if full_scene {
         rig = rig.with_full_scene()?;
     }
-    let mut sensor = VisionSensor::new(scenario);
-    let config = jointfree_control::ControllerConfig {
-        max_leg_speed: scenario.servo.max_leg_speed,
-        // The benchmark times frames, it does not stop at the goal.
-        tolerance_translation: 1e-12,
-        tolerance_rotation: 1e-12,
-        ..Default::default()
-    };
-    let mut controller = Controller::new(scenario.nominal_model(), goal, config)?;
-    let loop_config = LoopConfig {
-        configuration: scenario.camera.configuration,
-        period: rig.period(),
-        timeout: frames.saturating_sub(1) as f64 * rig.period(),
-        stop_when_converged: false,
-        rest_frames: 1,
-        stall_seconds: None,
-    };
-    let g = Goal { fixed_from_goal: goal, true_fixed_from_goal: Some(goal) };
     // One frame first: adapter warm-up and pipeline creation are not the loop.
     let _ = rig.capture()?;
     rig.render_seconds = 0.0;
-    let run = run_servo(&mut rig, &mut sensor, &mut controller, &g, &loop_config, |_, _| {});
-    if let Outcome::Error(e) = &run.outcome {
-        return Err(anyhow!("loop benchmark failed: {e}"));
-    }
+    let period = rig.period();
+    let run = timed_run(scenario, &mut rig, goal, period, frames).map_err(|e| anyhow!("loop benchmark failed: {e}"))?;
     let n = run.records.len().max(1);
     let vision: f64 = run.records.iter().map(|r| r.vision_seconds).sum();
     let control: f64 = run.records.iter().map(|r| r.control_seconds).sum();
@@ -99,18 +96,11 @@ pub fn bench_remote_loop(scenario: &Scenario, frames: usize) -> Result<RemoteLoo
     });
     let mut remote = jointfree_rig::RemoteRig::connect(&addr, "jointfree bench")?;
     let period = remote.welcome().frame_period_s;
-    let mut sensor = VisionSensor::new(scenario);
-    let config = jointfree_control::ControllerConfig { max_leg_speed: scenario.servo.max_leg_speed, tolerance_translation: 1e-12, tolerance_rotation: 1e-12, ..Default::default() };
-    let mut controller = Controller::new(scenario.nominal_model(), goal, config)?;
-    let loop_config = LoopConfig { configuration: scenario.camera.configuration, period, timeout: frames.saturating_sub(1) as f64 * period, stop_when_converged: false, rest_frames: 1, stall_seconds: None };
-    let g = Goal { fixed_from_goal: goal, true_fixed_from_goal: Some(goal) };
-    let run = run_servo(&mut remote, &mut sensor, &mut controller, &g, &loop_config, |_, _| {});
+    let run = timed_run(scenario, &mut remote, goal, period, frames);
     remote.leave("benchmark done");
     drop(remote);
     let summary = rig_thread.join().map_err(|_| anyhow!("the benchmark's rig thread panicked"))??;
-    if let Outcome::Error(e) = &run.outcome {
-        return Err(anyhow!("remote loop benchmark failed: {e}"));
-    }
+    let run = run.map_err(|e| anyhow!("remote loop benchmark failed: {e}"))?;
     let pct = |p: f64| summary.latency_quantile_ms(p).unwrap_or(f64::NAN);
     let n = run.records.len().max(1);
     Ok(RemoteLoopBench { frames: n, loop_hz: n as f64 / run.wall_s, latency_p50_ms: pct(0.5), latency_p99_ms: pct(0.99) })

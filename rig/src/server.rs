@@ -102,6 +102,11 @@ pub struct ServeSummary {
 }
 
 impl ServeSummary {
+    /// The state message that reports these counters.
+    fn state(&self, last_seq: u64, status: RigStatus, message: String) -> StateMsg {
+        StateMsg { last_seq, commands: self.commands, refused: self.refused, watchdog_stops: self.watchdog_stops, status, message }
+    }
+
     /// The `p`-quantile (0..=1, nearest rank) of the capture-to-command
     /// latency, ms; `None` before any command.
     pub fn latency_quantile_ms(&self, p: f64) -> Option<f64> {
@@ -248,11 +253,10 @@ fn session<R: ServedRig + ?Sized>(mut stream: TcpStream, rig: &mut R, options: &
             Answer::End(end) => break end,
         };
         if let Err(e) = rig.send(&q_dot) {
-            let state = StateMsg { last_seq, commands: summary.commands, refused: summary.refused, watchdog_stops: summary.watchdog_stops, status: RigStatus::Stopped, message: e.to_string() };
-            let _ = protocol::write_message(&mut stream, &Message::State(state));
+            let _ = protocol::write_message(&mut stream, &Message::State(summary.state(last_seq, RigStatus::Stopped, e.to_string())));
             break SessionEnd::RigFailed(e.to_string());
         }
-        let state = StateMsg { last_seq, commands: summary.commands, refused: summary.refused, watchdog_stops: summary.watchdog_stops, status, message };
+        let state = summary.state(last_seq, status, message);
         on_state(&state);
         if protocol::write_message(&mut stream, &Message::State(state)).is_err() {
             break SessionEnd::ConnectionLost;

@@ -6,7 +6,7 @@ use jointfree_control::{Controller, ControllerConfig, Gain};
 use jointfree_kinematics::se3::{exp_twist, log_pose};
 use jointfree_kinematics::LEGS;
 use jointfree_render::{PatternLook, Renderer};
-use jointfree_rig::{run_servo, CameraSource, FolderSource, Goal, LegActuators, LoopConfig, Outcome, PatternSearch, RigError, ServoRun, VideoSource, VisionSensor};
+use jointfree_rig::{run_servo, CameraSource, FolderSource, Goal, LegActuators, LoopConfig, Outcome, PatternSearch, Rig, RigError, ServoRun, VideoSource, VisionSensor};
 use jointfree_scene::{GrayImage, Scenario};
 use opencv::prelude::*;
 
@@ -21,31 +21,17 @@ impl LegActuators for Recorder {
     }
 }
 
-struct Join<'a, C> {
-    camera: C,
-    legs: &'a mut Recorder,
-}
-
-impl<C: CameraSource> CameraSource for Join<'_, C> {
-    fn capture(&mut self) -> Result<jointfree_rig::CameraFrame, RigError> {
-        self.camera.capture()
-    }
-}
-
-impl<C> LegActuators for Join<'_, C> {
-    fn send(&mut self, q_dot: &[f64; LEGS]) -> Result<(), RigError> {
-        self.legs.send(q_dot)
-    }
-}
-
-fn servo_from(s: &Scenario, camera: impl CameraSource, legs: &mut Recorder) -> ServoRun {
+/// The loop from a recording; the commands it sent come back beside the run.
+fn servo_from(s: &Scenario, camera: impl CameraSource) -> (ServoRun, Recorder) {
     let (goal, _) = s.servo_poses();
     let config = ControllerConfig { gain: Gain::Constant(3.0), max_leg_speed: s.servo.max_leg_speed, ..ControllerConfig::default() };
     let mut ctl = Controller::new(s.nominal_model(), goal, config).expect("controller");
     let mut sensor = VisionSensor::new(s);
     sensor.mode = PatternSearch::Detect;
     let lc = LoopConfig { configuration: s.camera.configuration, period: 0.01, timeout: 100.0, stop_when_converged: false, rest_frames: 1, stall_seconds: None };
-    run_servo(&mut Join { camera, legs }, &mut sensor, &mut ctl, &Goal { fixed_from_goal: goal, true_fixed_from_goal: None }, &lc, |_, _| {})
+    let mut rig = Rig { camera, actuators: Recorder::default() };
+    let run = run_servo(&mut rig, &mut sensor, &mut ctl, &Goal { fixed_from_goal: goal, true_fixed_from_goal: None }, &lc, |_, _| {});
+    (run, rig.actuators)
 }
 
 /// What one noise draw of the recording gives.
@@ -100,9 +86,8 @@ fn record_and_servo(s: &Scenario, renderer: &mut Renderer, seed: u64, n: usize) 
     assert!(matches!(end, RigError::EndOfStream { frames, .. } if frames == n as u64), "{end}");
     assert!(end.to_string().ends_with(&format!("run.avi: end of stream after {n} frames")), "{end}");
 
-    let (mut from_png, mut from_avi) = (Recorder::default(), Recorder::default());
-    let a = servo_from(s, FolderSource::open(&pngs, w, h, 0.01).expect("folder"), &mut from_png);
-    let b = servo_from(s, VideoSource::open(avi, w, h, 0.01).expect("video"), &mut from_avi);
+    let (a, from_png) = servo_from(s, FolderSource::open(&pngs, w, h, 0.01).expect("folder"));
+    let (b, from_avi) = servo_from(s, VideoSource::open(avi, w, h, 0.01).expect("video"));
     for r in [&a, &b] {
         let Outcome::Error(e) = &r.outcome else { panic!("a recording ends at its end: {:?}", r.outcome) };
         assert!(e.contains(&format!("end of stream after {n} frames")), "{e}");

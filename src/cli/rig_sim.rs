@@ -7,6 +7,7 @@ use std::time::Duration;
 use anyhow::{anyhow, bail, Result};
 use jointfree_control::servo_error;
 use jointfree_kinematics::robot::ActuatorModel;
+use jointfree_kinematics::LEGS;
 use jointfree_render::Renderer;
 use jointfree_rig::{ErrorNorms, LegActuators, RigServer, ServeOptions, SimulatedRig};
 use serde_json::json;
@@ -69,7 +70,7 @@ pub fn run(args: Args) -> Result<()> {
     // Where the robot came to rest, and whether it stays there.
     let q_rest = rig.robot().leg_lengths();
     for _ in 0..10 {
-        rig.send(&[0.0; 6])?;
+        rig.send(&[0.0; LEGS])?;
     }
     let drift = rig.robot().leg_lengths().iter().zip(&q_rest).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
     let e = ErrorNorms::of(&servo_error(&rig.robot().pose(), &goal));
