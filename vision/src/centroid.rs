@@ -25,7 +25,7 @@ mod ring;
 use jointfree_scene::{GrayImage, Polarity};
 use nalgebra::{Matrix2, Point2};
 
-use edge::{edge_extent, edge_fit, EXTENT_BINS, EXTENT_STEP};
+use edge::{blur_fit, edge_extent, edge_fit, EXTENT_BINS, EXTENT_STEP};
 #[cfg(any(test, feature = "test-fixtures"))]
 pub(crate) use edge::pixel_coverage;
 use ring::{iceil, ifloor, Levels, RingWindow, Sums};
@@ -127,6 +127,9 @@ pub struct RefinedDot {
     /// from the background ring's neighbour differences; the covariance
     /// includes it (an image smoothed after its noise, a demosaiced one).
     pub noise_correlation_area: f64,
+    /// The point-spread function's σ the blurred-edge fit found, px (0:
+    /// the edge was sharp, or the method fits no edge).
+    pub psf_sigma: f64,
     pub iterations: usize,
 }
 
@@ -321,6 +324,7 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
             ring_residual: levels.ring_res,
             edge_extra_px: extra,
             noise_correlation_area: levels.corr_area,
+            psf_sigma: 0.0,
             iterations: it + 1,
         });
         // The edge fit finishes an EdgeModel centre; the centroid needs full convergence.
@@ -340,6 +344,19 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
             if (c - r.centroid).norm() < 0.5 {
                 r.centroid = c;
                 r.covariance = cov;
+            }
+        }
+    } else if params.method == CentroidMethod::EdgeModel {
+        // The edge band reaches 1 % of the step at about 2.33 σ_eff beyond a
+        // sharp edge's half-pixel: the PSF's σ to start from.
+        let sigma_eff = (extra + 0.85) / 2.33;
+        let guess = (sigma_eff * sigma_eff - 1.0 / 12.0).max(0.04).sqrt();
+        if let Some(fit) = blur_fit(image, &Ellipse { center: r.centroid, moments: r.moments }, &levels, guess) {
+            if (fit.center - r.centroid).norm() < 0.5 && fit.covariance.iter().all(|v| v.is_finite()) && fit.moments.determinant() > 0.0 {
+                r.centroid = fit.center;
+                r.covariance = fit.covariance * levels.corr_area;
+                r.psf_sigma = fit.psf_sigma;
+                r.moments = fit.moments;
             }
         }
     }

@@ -61,6 +61,7 @@ pub mod bench;
 mod centroid;
 mod detect;
 mod error;
+pub mod bound;
 pub mod geometry;
 mod identify;
 pub mod overlay;

@@ -308,7 +308,7 @@ pub(crate) fn unwrap_rotvec(r: Vector3<f64>, reference: &Vector3<f64>) -> Vector
 }
 
 /// d(t, r)/dδ for the left perturbation exp(δ)·T, by central differences.
-fn perturbation_to_vectors(pose: &Isometry3<f64>) -> Matrix6<f64> {
+pub(crate) fn perturbation_to_vectors(pose: &Isometry3<f64>) -> Matrix6<f64> {
     let r0 = pose.rotation.scaled_axis();
     let h = 1e-7;
     let mut g = Matrix6::zeros();

@@ -2,7 +2,7 @@
 //! covers of a pixel, and the maximum-likelihood fit of a sharp edge.
 
 use jointfree_scene::GrayImage;
-use nalgebra::{Matrix2, Point2};
+use nalgebra::{Matrix2, Matrix6, Point2, Vector6};
 
 use super::ring::{iceil, ifloor, span, Levels, RingWindow};
 use super::Ellipse;
@@ -181,4 +181,288 @@ fn edge_extent_bins(win: &RingWindow<'_>, b_ax: f64, pol: f64, levels: &Levels, 
         }
     }
     (0..bins).find(|&k| cnt[k] >= 4 && sum[k] / (cnt[k] as f64) < 0.01).map(|k| k as f64 * STEP)
+}
+
+/// The maximum-likelihood fit of a blurred dot: what [`blur_fit`] gives.
+pub(super) struct BlurFit {
+    pub center: Point2<f64>,
+    /// Covariance of `center` (the centre block of the inverse Fisher
+    /// information of all the fitted parameters), px².
+    pub covariance: Matrix2<f64>,
+    /// The fitted PSF's σ, px (beyond the pixel's own area): both parts' variances together.
+    pub psf_sigma: f64,
+    /// The dot's own second moments (the coverage's, less the PSF's), px².
+    pub moments: Matrix2<f64>,
+}
+
+/// The profile across a straight edge blurred by a Gaussian PSF of σ and
+/// integrated over a pixel whose unit normal has absolute components
+/// (a, b), at signed distance `t` inside the edge: the probability that
+/// a·U1 + b·U2 + σZ < t (U uniform on ±1/2, Z standard normal), with its
+/// derivatives in t and σ. Closed form through the second antiderivative
+/// of Φ, G2(z) = ((z²+1)Φ(z) + zφ(z))/2; ∂/∂σ follows from the heat
+/// equation (∂H/∂σ = σ ∂²H/∂t²).
+#[inline]
+pub(crate) fn blurred_coverage(t: f64, a: f64, b: f64, sigma: f64) -> (f64, f64, f64) {
+    let (a, b) = if a >= b { (a, b) } else { (b, a) };
+    let phi = |z: f64| (-0.5 * z * z).exp() * 0.398_942_280_401_432_7;
+    let cdf = |z: f64| 0.5 * libm::erfc(-z * std::f64::consts::FRAC_1_SQRT_2);
+    let inv_s = 1.0 / sigma;
+    if b < 1e-4 {
+        // One uniform: [H1(t + a/2) - H1(t - a/2)] / a.
+        let (zp, zm) = ((t + 0.5 * a) * inv_s, (t - 0.5 * a) * inv_s);
+        let (cp, cm, pp, pm) = (cdf(zp), cdf(zm), phi(zp), phi(zm));
+        let g1 = |z: f64, c: f64, p: f64| z * c + p;
+        let f = sigma * (g1(zp, cp, pp) - g1(zm, cm, pm)) / a;
+        return (f, (cp - cm) / a, (pp - pm) / a);
+    }
+    let (al, be) = (0.5 * (a + b), 0.5 * (a - b));
+    let mut f = 0.0;
+    let mut ft = 0.0;
+    let mut fs = 0.0;
+    for (off, sign) in [(al, 1.0), (be, -1.0), (-be, -1.0), (-al, 1.0)] {
+        let z = (t + off) * inv_s;
+        let (c, p) = (cdf(z), phi(z));
+        f += sign * 0.5 * ((z * z + 1.0) * c + z * p);
+        ft += sign * (z * c + p);
+        fs += sign * c;
+    }
+    let k = 1.0 / (a * b);
+    (f * sigma * sigma * k, ft * sigma * k, fs * sigma * k)
+}
+
+/// Maximum-likelihood centre of a blurred elliptical dot. Each pixel is
+/// modelled as the plate's plane plus the contrast times the dot's
+/// coverage through a point-spread function of two parts: a continuous
+/// Gaussian of σ on the pixel's area (a lens out of focus:
+/// [`blurred_coverage`] at the pixel's distance from the ellipse) and a
+/// 3-tap kernel (w, 1 - 2w, w) along each axis of the pixel grid (a
+/// digital blur after the sampling, which a renderer or a camera's
+/// processing applies; w = 0 without one). Fitted together, by damped
+/// Gauss-Newton over the pixels the blurred edge reaches: the centre, the
+/// edge's offset (the size), σ, w and the contrast's gain. The shape is
+/// the coverage moments' less the PSF's variance. Pixels are weighted by
+/// their noise, which may differ between plate and dot (shot noise).
+/// `None` when the fit does not converge near the start.
+pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_guess: f64) -> Option<BlurFit> {
+    let (w_img, h_img) = (image.width as i64, image.height as i64);
+    let c0 = ell.center;
+    let total = sigma_guess.clamp(0.2, 4.0);
+    // The dot's own moments: the coverage's include the PSF's variance.
+    // The shape stays that of the guess during the fit (the fitted edge
+    // offset takes up the size), so that every Jacobian column is exact.
+    let own = |var: f64| ell.moments - Matrix2::identity() * var;
+    let m0 = own(total * total);
+    let inv = m0.try_inverse()?;
+    let (_, b_ax) = Ellipse { center: c0, moments: m0 }.semi_axes();
+    const MARGIN: f64 = 0.6;
+    // Pixels within reach of the edge: the profile is flat beyond 4σ + 0.71 + 1 (the taps).
+    let reach = 1.72 + 4.0 * total + MARGIN;
+    if !(b_ax > reach + 0.5) {
+        return None;
+    }
+    let s_out = 1.0 + (reach + 1.0) / b_ax;
+    // The window: the likelihood's pixels plus one for the taps.
+    let hx = 2.0 * s_out * m0[(0, 0)].max(0.0).sqrt() + 2.0;
+    let hy = 2.0 * s_out * m0[(1, 1)].max(0.0).sqrt() + 2.0;
+    let (x0, x1) = (ifloor(c0.x - hx).max(0), iceil(c0.x + hx).min(w_img - 1));
+    let (y0, y1) = (ifloor(c0.y - hy).max(0), iceil(c0.y + hy).min(h_img - 1));
+    let (nw, nh) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
+    if nw < 8 || nh < 8 {
+        return None;
+    }
+    let (var_plate, var_dot) = (levels.var_plate.max(1e-6), levels.var_dot.max(1e-6));
+    // The likelihood's pixels: window index, plate, contrast, grey level.
+    let mut obs: Vec<(usize, f64, f64, f64)> = Vec::with_capacity(2048);
+    for y in (y0 + 1)..y1 {
+        for x in (x0 + 1)..x1 {
+            let (dx, dy) = (x as f64 - c0.x, y as f64 - c0.y);
+            let (gx, gy) = (inv[(0, 0)] * dx + inv[(0, 1)] * dy, inv[(1, 0)] * dx + inv[(1, 1)] * dy);
+            let gn = (gx * gx + gy * gy).sqrt();
+            let sm = (dx * gx + dy * gy).max(0.0).sqrt();
+            if gn > 0.0 && (sm * (sm - 2.0) / gn).abs() <= reach {
+                let bgv = levels.plate(x as f64, y as f64);
+                let k = levels.dot(x as f64, y as f64) - bgv;
+                obs.push((((y - y0) as usize) * nw + (x - x0) as usize, bgv, k, image.data[(y * w_img + x) as usize] as f64));
+            }
+        }
+    }
+    if obs.len() < 16 {
+        return None;
+    }
+    // θ = (cx, cy, edge offset, σ, w, contrast gain): start with the
+    // guess's variance shared between the two parts.
+    let w_start = (0.25 * total * total).min(0.15);
+    let s_start = (total * total - 2.0 * w_start).max(0.04).sqrt();
+    let mut theta = Vector6::new(0.0, 0.0, 0.0, s_start, w_start, 0.0);
+    let mut cov_info = Matrix6::zeros();
+    let mut lambda = 1e-3;
+    let n_win = nw * nh;
+    // Coverage through the Gaussian part and its derivatives in (cx, cy, offset, σ), per window pixel.
+    let mut cov_img = vec![[0.0f64; 5]; n_win];
+    let mut horiz = vec![[0.0f64; 6]; n_win];
+    let mut eval = |theta: &Vector6<f64>, jtj: Option<(&mut Matrix6<f64>, &mut Vector6<f64>)>| -> f64 {
+        let (ox, oy, off, sg, wt, gain) = (theta[0], theta[1], theta[2], theta[3], theta[4], theta[5]);
+        let flat = 0.72 + 5.0 * sg;
+        for yy in 0..nh {
+            let dy = (y0 + yy as i64) as f64 - c0.y - oy;
+            for xx in 0..nw {
+                let dx = (x0 + xx as i64) as f64 - c0.x - ox;
+                let (gx, gy) = (inv[(0, 0)] * dx + inv[(0, 1)] * dy, inv[(1, 0)] * dx + inv[(1, 1)] * dy);
+                let gn = (gx * gx + gy * gy).sqrt();
+                let sm = (dx * gx + dy * gy).max(0.0).sqrt();
+                let t = if gn > 0.0 { off - sm * (sm - 2.0) / gn } else { 1e3 };
+                cov_img[yy * nw + xx] = if t > flat {
+                    [1.0, 0.0, 0.0, 0.0, 0.0]
+                } else if t < -flat {
+                    [0.0; 5]
+                } else {
+                    let (nx, ny) = (gx / gn, gy / gn);
+                    let (f, ft, fs) = blurred_coverage(t, nx.abs(), ny.abs(), sg);
+                    // Moving the centre by δ moves the edge by n·δ towards the pixel.
+                    [f, ft * nx, ft * ny, ft, fs]
+                };
+            }
+        }
+        // Along x: the taps (w, 1 - 2w, w) on every channel, and (1, -2, 1) on the coverage.
+        let tap_c = 1.0 - 2.0 * wt;
+        for yy in 0..nh {
+            let row = yy * nw;
+            for xx in 1..nw - 1 {
+                let (l, c, r) = (&cov_img[row + xx - 1], &cov_img[row + xx], &cov_img[row + xx + 1]);
+                let h = &mut horiz[row + xx];
+                for ch in 0..5 {
+                    h[ch] = wt * (l[ch] + r[ch]) + tap_c * c[ch];
+                }
+                h[5] = l[0] + r[0] - 2.0 * c[0];
+            }
+        }
+        let mut cost = 0.0;
+        let mut jj = jtj;
+        for &(idx, bgv, k, v) in &obs {
+            let (u, c, d) = (&horiz[idx - nw], &horiz[idx], &horiz[idx + nw]);
+            let mut m = [0.0f64; 5];
+            for ch in 0..5 {
+                m[ch] = wt * (u[ch] + d[ch]) + tap_c * c[ch];
+            }
+            // d/dw of (t_x t_y) * C = t_y (t'_x C) + t'_y (t_x C).
+            let dw = wt * (u[5] + d[5]) + tap_c * c[5] + (u[0] + d[0] - 2.0 * c[0]);
+            let kk = k * (1.0 + gain);
+            let r = v - (bgv + kk * m[0]);
+            let wgt = 1.0 / (var_plate + (var_dot - var_plate) * m[0].clamp(0.0, 1.0));
+            cost += wgt * r * r;
+            if let Some((ref mut a, ref mut b)) = jj {
+                let j = Vector6::new(kk * m[1], kk * m[2], kk * m[3], kk * m[4], kk * dw, k * m[0]);
+                **a += j * j.transpose() * wgt;
+                **b += j * (r * wgt);
+            }
+        }
+        cost
+    };
+    let clamp = |mut t: Vector6<f64>| {
+        t[3] = t[3].clamp(0.05, 6.0);
+        t[4] = t[4].clamp(0.0, 0.3);
+        t
+    };
+    let mut converged = false;
+    for _ in 0..15 {
+        let mut jtj = Matrix6::zeros();
+        let mut jtr = Vector6::zeros();
+        let cost = eval(&theta, Some((&mut jtj, &mut jtr)));
+        if !cost.is_finite() {
+            return None;
+        }
+        cov_info = jtj;
+        let mut accepted = false;
+        for _ in 0..8 {
+            let mut a = jtj;
+            let mut g = jtr;
+            for i in 0..6 {
+                a[(i, i)] *= 1.0 + lambda;
+                a[(i, i)] += 1e-12;
+            }
+            // A PSF parameter held at its bound by the gradient leaves the step.
+            for (i, lo, hi) in [(3usize, 0.05, 6.0), (4, 0.0, 0.3)] {
+                if (theta[i] <= lo && g[i] < 0.0) || (theta[i] >= hi && g[i] > 0.0) {
+                    for j in 0..6 {
+                        a[(i, j)] = 0.0;
+                        a[(j, i)] = 0.0;
+                    }
+                    a[(i, i)] = 1.0;
+                    g[i] = 0.0;
+                }
+            }
+            let Some(ch) = a.cholesky() else {
+                lambda *= 10.0;
+                continue;
+            };
+            let cand = clamp(theta + ch.solve(&g));
+            let c = eval(&cand, None);
+            if c <= cost {
+                let moved = (cand - theta).norm();
+                theta = cand;
+                lambda = (lambda * 0.3).max(1e-7);
+                accepted = true;
+                converged = moved < 1e-5;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !accepted || converged || theta[0].hypot(theta[1]) > MARGIN {
+            break;
+        }
+    }
+    if theta[0].hypot(theta[1]) > MARGIN {
+        return None;
+    }
+    // The centre block of the inverse information of all six parameters
+    // (σ and w may be nearly confounded: that does not touch the centre,
+    // which is orthogonal to them on a symmetric dot).
+    let info = cov_info;
+    let cov = info.pseudo_inverse(1e-12 * info.norm()).ok()?;
+    let var = theta[3] * theta[3] + 2.0 * theta[4];
+    Some(BlurFit {
+        center: Point2::new(c0.x + theta[0], c0.y + theta[1]),
+        covariance: Matrix2::new(cov[(0, 0)], cov[(0, 1)], cov[(1, 0)], cov[(1, 1)]),
+        psf_sigma: var.sqrt(),
+        moments: own(var),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Against a direct sum: the pixel split into 400 x 400 cells, each
+    /// covered by the Gaussian-blurred half-plane (Φ of its distance).
+    #[test]
+    fn blurred_coverage_is_the_pixel_integral_of_the_blurred_edge_and_its_derivatives_are_exact() {
+        let direct = |t: f64, nx: f64, ny: f64, s: f64| {
+            let m = 400;
+            let mut acc = 0.0;
+            for j in 0..m {
+                for i in 0..m {
+                    let (u, v) = ((i as f64 + 0.5) / m as f64 - 0.5, (j as f64 + 0.5) / m as f64 - 0.5);
+                    acc += crate::bound::normal_cdf((t - (nx * u + ny * v)) / s);
+                }
+            }
+            acc / (m * m) as f64
+        };
+        for &(t, ang, s) in &[(0.0, 0.3, 0.6), (0.4, 0.0, 0.8), (-0.7, 0.785, 0.5), (1.3, 1.1, 1.5), (-0.2, 0.05, 0.05), (2.0, 0.6, 0.7)] {
+            let (nx, ny) = (f64::cos(ang), f64::sin(ang));
+            let (f, ft, fs) = blurred_coverage(t, nx.abs(), ny.abs(), s);
+            let want = direct(t, nx, ny, s);
+            assert!((f - want).abs() < 2e-5, "t {t} angle {ang} σ {s}: {f} vs {want}");
+            let h = 1e-5;
+            let num_t = (blurred_coverage(t + h, nx.abs(), ny.abs(), s).0 - blurred_coverage(t - h, nx.abs(), ny.abs(), s).0) / (2.0 * h);
+            let num_s = (blurred_coverage(t, nx.abs(), ny.abs(), s + h).0 - blurred_coverage(t, nx.abs(), ny.abs(), s - h).0) / (2.0 * h);
+            assert!((ft - num_t).abs() < 1e-6 && (fs - num_s).abs() < 1e-6, "t {t} angle {ang} σ {s}: d/dt {ft} vs {num_t}, d/dσ {fs} vs {num_s}");
+        }
+        // As σ vanishes it is the sharp edge's exact pixel area.
+        for &(d, a, b) in &[(0.1, 0.9, 0.43589), (-0.3, 0.8, 0.6), (0.6, 1.0, 0.0)] {
+            let sharp = pixel_coverage(d, a, b).0;
+            let blurred = blurred_coverage(-d, a, b, 1e-3).0;
+            assert!((sharp - blurred).abs() < 1e-3, "{sharp} vs {blurred}");
+        }
+    }
 }

@@ -320,6 +320,10 @@ pub(super) struct Levels {
     pub fg_grad: (f64, f64),
     /// Per-pixel noise variance of the edge pixels, grey levels².
     pub sigma2: f64,
+    /// Per-pixel noise variance on the plate and on the dot, grey levels²
+    /// (they differ with shot noise).
+    pub var_plate: f64,
+    pub var_dot: f64,
     /// The noise's correlation area, pixels (1: white).
     pub corr_area: f64,
     /// RMS residual of the plate plane over the ring, grey levels.
@@ -331,7 +335,7 @@ pub(super) struct Levels {
 impl Levels {
     /// Before any fit (every pass fits them before reading them).
     pub fn unfitted(origin: Point2<f64>) -> Self {
-        Self { bg: Vector3::zeros(), origin, fg: 0.0, fg_grad: (0.0, 0.0), sigma2: 0.0, corr_area: 1.0, ring_res: 0.0, ring_clipped: 0.0 }
+        Self { bg: Vector3::zeros(), origin, fg: 0.0, fg_grad: (0.0, 0.0), sigma2: 0.0, var_plate: 0.0, var_dot: 0.0, corr_area: 1.0, ring_res: 0.0, ring_clipped: 0.0 }
     }
 
     /// The plate's level at (x, y).
@@ -385,6 +389,8 @@ impl Levels {
             fg_grad,
             // Edge pixels sit between the two levels: average their noise.
             sigma2: 0.5 * (res2 + if s_fg > 0.3 { var_f } else { res2 }),
+            var_plate: res2,
+            var_dot: if s_fg > 0.3 { var_f } else { res2 },
             corr_area,
             ring_res: res2.sqrt(),
             ring_clipped,

@@ -1,0 +1,276 @@
+//! Vision on blurred renders against the Cramér-Rao bound of the image
+//! formation itself ([`jointfree_vision::bound`]: pixel area, the
+//! renderer's blur, read and shot noise, quantisation), not the
+//! estimator's own covariance. Without a GPU adapter these tests FAIL.
+
+mod common;
+
+use common::*;
+use jointfree_render::{PatternLook, Renderer};
+use jointfree_scene::Scenario;
+use jointfree_vision::bound::{pose_image_bound, ImageFormation};
+use jointfree_vision::{locate_pattern, VisionParams};
+use nalgebra::Vector3;
+
+fn renderer(s: &Scenario) -> Renderer {
+    Renderer::new(&s.camera_model()).unwrap_or_else(|e| panic!("no GPU adapter for the blur tests (lavapipe is expected here): {e}"))
+}
+
+fn seed(frame: u64) -> u64 {
+    let k: u64 = std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    k * 10_000 + frame
+}
+
+/// Ratio to the bound, the pose χ²/dof and the honesty of the reported
+/// covariance (mean e^T C^-1 e / 6) over the poses and frames.
+fn measure(s: &Scenario, frames: u64) -> (f64, f64, f64, usize) {
+    let mut r = renderer(s);
+    let look = PatternLook::from_scenario(s);
+    let (cam, pat) = (s.camera_model(), s.pattern());
+    let formation = ImageFormation::rendered(s.pattern.plate_level, s.pattern.dot_level, &s.image);
+    let poses = [pose_at(s, 0.0, 0.0, 10.0, Vector3::zeros()), pose_at(s, 25.0, 30.0, -40.0, Vector3::new(0.02, 0.01, 0.0)), pose_at(s, 40.0, 110.0, 70.0, Vector3::new(-0.02, 0.02, -0.02))];
+    let (mut eff, mut own) = (Efficiency::default(), Efficiency::default());
+    let (mut chi2, mut n) = (0.0, 0usize);
+    let all: Vec<usize> = (0..pat.dots.len()).collect();
+    for (k, pose) in poses.iter().enumerate() {
+        let bound = pose_image_bound(&cam, &pat, pose, &all, &formation).expect("bound");
+        for frame in 0..frames {
+            let f = r.render_pattern(&look, pose, &s.image, seed(100 * k as u64 + frame)).expect("render");
+            let est = locate_pattern(&f.image, &cam, &pat, &VisionParams::default()).unwrap_or_else(|e| panic!("{}: pose {k}: {e}", s.name));
+            let e = error_vector(&est.camera_from_pattern, pose);
+            eff.add(&e, &bound);
+            own.add(&e, &est.covariance_tvec_rvec);
+            chi2 += est.diagnostics.chi2 / est.diagnostics.dof.max(1) as f64;
+            n += 1;
+        }
+    }
+    (eff.ratio(), chi2 / n as f64, own.ratio(), n)
+}
+
+/// The goal is 1.2x the bound on blurred images (σ 0.5 to 1.5 px), with
+/// the covariance honest. Over 4 noise draws (`JOINTFREE_SEED=0..3`, 36
+/// frames each) the ratio is 0.94-1.09 (mean 1.01; the largest, 1.03-1.09,
+/// at σ = 1 on the default pattern) and the error over the estimator's own
+/// covariance 0.87-1.13 (mean 0.98, sd 0.06): the bounds are the goal and
+/// that mean ± 4 sd. Before the blurred-edge fit (the edge-band centroid)
+/// the same frames gave 1.22-1.46. Mutation: the continuous Gaussian
+/// alone, without the grid kernel, gives 1.37 and 1.63 at σ 0.7 and 0.5,
+/// with the covariance 1.4x too small.
+#[test]
+fn blurred_renders_are_posed_within_1_2x_of_the_image_bound_with_an_honest_covariance() {
+    for dense in [false, true] {
+        for b in [0.5, 0.7, 1.0, 1.5] {
+            let mut s = if dense { Scenario::dense_scenario() } else { Scenario::default_scenario() };
+            s.image.blur_sigma = b;
+            let (ratio, chi2, own, n) = measure(&s, 12);
+            eprintln!("[gpu] {} blur {b}: pose error / image bound {ratio:.3}, chi2/dof {chi2:.2}, error / own covariance {own:.3} ({n} frames)", s.name);
+            assert!(ratio <= 1.2, "{} blur {b}: {ratio:.3} x the image bound", s.name);
+            assert!((0.74..=1.22).contains(&own), "{} blur {b}: error / own covariance {own:.3}", s.name);
+        }
+    }
+}
+
+#[test]
+#[ignore = "measurement: prints the ratio to the bound by blur"]
+fn print_blur_sweep() {
+    let blurs: Vec<f64> = std::env::var("BLURS").ok().map(|v| v.split(',').map(|x| x.parse().expect("blur")).collect()).unwrap_or(vec![0.0, 0.5, 0.7, 1.0, 1.5]);
+    for dense in [false, true] {
+        for &b in &blurs {
+            let mut s = if dense { Scenario::dense_scenario() } else { Scenario::default_scenario() };
+            s.image.blur_sigma = b;
+            let (ratio, chi2, own, n) = measure(&s, 12);
+            eprintln!("{} blur {b}: pose error / image bound {ratio:.3}, chi2/dof {chi2:.2}, error / own covariance {own:.3} ({n} frames)", s.name);
+        }
+    }
+}
+
+fn foreign_b() -> (jointfree_scene::dataset::Dataset, jointfree_scene::dataset::Truth) {
+    let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/foreign-b");
+    let ds = jointfree_scene::dataset::Dataset::load(&dir).unwrap_or_else(|e| panic!("foreign-b must be readable at {}: {e}", dir.display()));
+    let truth = jointfree_scene::dataset::Truth::load(&dir).expect("truth.toml");
+    (ds, truth)
+}
+
+/// foreign-b's dots at `pose` as its renderer drew them, before the
+/// noise: each pixel the mean of n x n point samples at cell centres, then
+/// the 5-tap Gaussian (σ 0.6) on the pixel grid; coverage 0 to 1.
+fn foreign_b_model(ds: &jointfree_scene::dataset::Dataset, pose: &nalgebra::Isometry3<f64>, n: usize) -> Vec<f64> {
+    let cam = ds.camera;
+    let inv = pose.inverse();
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let inside = |u: f64, v: f64| -> bool {
+        let n = cam.undistort(cam.pixel_to_normalized(&nalgebra::Point2::new(u, v)));
+        let o = inv * nalgebra::Point3::origin();
+        let dir = inv.rotation * nalgebra::Vector3::new(n.x, n.y, 1.0);
+        let p = o + dir * (-o.z / dir.z);
+        ds.pattern.dots.iter().any(|d| (p.x - d.x).powi(2) + (p.y - d.y).powi(2) <= d.r * d.r)
+    };
+    let discs: Vec<_> = ds.pattern.dots.iter().map(|d| jointfree_vision::project_disc(&cam, pose, d).expect("in view")).collect();
+    let near = |x: usize, y: usize| discs.iter().any(|p| (x as f64 - p.center.x).hypot(y as f64 - p.center.y) < (p.area / std::f64::consts::PI).sqrt() + 3.0);
+    let taps: Vec<f64> = (-2..=2).map(|k: i32| (-0.5 * (k as f64 / 0.6).powi(2)).exp()).collect();
+    let sum: f64 = taps.iter().sum();
+    let taps: Vec<f64> = taps.iter().map(|t| t / sum).collect();
+    let mut cov = vec![0.0f64; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let (dx, dy) = (x as f64, y as f64);
+            // Whole pixels need no samples.
+            let inner = discs.iter().any(|p| (dx - p.center.x).hypot(dy - p.center.y) < (p.area / std::f64::consts::PI).sqrt() - 3.0);
+            if inner {
+                cov[y * w + x] = 1.0;
+                continue;
+            }
+            if !near(x, y) {
+                continue;
+            }
+            let mut c = 0usize;
+            for j in 0..n {
+                for i in 0..n {
+                    c += inside(dx + (i as f64 + 0.5) / n as f64 - 0.5, dy + (j as f64 + 0.5) / n as f64 - 0.5) as usize;
+                }
+            }
+            cov[y * w + x] = c as f64 / (n * n) as f64;
+        }
+    }
+    let blur = |src: &[f64], dx: usize, dy: usize| -> Vec<f64> {
+        let mut out = src.to_vec();
+        for y in 2..h - 2 {
+            for x in 2..w - 2 {
+                out[y * w + x] = (0..5).map(|k| taps[k] * src[(y + k * dy - 2 * dy) * w + x + k * dx - 2 * dx]).sum();
+            }
+        }
+        out
+    };
+    blur(&blur(&cov, 1, 0), 0, 1)
+}
+
+/// foreign-b's image formation, found from its pixels: each pixel the mean
+/// of 6 x 6 point samples (at cell centres) of the true pose's dots, then a
+/// Gaussian blur of σ 0.6 px on the pixel grid (5 taps), then white noise.
+/// Drawn so from its truth, the pixels the edges cross differ from the
+/// image by the noise alone (1.54 grey levels RMS against 1.56 on the flat
+/// plate and dot); drawn with the exact pixel area instead (16 x 16
+/// samples) they differ by 1.92: the 6 x 6 sampling's own error, about
+/// 1.1 grey levels RMS on every edge pixel, which no estimator can tell
+/// from the dot's position.
+#[test]
+fn foreign_b_was_drawn_with_6x6_samples_a_pixel_and_a_blur_on_the_pixel_grid() {
+    let (ds, truth) = foreign_b();
+    let cam = ds.camera;
+    let entry = &ds.images[5];
+    let img = jointfree_scene::GrayImage::load_png(&ds.image_path(entry)).expect("image");
+    let pose = truth.image(&entry.file).expect("truth").camera_from_pattern();
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let discs: Vec<_> = ds.pattern.dots.iter().map(|d| jointfree_vision::project_disc(&cam, &pose, d).expect("in view")).collect();
+    let near = |x: usize, y: usize, pad: f64| discs.iter().position(|p| (x as f64 - p.center.x).hypot(y as f64 - p.center.y) < (p.area / std::f64::consts::PI).sqrt() + pad);
+    let mut rms = Vec::new();
+    for n in [6usize, 16] {
+        let model = foreign_b_model(&ds, &pose, n);
+        // Per dot: plate and dot levels by least squares, then the residual.
+        let (mut e_edge, mut n_edge, mut e_flat, mut n_flat) = (0.0, 0.0, 0.0, 0.0);
+        for k in 0..discs.len() {
+            let px: Vec<(f64, f64)> = (0..w * h).filter(|&i| near(i % w, i / w, 6.0) == Some(k)).map(|i| (model[i], img.data[i] as f64)).collect();
+            let (s1, sc, scc) = (px.len() as f64, px.iter().map(|p| p.0).sum::<f64>(), px.iter().map(|p| p.0 * p.0).sum::<f64>());
+            let (sv, scv) = (px.iter().map(|p| p.1).sum::<f64>(), px.iter().map(|p| p.0 * p.1).sum::<f64>());
+            let det = s1 * scc - sc * sc;
+            let (a, b) = ((scc * sv - sc * scv) / det, (s1 * scv - sc * sv) / det);
+            for &(c, v) in &px {
+                let r = v - (a + b * c);
+                if c > 0.05 && c < 0.95 {
+                    e_edge += r * r;
+                    n_edge += 1.0;
+                } else if c == 0.0 || c == 1.0 {
+                    e_flat += r * r;
+                    n_flat += 1.0;
+                }
+            }
+        }
+        let (edge, flat) = ((e_edge / n_edge).sqrt(), (e_flat / n_flat).sqrt());
+        eprintln!("foreign-b drawn with {n} x {n} samples a pixel: residual {edge:.3} grey levels RMS on the edge pixels, {flat:.3} on the flat ones");
+        rms.push((edge, flat));
+    }
+    assert!((rms[0].0 / rms[0].1 - 1.0).abs() < 0.04, "6 x 6: {:?}", rms[0]);
+    assert!(rms[1].0 > 1.15 * rms[1].1, "16 x 16: {:?}", rms[1]);
+}
+
+/// foreign-b against the bound of its image formation with the exact
+/// pixel area (σ 0.6 px on the grid, the noise and levels measured on its
+/// plate and dots): what the 6 x 6 sampling error above costs.
+#[test]
+fn foreign_b_against_the_bound_of_its_image_formation() {
+    use jointfree_vision::bound::{ImageFormation, Psf};
+    let (ds, truth) = foreign_b();
+    let formation = ImageFormation { psf: Psf::Sampled(0.6), plate_level: 30.6 / 255.0, dot_level: 229.5 / 255.0, exposure: 1.0, vignetting: 0.0, read_noise: 1.53, full_well: 0.0, bit_depth: 8 };
+    let ids: Vec<usize> = (0..ds.pattern.dots.len()).collect();
+    let (mut se, mut sw, mut n) = (0.0, 0.0, 0usize);
+    let (mut bound, mut own) = (Efficiency::default(), Efficiency::default());
+    let (mut bt, mut br) = (0.0, 0.0);
+    for entry in &ds.images {
+        let img = jointfree_scene::GrayImage::load_png(&ds.image_path(entry)).expect("image");
+        let t = truth.image(&entry.file).expect("truth").camera_from_pattern();
+        let est = locate_pattern(&img, &ds.camera, &ds.pattern, &VisionParams::default()).unwrap_or_else(|e| panic!("{}: {e}", entry.file));
+        let b = pose_image_bound(&ds.camera, &ds.pattern, &t, &ids, &formation).expect("bound");
+        let e = error_vector(&est.camera_from_pattern, &t);
+        bound.add(&e, &b);
+        own.add(&e, &est.covariance_tvec_rvec);
+        bt += b[(0, 0)] + b[(1, 1)] + b[(2, 2)];
+        br += b[(3, 3)] + b[(4, 4)] + b[(5, 5)];
+        for d in &est.dots {
+            let p = jointfree_vision::project_disc(&ds.camera, &t, &ds.pattern.dots[d.id]).expect("proj");
+            let e = d.centroid - p.centroid;
+            se += e.norm_squared();
+            sw += (e.transpose() * d.covariance.try_inverse().expect("inv") * e)[0] / 2.0;
+            n += 1;
+        }
+    }
+    let m = ds.images.len() as f64;
+    let centroid_over_own = (sw / n as f64).sqrt();
+    eprintln!(
+        "foreign-b: pose error / bound of the exact-area formation {:.3} (bound {:.4} mm, {:.4} mrad RMS); error / own covariance {:.3}; centroid error {:.5} px RMS, {centroid_over_own:.3}x its covariance",
+        bound.ratio(),
+        (bt / m).sqrt() * 1e3,
+        (br / m).sqrt() * 1e3,
+        own.ratio(),
+        (se / n as f64).sqrt()
+    );
+    // Fixed data, deterministic vision: the figures plus 2 %.
+    assert!(bound.ratio() < 1.02 * RATIO_FOREIGN_B, "{}", bound.ratio());
+    assert!(own.ratio() < 1.25 && own.ratio() > 0.8, "{}", own.ratio());
+}
+
+const RATIO_FOREIGN_B: f64 = 1.976;
+
+/// The control: foreign-b's formation redrawn from its truth with fresh
+/// noise (σ 1.53 + the 8-bit step, its levels), once with its 6 x 6
+/// samples and once with the exact pixel area (16 x 16). Exact, vision
+/// reaches the bound of the formation; with the 6 x 6 samples it is as far
+/// from it as on foreign-b itself: the gap is in the images.
+#[test]
+fn foreign_b_redrawn_with_the_exact_pixel_area_is_posed_at_the_bound() {
+    use jointfree_vision::bound::{ImageFormation, Psf};
+    let (ds, truth) = foreign_b();
+    let formation = ImageFormation { psf: Psf::Sampled(0.6), plate_level: 30.6 / 255.0, dot_level: 229.5 / 255.0, exposure: 1.0, vignetting: 0.0, read_noise: 1.53, full_well: 0.0, bit_depth: 8 };
+    let ids: Vec<usize> = (0..ds.pattern.dots.len()).collect();
+    let mut ratios = Vec::new();
+    for n in [16usize, 6] {
+        let mut eff = Efficiency::default();
+        for (k, entry) in ds.images.iter().step_by(17).enumerate() {
+            let pose = truth.image(&entry.file).expect("truth").camera_from_pattern();
+            let model = foreign_b_model(&ds, &pose, n);
+            let bound = pose_image_bound(&ds.camera, &ds.pattern, &pose, &ids, &formation).expect("bound");
+            for draw in 0..10u64 {
+                let mut g = jointfree_vision::synthetic::Gaussian::new(seed(1000 * k as u64 + draw) + 7);
+                let mut img = jointfree_scene::GrayImage::new(ds.camera.width, ds.camera.height, 255);
+                for (p, &c) in img.data.iter_mut().zip(&model) {
+                    *p = (30.6 + 198.9 * c + 1.53 * g.sample()).round().clamp(0.0, 255.0) as u16;
+                }
+                let est = locate_pattern(&img, &ds.camera, &ds.pattern, &VisionParams::default()).unwrap_or_else(|e| panic!("{}: {e}", entry.file));
+                eff.add(&error_vector(&est.camera_from_pattern, &pose), &bound);
+            }
+        }
+        eprintln!("foreign-b redrawn with {n} x {n} samples a pixel: pose error / bound {:.3} over {} frames", eff.ratio(), eff.n);
+        ratios.push(eff.ratio());
+    }
+    assert!(ratios[0] <= 1.2, "exact area: {:.3} x the bound", ratios[0]);
+    assert!(ratios[1] > 1.5, "6 x 6 samples: {:.3} x the bound", ratios[1]);
+}
