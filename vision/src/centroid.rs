@@ -13,8 +13,8 @@
 //!
 //! This file holds the types and [`refine_dot`]'s passes; `ring.rs` the
 //! pixels between two ellipses and the level planes fitted over them;
-//! `edge.rs` the edge's width and the maximum-likelihood edge fit. A dot
-//! refused says why ([`DotRefusal`]).
+//! `edge.rs` the edge's width and the maximum-likelihood edge fits (sharp
+//! and blurred). A dot refused says why ([`DotRefusal`]).
 
 // `!(x > limit)` is deliberate below: a NaN must fail every check.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -36,8 +36,10 @@ pub enum CentroidMethod {
     /// [`CentroidMethod::EdgeBand`], then, where the edge is sharp, the
     /// maximum-likelihood position of the dot's edge: each edge pixel's
     /// grey level modelled as the exact area of the pixel on the inside of
-    /// the local edge line (default). It reaches the Cramér-Rao bound; on
-    /// blurred images it is the edge-band centroid.
+    /// the local edge line (default). It reaches the Cramér-Rao bound. On
+    /// blurred images, the maximum-likelihood fit of the blurred disc
+    /// (`edge.rs`'s `blur_fit`), within 10 % of the bound from 0.5 to
+    /// 1.5 px of blur; the edge-band centroid where that fit fails.
     #[default]
     EdgeModel,
     /// Coverage centroid measured only in the pixels the edge crosses.

@@ -28,9 +28,12 @@
 //!   covariance: a decimated local-mean threshold finds candidates; each is
 //!   refined at full resolution from its grey levels against a background
 //!   plane fitted to a ring of plate around it ([`CentroidMethod`]: the
-//!   maximum-likelihood edge fit on sharp images, the edge-band coverage
-//!   centroid on blurred ones; both measured against the grey-weighted and
-//!   binary centroids and the Cramér-Rao bound in the tests). Each
+//!   maximum-likelihood edge fit on sharp images; on blurred ones the
+//!   maximum-likelihood fit of the blurred disc, its point-spread function
+//!   a Gaussian on the pixel area and a 3-tap kernel on the pixel grid,
+//!   both fitted; measured against the grey-weighted and binary centroids
+//!   and against [`bound`], the Cramér-Rao bound of the image formation
+//!   itself, in the tests). Each
 //!   centroid's covariance carries the noise's correlation area measured
 //!   on the ring; a dot whose edge is still spread at
 //!   [`MAX_EDGE_SPREAD_PX`] is refused (an image out of focus). Every
