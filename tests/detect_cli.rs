@@ -44,5 +44,5 @@ fn detect_poses_every_foreign_image_better_than_the_plain_pipeline() {
     eprintln!("foreign-b via the CLI: {:.4} mm, {:.3} mrad RMS", rt * 1e3, rr * 1e3);
     // The README's plain pipeline: 61 of 68 posed, 0.028 mm and 0.31 mrad RMS.
     // The same figure as vision/tests/foreign_b.rs, through the CLI's JSON.
-    assert!(rt < 1.02 * 0.00931e-3 && rr < 1.02 * 0.1773e-3, "{rt} m, {rr} rad RMS (README: 0.00931 mm, 0.1773 mrad)");
+    assert!(rt < 1.02 * 0.00937e-3 && rr < 1.02 * 0.1777e-3, "{rt} m, {rr} rad RMS (README: 0.00937 mm, 0.1777 mrad)");
 }

@@ -100,17 +100,17 @@ fn foreign_b_calibrates_from_every_image_and_beats_the_plain_pipeline() {
     assert!((fa_rms - 0.15e-3).abs() < 0.01e-3 && (fb_rms - 0.038e-3).abs() < 0.005e-3, "floor {fa_rms:e} / {fb_rms:e}");
     // foreign-b is fixed data and vision and calibration are deterministic:
     // the figures do not spread over runs. The bounds are the README's
-    // figures (0.00931 mm, 0.1773 mrad; A 0.2213 (0.3368), B 0.0381
-    // (0.0617), joints 0.1230 / 0.0210 mm) plus 2 % for floating-point
+    // figures (0.00937 mm, 0.1777 mrad; A 0.2144 (0.3228), B 0.0380
+    // (0.0615), joints 0.1154 / 0.0208 mm) plus 2 % for floating-point
     // differences between machines; the plain pipeline's figures
     // (0.028 mm, 0.31 mrad, A 0.27, B 0.17) are far above them. (Before
     // the blurred-edge centroid: 0.01066 mm, 0.1978 mrad; A 0.2359
     // (0.3711), B 0.0378 (0.0559), joints 0.1401 / 0.0234: B's largest
     // error grew to the floor's own, 0.0622.)
-    assert!(pose_t < 1.02 * 0.00931e-3 && pose_r < 1.02 * 0.1773e-3, "pose error {pose_t:e} m, {pose_r:e} rad");
-    assert!(a_rms < 1.02 * 0.2213e-3 && a_max < 1.02 * 0.3368e-3, "joint-free A {a_rms:e} ({a_max:e})");
-    assert!(b_rms < 1.02 * 0.0381e-3 && b_max < 1.02 * 0.0617e-3, "joint-free B {b_rms:e} ({b_max:e})");
-    assert!(ja < 1.02 * 0.1230e-3 && jb < 1.02 * 0.0210e-3, "joint-reading A {ja:e}, B {jb:e}");
+    assert!(pose_t < 1.02 * 0.00937e-3 && pose_r < 1.02 * 0.1777e-3, "pose error {pose_t:e} m, {pose_r:e} rad");
+    assert!(a_rms < 1.02 * 0.2144e-3 && a_max < 1.02 * 0.3228e-3, "joint-free A {a_rms:e} ({a_max:e})");
+    assert!(b_rms < 1.02 * 0.0380e-3 && b_max < 1.02 * 0.0615e-3, "joint-free B {b_rms:e} ({b_max:e})");
+    assert!(ja < 1.02 * 0.1154e-3 && jb < 1.02 * 0.0208e-3, "joint-reading A {ja:e}, B {jb:e}");
     // The README's 0.23 mm disagreement is below what the true poses give
     // (0.26 mm): no pipeline can reliably beat it. The methods must agree
     // within their combined 2σ and within 1.15x the true-pose disagreement.

@@ -53,7 +53,7 @@ pub fn baseline_dots(image: &GrayImage, polarity: Polarity) -> Result<Vec<Refine
                 ring_residual: 0.0,
                 edge_extra_px: 0.0,
                 noise_correlation_area: 1.0,
-                psf_sigma: 0.0,
+                psf: None,
                 iterations: 0,
             }
         })

@@ -26,6 +26,7 @@ use jointfree_scene::{GrayImage, Polarity};
 use nalgebra::{Matrix2, Point2};
 
 use edge::{blur_fit, edge_extent, edge_fit, EXTENT_BINS, EXTENT_STEP};
+pub use edge::FittedPsf;
 #[cfg(any(test, feature = "test-fixtures"))]
 pub(crate) use edge::pixel_coverage;
 use ring::{iceil, ifloor, Levels, RingWindow, Sums};
@@ -68,6 +69,10 @@ pub struct CentroidParams {
     /// Largest ring residual (plane fit RMS) accepted, as a fraction of the contrast.
     pub max_ring_residual: f64,
     pub max_iterations: usize,
+    /// The point-spread function of a blurred image, when known (the
+    /// frame's other dots, the previous frame): the blurred-edge fit then
+    /// holds it instead of fitting it. `None`: fitted per dot.
+    pub psf: Option<FittedPsf>,
 }
 
 impl Default for CentroidParams {
@@ -80,6 +85,7 @@ impl Default for CentroidParams {
             min_contrast: 0.04,
             max_ring_residual: 0.2,
             max_iterations: 5,
+            psf: None,
         }
     }
 }
@@ -129,9 +135,9 @@ pub struct RefinedDot {
     /// from the background ring's neighbour differences; the covariance
     /// includes it (an image smoothed after its noise, a demosaiced one).
     pub noise_correlation_area: f64,
-    /// The point-spread function's σ the blurred-edge fit found, px (0:
-    /// the edge was sharp, or the method fits no edge).
-    pub psf_sigma: f64,
+    /// The point-spread function the blurred-edge fit found or held
+    /// (`None`: the edge was sharp, or the method fits no edge).
+    pub psf: Option<FittedPsf>,
     pub iterations: usize,
 }
 
@@ -213,6 +219,20 @@ impl std::fmt::Display for DotRefusal {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.describe())
     }
+}
+
+/// The median of each part of some dots' point-spread functions (`None`
+/// when there are none): the frame's PSF, robust to a stray dot.
+pub(crate) fn median_psf(psfs: impl Iterator<Item = FittedPsf>) -> Option<FittedPsf> {
+    let v: Vec<FittedPsf> = psfs.collect();
+    if v.is_empty() {
+        return None;
+    }
+    let med = |mut x: Vec<f64>| {
+        x.sort_by(f64::total_cmp);
+        x[x.len() / 2]
+    };
+    Some(FittedPsf { gaussian_sigma: med(v.iter().map(|p| p.gaussian_sigma).collect()), grid_weight: med(v.iter().map(|p| p.grid_weight).collect()) })
 }
 
 /// Refines one dot from an initial ellipse known to `init_uncertainty_px`.
@@ -326,7 +346,7 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
             ring_residual: levels.ring_res,
             edge_extra_px: extra,
             noise_correlation_area: levels.corr_area,
-            psf_sigma: 0.0,
+            psf: None,
             iterations: it + 1,
         });
         // The edge fit finishes an EdgeModel centre; the centroid needs full convergence.
@@ -353,11 +373,11 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
         // sharp edge's half-pixel: the PSF's σ to start from.
         let sigma_eff = (extra + 0.85) / 2.33;
         let guess = (sigma_eff * sigma_eff - 1.0 / 12.0).max(0.04).sqrt();
-        if let Some(fit) = blur_fit(image, &Ellipse { center: r.centroid, moments: r.moments }, &levels, guess) {
+        if let Some(fit) = blur_fit(image, &Ellipse { center: r.centroid, moments: r.moments }, &levels, guess, params.psf) {
             if (fit.center - r.centroid).norm() < 0.5 && fit.covariance.iter().all(|v| v.is_finite()) && fit.moments.determinant() > 0.0 {
                 r.centroid = fit.center;
                 r.covariance = fit.covariance * levels.corr_area;
-                r.psf_sigma = fit.psf_sigma;
+                r.psf = Some(fit.psf);
                 r.moments = fit.moments;
             }
         }

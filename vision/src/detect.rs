@@ -204,6 +204,11 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
     let min_area = (std::f64::consts::PI * (params.min_radius_px / df).powi(2) * 0.5).max(2.0);
     let max_area = std::f64::consts::PI * (params.max_radius_px / df).powi(2);
     let mut dots: Vec<RefinedDot> = Vec::new();
+    // Blurred images: the first dots fit the point-spread function, the
+    // rest hold their median (it is the camera's, and holding it makes
+    // each fit several times cheaper).
+    let mut local = params.clone();
+    let mut psfs = Vec::new();
     for c in &comps {
         let n = c.n as f64;
         if n < min_area || n > max_area {
@@ -230,8 +235,16 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
             center: Point2::new(mx * df + (df - 1.0) / 2.0, my * df + row_off as f64),
             moments: mom * (df * df),
         };
-        match refine_candidate(image, &init, df + 1.0, params) {
-            Ok(r) => dots.push(r),
+        match refine_candidate(image, &init, df + 1.0, &local) {
+            Ok(r) => {
+                if local.centroid.psf.is_none() {
+                    psfs.extend(r.psf);
+                    if psfs.len() == PSF_DOTS {
+                        local.centroid.psf = crate::centroid::median_psf(psfs.drain(..));
+                    }
+                }
+                dots.push(r)
+            }
             Err(why) => diag.refused.add(why),
         }
     }
@@ -260,6 +273,9 @@ fn coarse_row(row: &[u16], out: &mut Vec<u32>, d: usize) {
         _ => out.extend(row.chunks_exact(d).map(|c| c.iter().map(|&v| v as u32).sum::<u32>())),
     }
 }
+
+/// Dots of a frame that fit the point-spread function before the rest hold it.
+const PSF_DOTS: usize = 2;
 
 /// One candidate refined at full resolution and judged: its dot, or why not.
 fn refine_candidate(image: &GrayImage, init: &Ellipse, init_uncertainty_px: f64, params: &DotParams) -> Result<RefinedDot, DotRefusal> {

@@ -58,11 +58,13 @@ pub struct IdentifiedDot {
     pub residual: Vector2<f64>,
     /// The edge width the centroid measured (see [`crate::RefinedDot::edge_extra_px`]).
     pub edge_extra_px: Option<f64>,
+    /// The point-spread function its blurred-edge fit found or held.
+    pub psf: Option<crate::FittedPsf>,
 }
 
 impl IdentifiedDot {
     pub fn new(id: usize, centroid: Point2<f64>, covariance: Matrix2<f64>, area: f64) -> Self {
-        Self { id, centroid, covariance, area, bias: Vector2::zeros(), residual: Vector2::zeros(), edge_extra_px: None }
+        Self { id, centroid, covariance, area, bias: Vector2::zeros(), residual: Vector2::zeros(), edge_extra_px: None, psf: None }
     }
     /// The measured centroid with the perspective bias removed: where the
     /// dot's centre projects.

@@ -66,7 +66,7 @@ fn complete(est: &PoseEstimate, detected: &[RefinedDot], camera: &Camera, patter
     let area_ok = |id: usize, area: f64| {
         project_disc(camera, &pose, &pattern.dots[id]).map(|p| (area / p.area).ln().abs() < params.area_tolerance).unwrap_or(false)
     };
-    let mut out: Vec<IdentifiedDot> = est.dots.iter().filter(|d| area_ok(d.id, d.area)).map(|d| IdentifiedDot { edge_extra_px: d.edge_extra_px, ..IdentifiedDot::new(d.id, d.centroid, d.covariance, d.area) }).collect();
+    let mut out: Vec<IdentifiedDot> = est.dots.iter().filter(|d| area_ok(d.id, d.area)).map(|d| IdentifiedDot { edge_extra_px: d.edge_extra_px, psf: d.psf, ..IdentifiedDot::new(d.id, d.centroid, d.covariance, d.area) }).collect();
     for (id, dot) in pattern.dots.iter().enumerate() {
         if out.iter().any(|d| d.id == id) {
             continue;
@@ -76,7 +76,7 @@ fn complete(est: &PoseEstimate, detected: &[RefinedDot], camera: &Camera, patter
         let near = detected.iter().filter(|d| (d.centroid - p.centroid).norm() < tol).min_by(|a, b| (a.centroid - p.centroid).norm().total_cmp(&(b.centroid - p.centroid).norm()));
         if let Some(d) = near {
             if (d.area / p.area).ln().abs() < params.area_tolerance && out.iter().all(|o| (o.centroid - d.centroid).norm() > 0.5) {
-                out.push(IdentifiedDot { edge_extra_px: Some(d.edge_extra_px), ..IdentifiedDot::new(id, d.centroid, d.covariance, d.area) });
+                out.push(IdentifiedDot { edge_extra_px: Some(d.edge_extra_px), psf: d.psf, ..IdentifiedDot::new(id, d.centroid, d.covariance, d.area) });
             }
         }
     }
@@ -147,17 +147,21 @@ pub struct Tracker {
     last: Option<Isometry3<f64>>,
     /// Each dot's measured edge width, reused while tracking.
     edge_extra: Vec<Option<f64>>,
+    /// The previous frame's point-spread function (blurred images): the
+    /// next frame's blurred-edge fits hold it instead of fitting it.
+    psf: Option<crate::FittedPsf>,
 }
 
 impl Tracker {
     pub fn new(camera: Camera, pattern: Pattern, params: VisionParams) -> Self {
         let n = pattern.dots.len();
-        Self { camera, pattern, params, last: None, edge_extra: vec![None; n] }
+        Self { camera, pattern, params, last: None, edge_extra: vec![None; n], psf: None }
     }
 
     /// Forgets the previous pose: the next frame runs detection.
     pub fn reset(&mut self) {
         self.last = None;
+        self.psf = None;
     }
 
     pub fn last_pose(&self) -> Option<&Isometry3<f64>> {
@@ -195,6 +199,7 @@ impl Tracker {
                     *slot = d.edge_extra_px;
                 }
             }
+            self.psf = crate::centroid::median_psf(e.dots.iter().filter_map(|d| d.psf));
         }
         match &result {
             Ok(e) => self.last = Some(e.camera_from_pattern),
@@ -221,12 +226,16 @@ impl Tracker {
             if cp.edge_extra_px.is_none() {
                 cp.edge_extra_px = self.edge_extra.get(id).copied().flatten();
             }
+            if cp.psf.is_none() {
+                cp.psf = self.psf;
+            }
             let Ok(d) = refine_dot(image, &init, self.pattern.polarity, 2.0, &cp) else { continue };
             if (d.centroid - c).norm() > p.track_window_px || (d.area / pred.area).ln().abs() > 0.5 {
                 continue;
             }
             let mut dot = IdentifiedDot::new(id, d.centroid, d.covariance, d.area);
             dot.edge_extra_px = Some(d.edge_extra_px);
+            dot.psf = d.psf;
             dots.push(dot);
         }
         let needed = crate::MIN_DOTS.max((p.track_min_fraction * expected as f64).ceil() as usize);
@@ -240,7 +249,7 @@ impl Tracker {
             .dots
             .iter()
             .filter(|d| project_disc(&self.camera, &pose, &self.pattern.dots[d.id]).map(|q| (d.area / q.area).ln().abs() < p.area_tolerance).unwrap_or(false))
-            .map(|d| IdentifiedDot { edge_extra_px: d.edge_extra_px, ..IdentifiedDot::new(d.id, d.centroid, d.covariance, d.area) })
+            .map(|d| IdentifiedDot { edge_extra_px: d.edge_extra_px, psf: d.psf, ..IdentifiedDot::new(d.id, d.centroid, d.covariance, d.area) })
             .collect();
         let mut est = if kept.len() == est.dots.len() {
             est

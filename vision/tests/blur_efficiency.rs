@@ -49,10 +49,10 @@ fn measure(s: &Scenario, frames: u64) -> (f64, f64, f64, usize) {
 
 /// The goal is 1.2x the bound on blurred images (σ 0.5 to 1.5 px), with
 /// the covariance honest. Over 4 noise draws (`JOINTFREE_SEED=0..3`, 36
-/// frames each) the ratio is 0.94-1.09 (mean 1.01; the largest, 1.03-1.09,
-/// at σ = 1 on the default pattern) and the error over the estimator's own
-/// covariance 0.87-1.13 (mean 0.98, sd 0.06): the bounds are the goal and
-/// that mean ± 4 sd. Before the blurred-edge fit (the edge-band centroid)
+/// frames each) the ratio is 0.94-1.10 (mean 1.02; the largest, 1.02-1.10,
+/// at σ = 1 and 1.5) and the error over the estimator's own covariance
+/// 0.87-1.12 (mean 0.98, sd 0.056): the bounds are the goal and that
+/// mean ± 4 sd. Before the blurred-edge fit (the edge-band centroid)
 /// the same frames gave 1.22-1.46. Mutation: the continuous Gaussian
 /// alone, without the grid kernel, gives 1.37 and 1.63 at σ 0.7 and 0.5,
 /// with the covariance 1.4x too small.
@@ -65,7 +65,7 @@ fn blurred_renders_are_posed_within_1_2x_of_the_image_bound_with_an_honest_covar
             let (ratio, chi2, own, n) = measure(&s, 12);
             eprintln!("[gpu] {} blur {b}: pose error / image bound {ratio:.3}, chi2/dof {chi2:.2}, error / own covariance {own:.3} ({n} frames)", s.name);
             assert!(ratio <= 1.2, "{} blur {b}: {ratio:.3} x the image bound", s.name);
-            assert!((0.74..=1.22).contains(&own), "{} blur {b}: error / own covariance {own:.3}", s.name);
+            assert!((0.76..=1.21).contains(&own), "{} blur {b}: error / own covariance {own:.3}", s.name);
         }
     }
 }
@@ -238,7 +238,7 @@ fn foreign_b_against_the_bound_of_its_image_formation() {
     assert!(own.ratio() < 1.25 && own.ratio() > 0.8, "{}", own.ratio());
 }
 
-const RATIO_FOREIGN_B: f64 = 1.976;
+const RATIO_FOREIGN_B: f64 = 1.980;
 
 /// The control: foreign-b's formation redrawn from its truth with fresh
 /// noise (σ 1.53 + the 8-bit step, its levels), once with its 6 x 6
@@ -273,4 +273,37 @@ fn foreign_b_redrawn_with_the_exact_pixel_area_is_posed_at_the_bound() {
     }
     assert!(ratios[0] <= 1.2, "exact area: {:.3} x the bound", ratios[0]);
     assert!(ratios[1] > 1.5, "6 x 6 samples: {:.3} x the bound", ratios[1]);
+}
+
+#[test]
+#[ignore = "measurement: time of detection by blur (speed is measured in benches; this is a quick look)"]
+fn print_detection_time_by_blur() {
+    for b in [0.0, 0.7, 1.5] {
+        let mut s = Scenario::default_scenario();
+        s.image.blur_sigma = b;
+        let mut r = renderer(&s);
+        let look = PatternLook::from_scenario(&s);
+        let (cam, pat) = (s.camera_model(), s.pattern());
+        let pose = pose_at(&s, 25.0, 30.0, -40.0, Vector3::new(0.02, 0.01, 0.0));
+        let frames: Vec<_> = (0..10).map(|k| r.render_pattern(&look, &pose, &s.image, k).expect("render").image).collect();
+        let mut best = f64::INFINITY;
+        for _ in 0..3 {
+            let t = std::time::Instant::now();
+            for f in &frames {
+                locate_pattern(f, &cam, &pat, &VisionParams::default()).expect("pose");
+            }
+            best = best.min(t.elapsed().as_secs_f64() / frames.len() as f64);
+        }
+        let mut best_track = f64::INFINITY;
+        for _ in 0..3 {
+            let mut tr = jointfree_vision::Tracker::new(cam, pat.clone(), VisionParams::default());
+            tr.update(&frames[0]).expect("first");
+            let t = std::time::Instant::now();
+            for f in &frames[1..] {
+                tr.update(f).expect("track");
+            }
+            best_track = best_track.min(t.elapsed().as_secs_f64() / (frames.len() - 1) as f64);
+        }
+        eprintln!("blur {b}: locate_pattern {:.3} ms a frame, tracking {:.3} ms", best * 1e3, best_track * 1e3);
+    }
 }

@@ -43,8 +43,8 @@ fn every_foreign_b_image_is_posed_closer_than_the_plain_pipeline() {
     let (rt, rr) = ((st / n.max(1) as f64).sqrt(), (sr / n.max(1) as f64).sqrt());
     eprintln!("foreign-b: {n} of 68 posed; pose error RMS {:.4} mm, {:.4} mrad (max {:.4} mm, {:.4} mrad); plain pipeline 0.028 mm, 0.31 mrad", rt * 1e3, rr * 1e3, max_t * 1e3, max_r * 1e3);
     assert!(failures.is_empty(), "not posed: {failures:#?}");
-    // Fixed data, deterministic vision: the README's figure (0.00931 mm,
-    // 0.1773 mrad; 0.01066 mm, 0.1978 mrad before the blurred-edge fit)
+    // Fixed data, deterministic vision: the README's figure (0.00937 mm,
+    // 0.1777 mrad; 0.01066 mm, 0.1978 mrad before the blurred-edge fit)
     // plus 2 % for floating point; the plain pipeline gives 0.028 mm, 0.31 mrad.
-    assert!(rt < 1.02 * 0.00931e-3 && rr < 1.02 * 0.1773e-3, "pose error RMS {rt} m, {rr} rad (README: 0.00931 mm, 0.1773 mrad)");
+    assert!(rt < 1.02 * 0.00937e-3 && rr < 1.02 * 0.1777e-3, "pose error RMS {rt} m, {rr} rad (README: 0.00937 mm, 0.1777 mrad)");
 }

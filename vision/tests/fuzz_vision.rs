@@ -355,7 +355,7 @@ fn blob(c: Point2<f64>, moments: Matrix2<f64>, area: f64) -> RefinedDot {
         ring_residual: 1.0,
         edge_extra_px: 0.5,
         noise_correlation_area: 1.0,
-        psf_sigma: 0.0,
+        psf: None,
         iterations: 3,
     }
 }

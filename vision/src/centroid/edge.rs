@@ -189,10 +189,27 @@ pub(super) struct BlurFit {
     /// Covariance of `center` (the centre block of the inverse Fisher
     /// information of all the fitted parameters), px².
     pub covariance: Matrix2<f64>,
-    /// The fitted PSF's σ, px (beyond the pixel's own area): both parts' variances together.
-    pub psf_sigma: f64,
+    /// The point-spread function fitted (or held).
+    pub psf: FittedPsf,
     /// The dot's own second moments (the coverage's, less the PSF's), px².
     pub moments: Matrix2<f64>,
+}
+
+/// A blurred dot's point-spread function as [`blur_fit`] models it: a
+/// Gaussian of σ on the pixel's area, then the taps (w, 1 - 2w, w) along
+/// each axis of the pixel grid. A property of the camera's focus (and of
+/// any digital blur after it), shared by every dot of a frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FittedPsf {
+    pub gaussian_sigma: f64,
+    pub grid_weight: f64,
+}
+
+impl FittedPsf {
+    /// Both parts' σ together, px (the PSF's standard deviation along an axis).
+    pub fn sigma(&self) -> f64 {
+        (self.gaussian_sigma * self.gaussian_sigma + 2.0 * self.grid_weight).sqrt()
+    }
 }
 
 /// The profile across a straight edge blurred by a Gaussian PSF of σ and
@@ -202,7 +219,9 @@ pub(super) struct BlurFit {
 /// derivatives in t and σ. Closed form through the second antiderivative
 /// of Φ, G2(z) = ((z²+1)Φ(z) + zφ(z))/2; ∂/∂σ follows from the heat
 /// equation (∂H/∂σ = σ ∂²H/∂t²).
-#[inline]
+/// (The reference, with libm's erfc; the fit evaluates
+/// [`blurred_coverage_fast`], checked against it.)
+#[cfg(test)]
 pub(crate) fn blurred_coverage(t: f64, a: f64, b: f64, sigma: f64) -> (f64, f64, f64) {
     let (a, b) = if a >= b { (a, b) } else { (b, a) };
     let phi = |z: f64| (-0.5 * z * z).exp() * 0.398_942_280_401_432_7;
@@ -243,11 +262,13 @@ pub(crate) fn blurred_coverage(t: f64, a: f64, b: f64, sigma: f64) -> (f64, f64,
 /// edge's offset (the size), σ, w and the contrast's gain. The shape is
 /// the coverage moments' less the PSF's variance. Pixels are weighted by
 /// their noise, which may differ between plate and dot (shot noise).
-/// `None` when the fit does not converge near the start.
-pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_guess: f64) -> Option<BlurFit> {
+/// With `held` the PSF is not fitted but taken from it (the frame's other
+/// dots, or the previous frame: it is the camera's). `None` when the fit
+/// does not converge near the start.
+pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_guess: f64, held: Option<FittedPsf>) -> Option<BlurFit> {
     let (w_img, h_img) = (image.width as i64, image.height as i64);
     let c0 = ell.center;
-    let total = sigma_guess.clamp(0.2, 4.0);
+    let total = held.map(|p| p.sigma()).unwrap_or(sigma_guess).clamp(0.2, 4.0);
     // The dot's own moments: the coverage's include the PSF's variance.
     // The shape stays that of the guess during the fit (the fitted edge
     // offset takes up the size), so that every Jacobian column is exact.
@@ -255,14 +276,25 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     let m0 = own(total * total);
     let inv = m0.try_inverse()?;
     let (_, b_ax) = Ellipse { center: c0, moments: m0 }.semi_axes();
-    const MARGIN: f64 = 0.6;
-    // Pixels within reach of the edge: the profile is flat beyond 4σ + 0.71 + 1 (the taps).
-    let reach = 1.72 + 4.0 * total + MARGIN;
+    // How far the fit may move the centre (and the size) from the
+    // edge-band centroid's: hundredths of a pixel in practice.
+    const MARGIN: f64 = 0.35;
+    // σ may grow to this; beyond 4σ + 0.72 from the edge the profile is
+    // flat (Φ(-4): 3e-5 of the contrast).
+    let sigma_max = match held {
+        Some(p) => p.gaussian_sigma,
+        None => 1.3 * total + 0.2,
+    };
+    let flat_max = 0.72 + 4.0 * sigma_max;
+    // The likelihood's pixels: within reach of the edge (the taps add one).
+    let reach = 1.72 + 3.0 * total + MARGIN;
+    // Pixels whose coverage can change during the fit: the centre moves by
+    // MARGIN at most, the size by as much, the taps reach one further.
+    let band = flat_max + 2.0 * MARGIN + 1.0;
     if !(b_ax > reach + 0.5) {
         return None;
     }
-    let s_out = 1.0 + (reach + 1.0) / b_ax;
-    // The window: the likelihood's pixels plus one for the taps.
+    let s_out = 1.0 + (band + 1.0) / b_ax;
     let hx = 2.0 * s_out * m0[(0, 0)].max(0.0).sqrt() + 2.0;
     let hy = 2.0 * s_out * m0[(1, 1)].max(0.0).sqrt() + 2.0;
     let (x0, x1) = (ifloor(c0.x - hx).max(0), iceil(c0.x + hx).min(w_img - 1));
@@ -272,73 +304,89 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         return None;
     }
     let (var_plate, var_dot) = (levels.var_plate.max(1e-6), levels.var_dot.max(1e-6));
+    // Window pixels: coverage (and its derivatives in cx, cy, offset, σ),
+    // constant inside and outside the band, recomputed in it.
+    let mut cov_img = vec![[0.0f64; 5]; nw * nh];
+    // Band pixels: window index, distance inside the start's edge, the
+    // edge's unit normal there. The centre moves by hundredths of a pixel
+    // from the edge-band centroid: the distance is carried to first order
+    // (t + n·δ; the error, δ²/2r, is below 1e-5 px), which makes the model
+    // exactly linear in the centre and spares every step its square roots.
+    let mut band_px: Vec<(usize, f64, f64, f64)> = Vec::with_capacity(2048);
     // The likelihood's pixels: window index, plate, contrast, grey level.
     let mut obs: Vec<(usize, f64, f64, f64)> = Vec::with_capacity(2048);
-    for y in (y0 + 1)..y1 {
-        for x in (x0 + 1)..x1 {
-            let (dx, dy) = (x as f64 - c0.x, y as f64 - c0.y);
+    let mut needs_h = vec![false; nw * nh];
+    for yy in 0..nh {
+        let y = y0 + yy as i64;
+        let dy = y as f64 - c0.y;
+        for xx in 0..nw {
+            let x = x0 + xx as i64;
+            let dx = x as f64 - c0.x;
             let (gx, gy) = (inv[(0, 0)] * dx + inv[(0, 1)] * dy, inv[(1, 0)] * dx + inv[(1, 1)] * dy);
             let gn = (gx * gx + gy * gy).sqrt();
             let sm = (dx * gx + dy * gy).max(0.0).sqrt();
-            if gn > 0.0 && (sm * (sm - 2.0) / gn).abs() <= reach {
+            let dist = if gn > 0.0 { sm * (sm - 2.0) / gn } else { -1e3 };
+            let idx = yy * nw + xx;
+            if dist < -band {
+                cov_img[idx][0] = 1.0;
+            } else if dist <= band && gn > 0.0 {
+                band_px.push((idx, -dist, gx / gn, gy / gn));
+            }
+            if dist.abs() <= reach && yy > 0 && yy + 1 < nh && xx > 0 && xx + 1 < nw {
                 let bgv = levels.plate(x as f64, y as f64);
                 let k = levels.dot(x as f64, y as f64) - bgv;
-                obs.push((((y - y0) as usize) * nw + (x - x0) as usize, bgv, k, image.data[(y * w_img + x) as usize] as f64));
+                obs.push((idx, bgv, k, image.data[(y * w_img + x) as usize] as f64));
+                for n in [idx - nw, idx, idx + nw] {
+                    needs_h[n] = true;
+                }
             }
         }
     }
     if obs.len() < 16 {
         return None;
     }
+    let h_idx: Vec<usize> = (0..nw * nh).filter(|&i| needs_h[i] && i % nw > 0 && i % nw + 1 < nw).collect();
+    drop(needs_h);
+    let mut horiz = vec![[0.0f64; 6]; nw * nh];
     // θ = (cx, cy, edge offset, σ, w, contrast gain): start with the
     // guess's variance shared between the two parts.
-    let w_start = (0.25 * total * total).min(0.15);
-    let s_start = (total * total - 2.0 * w_start).max(0.04).sqrt();
+    let (s_start, w_start) = match held {
+        Some(p) => (p.gaussian_sigma, p.grid_weight),
+        None => {
+            let w = (0.25 * total * total).min(0.15);
+            ((total * total - 2.0 * w).max(0.04).sqrt(), w)
+        }
+    };
     let mut theta = Vector6::new(0.0, 0.0, 0.0, s_start, w_start, 0.0);
-    let mut cov_info = Matrix6::zeros();
-    let mut lambda = 1e-3;
-    let n_win = nw * nh;
-    // Coverage through the Gaussian part and its derivatives in (cx, cy, offset, σ), per window pixel.
-    let mut cov_img = vec![[0.0f64; 5]; n_win];
-    let mut horiz = vec![[0.0f64; 6]; n_win];
-    let mut eval = |theta: &Vector6<f64>, jtj: Option<(&mut Matrix6<f64>, &mut Vector6<f64>)>| -> f64 {
+    // Cost, JᵀWJ and JᵀWr at θ.
+    let mut eval = |theta: &Vector6<f64>| -> (f64, Matrix6<f64>, Vector6<f64>) {
         let (ox, oy, off, sg, wt, gain) = (theta[0], theta[1], theta[2], theta[3], theta[4], theta[5]);
-        let flat = 0.72 + 5.0 * sg;
-        for yy in 0..nh {
-            let dy = (y0 + yy as i64) as f64 - c0.y - oy;
-            for xx in 0..nw {
-                let dx = (x0 + xx as i64) as f64 - c0.x - ox;
-                let (gx, gy) = (inv[(0, 0)] * dx + inv[(0, 1)] * dy, inv[(1, 0)] * dx + inv[(1, 1)] * dy);
-                let gn = (gx * gx + gy * gy).sqrt();
-                let sm = (dx * gx + dy * gy).max(0.0).sqrt();
-                let t = if gn > 0.0 { off - sm * (sm - 2.0) / gn } else { 1e3 };
-                cov_img[yy * nw + xx] = if t > flat {
-                    [1.0, 0.0, 0.0, 0.0, 0.0]
-                } else if t < -flat {
-                    [0.0; 5]
-                } else {
-                    let (nx, ny) = (gx / gn, gy / gn);
-                    let (f, ft, fs) = blurred_coverage(t, nx.abs(), ny.abs(), sg);
-                    // Moving the centre by δ moves the edge by n·δ towards the pixel.
-                    [f, ft * nx, ft * ny, ft, fs]
-                };
-            }
+        let flat = 0.72 + 4.0 * sg;
+        for &(idx, t0, nx, ny) in &band_px {
+            let t = off + t0 + nx * ox + ny * oy;
+            cov_img[idx] = if t > flat {
+                [1.0, 0.0, 0.0, 0.0, 0.0]
+            } else if t < -flat {
+                [0.0; 5]
+            } else {
+                let (f, ft, fs) = blurred_coverage_fast(t, nx.abs(), ny.abs(), sg);
+                // Moving the centre by δ moves the edge by n·δ towards the pixel.
+                [f, ft * nx, ft * ny, ft, fs]
+            };
         }
         // Along x: the taps (w, 1 - 2w, w) on every channel, and (1, -2, 1) on the coverage.
         let tap_c = 1.0 - 2.0 * wt;
-        for yy in 0..nh {
-            let row = yy * nw;
-            for xx in 1..nw - 1 {
-                let (l, c, r) = (&cov_img[row + xx - 1], &cov_img[row + xx], &cov_img[row + xx + 1]);
-                let h = &mut horiz[row + xx];
-                for ch in 0..5 {
-                    h[ch] = wt * (l[ch] + r[ch]) + tap_c * c[ch];
-                }
-                h[5] = l[0] + r[0] - 2.0 * c[0];
+        for &idx in &h_idx {
+            let (l, c, r) = (&cov_img[idx - 1], &cov_img[idx], &cov_img[idx + 1]);
+            let h = &mut horiz[idx];
+            for ch in 0..5 {
+                h[ch] = wt * (l[ch] + r[ch]) + tap_c * c[ch];
             }
+            h[5] = l[0] + r[0] - 2.0 * c[0];
         }
         let mut cost = 0.0;
-        let mut jj = jtj;
+        let mut jtj = Matrix6::zeros();
+        let mut jtr = Vector6::zeros();
         for &(idx, bgv, k, v) in &obs {
             let (u, c, d) = (&horiz[idx - nw], &horiz[idx], &horiz[idx + nw]);
             let mut m = [0.0f64; 5];
@@ -351,82 +399,137 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
             let r = v - (bgv + kk * m[0]);
             let wgt = 1.0 / (var_plate + (var_dot - var_plate) * m[0].clamp(0.0, 1.0));
             cost += wgt * r * r;
-            if let Some((ref mut a, ref mut b)) = jj {
-                let j = Vector6::new(kk * m[1], kk * m[2], kk * m[3], kk * m[4], kk * dw, k * m[0]);
-                **a += j * j.transpose() * wgt;
-                **b += j * (r * wgt);
-            }
+            let j = Vector6::new(kk * m[1], kk * m[2], kk * m[3], kk * m[4], kk * dw, k * m[0]);
+            jtj.syger(wgt, &j, &j, 1.0);
+            jtr += j * (r * wgt);
         }
-        cost
+        // syger wrote the lower triangle only.
+        jtj.fill_upper_triangle_with_lower_triangle();
+        (cost, jtj, jtr)
     };
     let clamp = |mut t: Vector6<f64>| {
-        t[3] = t[3].clamp(0.05, 6.0);
+        t[3] = t[3].clamp(0.05, sigma_max);
         t[4] = t[4].clamp(0.0, 0.3);
         t
     };
-    let mut converged = false;
-    for _ in 0..15 {
-        let mut jtj = Matrix6::zeros();
-        let mut jtr = Vector6::zeros();
-        let cost = eval(&theta, Some((&mut jtj, &mut jtr)));
-        if !cost.is_finite() {
-            return None;
+    let (mut cost, mut jtj, mut jtr) = eval(&theta);
+    if !cost.is_finite() {
+        return None;
+    }
+    let mut lambda = 1e-3;
+    // The PSF's two parts can trade slowly along a shallow valley that
+    // leaves the centre where it is: a few more steps buy nothing.
+    let max_evals = if held.is_some() { 10 } else { 14 };
+    for _ in 0..max_evals {
+        let mut a = jtj;
+        let mut g = jtr;
+        let ridge = 1e-12 * (a.trace() / 6.0).max(1e-300);
+        for i in 0..6 {
+            a[(i, i)] = a[(i, i)] * (1.0 + lambda) + ridge;
         }
-        cov_info = jtj;
-        let mut accepted = false;
-        for _ in 0..8 {
-            let mut a = jtj;
-            let mut g = jtr;
-            for i in 0..6 {
-                a[(i, i)] *= 1.0 + lambda;
-                a[(i, i)] += 1e-12;
-            }
-            // A PSF parameter held at its bound by the gradient leaves the step.
-            for (i, lo, hi) in [(3usize, 0.05, 6.0), (4, 0.0, 0.3)] {
-                if (theta[i] <= lo && g[i] < 0.0) || (theta[i] >= hi && g[i] > 0.0) {
-                    for j in 0..6 {
-                        a[(i, j)] = 0.0;
-                        a[(j, i)] = 0.0;
-                    }
-                    a[(i, i)] = 1.0;
-                    g[i] = 0.0;
+        // A PSF parameter held at its bound by the gradient leaves the step.
+        for (i, lo, hi) in [(3usize, 0.05, sigma_max), (4, 0.0, 0.3)] {
+            if held.is_some() || (theta[i] <= lo && g[i] < 0.0) || (theta[i] >= hi && g[i] > 0.0) {
+                for j in 0..6 {
+                    a[(i, j)] = 0.0;
+                    a[(j, i)] = 0.0;
                 }
+                a[(i, i)] = 1.0;
+                g[i] = 0.0;
             }
-            let Some(ch) = a.cholesky() else {
-                lambda *= 10.0;
-                continue;
-            };
-            let cand = clamp(theta + ch.solve(&g));
-            let c = eval(&cand, None);
-            if c <= cost {
-                let moved = (cand - theta).norm();
-                theta = cand;
-                lambda = (lambda * 0.3).max(1e-7);
-                accepted = true;
-                converged = moved < 1e-5;
+        }
+        let Some(ch) = a.cholesky() else {
+            lambda *= 10.0;
+            continue;
+        };
+        let cand = clamp(theta + ch.solve(&g));
+        let moved = (cand[0] - theta[0]).hypot(cand[1] - theta[1]);
+        let (c2, j2, r2) = eval(&cand);
+        if c2.is_finite() && c2 <= cost {
+            let gain = cost - c2;
+            theta = cand;
+            (cost, jtj, jtr) = (c2, j2, r2);
+            lambda = (lambda * 0.3).max(1e-7);
+            // Settled: the centre no longer moves (1e-4 px, a twentieth of
+            // its σ) and the cost no longer falls (the PSF's two parts may
+            // trade along a shallow valley, which does not move the centre).
+            if (moved < 1e-4 && (held.is_some() || gain < 1e-2)) || theta[0].hypot(theta[1]) > MARGIN {
                 break;
             }
+        } else {
             lambda *= 10.0;
-        }
-        if !accepted || converged || theta[0].hypot(theta[1]) > MARGIN {
-            break;
+            if lambda > 1e8 {
+                break;
+            }
         }
     }
     if theta[0].hypot(theta[1]) > MARGIN {
         return None;
     }
+    if held.is_none() {
+        // The free fit's damping slows the centre with the PSF's valley:
+        // the centre comes from the fit that holds the PSF it found. Its
+        // covariance still carries the PSF's uncertainty (below, from the
+        // free fit's information).
+        let psf = FittedPsf { gaussian_sigma: theta[3], grid_weight: theta[4] };
+        let info = jtj;
+        let cov = info.pseudo_inverse(1e-12 * info.norm()).ok()?;
+        let mut fit = blur_fit(image, ell, levels, sigma_guess, Some(psf))?;
+        fit.covariance = Matrix2::new(cov[(0, 0)], cov[(0, 1)], cov[(1, 0)], cov[(1, 1)]);
+        return Some(fit);
+    }
     // The centre block of the inverse information of all six parameters
     // (σ and w may be nearly confounded: that does not touch the centre,
     // which is orthogonal to them on a symmetric dot).
-    let info = cov_info;
+    let info = jtj;
     let cov = info.pseudo_inverse(1e-12 * info.norm()).ok()?;
     let var = theta[3] * theta[3] + 2.0 * theta[4];
     Some(BlurFit {
         center: Point2::new(c0.x + theta[0], c0.y + theta[1]),
         covariance: Matrix2::new(cov[(0, 0)], cov[(0, 1)], cov[(1, 0)], cov[(1, 1)]),
-        psf_sigma: var.sqrt(),
+        psf: FittedPsf { gaussian_sigma: theta[3], grid_weight: theta[4] },
         moments: own(var),
     })
+}
+
+/// Φ(z) and φ(z) from one exponential (Abramowitz & Stegun 7.1.26: |error
+/// of Φ| < 8e-8, far below a grey level of any contrast).
+#[inline]
+fn normal_cdf_pdf(z: f64) -> (f64, f64) {
+    // Beyond 6.5σ: Φ within 4e-11 of 0 or 1, φ below 2e-10.
+    if z.abs() > 6.5 {
+        return (if z > 0.0 { 1.0 } else { 0.0 }, 0.0);
+    }
+    let x = z.abs() * std::f64::consts::FRAC_1_SQRT_2;
+    let t = 1.0 / (1.0 + 0.327_591_1 * x);
+    let poly = t * (0.254_829_592 + t * (-0.284_496_736 + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
+    let e = (-x * x).exp();
+    let tail = 0.5 * poly * e;
+    (if z >= 0.0 { 1.0 - tail } else { tail }, e * 0.398_942_280_401_432_7)
+}
+
+/// [`blurred_coverage`] with [`normal_cdf_pdf`]: what the fit evaluates.
+#[inline]
+pub(crate) fn blurred_coverage_fast(t: f64, a: f64, b: f64, sigma: f64) -> (f64, f64, f64) {
+    let (a, b) = if a >= b { (a, b) } else { (b, a) };
+    let inv_s = 1.0 / sigma;
+    if b < 1e-4 {
+        let (zp, zm) = ((t + 0.5 * a) * inv_s, (t - 0.5 * a) * inv_s);
+        let ((cp, pp), (cm, pm)) = (normal_cdf_pdf(zp), normal_cdf_pdf(zm));
+        let f = sigma * ((zp * cp + pp) - (zm * cm + pm)) / a;
+        return (f, (cp - cm) / a, (pp - pm) / a);
+    }
+    let (al, be) = (0.5 * (a + b), 0.5 * (a - b));
+    let (mut f, mut ft, mut fs) = (0.0, 0.0, 0.0);
+    for (off, sign) in [(al, 1.0), (be, -1.0), (-be, -1.0), (-al, 1.0)] {
+        let z = (t + off) * inv_s;
+        let (c, p) = normal_cdf_pdf(z);
+        f += sign * 0.5 * ((z * z + 1.0) * c + z * p);
+        ft += sign * (z * c + p);
+        fs += sign * c;
+    }
+    let k = 1.0 / (a * b);
+    (f * sigma * sigma * k, ft * sigma * k, fs * sigma * k)
 }
 
 #[cfg(test)]
@@ -451,6 +554,8 @@ mod tests {
         for &(t, ang, s) in &[(0.0, 0.3, 0.6), (0.4, 0.0, 0.8), (-0.7, 0.785, 0.5), (1.3, 1.1, 1.5), (-0.2, 0.05, 0.05), (2.0, 0.6, 0.7)] {
             let (nx, ny) = (f64::cos(ang), f64::sin(ang));
             let (f, ft, fs) = blurred_coverage(t, nx.abs(), ny.abs(), s);
+            let fast = blurred_coverage_fast(t, nx.abs(), ny.abs(), s);
+            assert!((fast.0 - f).abs() < 2e-6 && (fast.1 - ft).abs() < 2e-5 && (fast.2 - fs).abs() < 2e-5, "fast {fast:?} vs {:?}", (f, ft, fs));
             let want = direct(t, nx, ny, s);
             assert!((f - want).abs() < 2e-5, "t {t} angle {ang} σ {s}: {f} vs {want}");
             let h = 1e-5;
