@@ -18,7 +18,12 @@ struct Bench {
 
 impl Bench {
     fn new() -> Self {
-        let s = Scenario::default_scenario();
+        Self::with_image(Scenario::default_scenario().image)
+    }
+
+    /// The default scenario with other image effects.
+    fn with_image(image: jointfree_scene::scenario::ImageSpec) -> Self {
+        let s = Scenario { image, ..Scenario::default_scenario() };
         let renderer = Renderer::new(&s.camera_model()).unwrap_or_else(|e| panic!("no GPU adapter for the rendered calibration test: {e}"));
         let look = PatternLook::from_scenario(&s);
         Self { s, renderer, look }
@@ -114,4 +119,44 @@ fn rendered_limit_images_calibrate_at_the_information_floor() {
             assert!(worst_gap < 1e-4, "joint-free and joints differ by {worst_gap:e} m (limit 0.1 mm)");
         }
     }
+}
+
+/// #14's realistic camera: blur 0.7 px, read and shot noise, vignetting,
+/// 8 bits; the 64 limit images at 10 µm stops over 8 image-noise draws,
+/// joint-free against its floor, each draw's ratio printed.
+#[test]
+fn realistic_limit_images_calibrate_near_the_information_floor() {
+    let image = jointfree_scene::scenario::ImageSpec { blur_sigma: 0.7, read_noise: 2.0, full_well: 20000.0, vignetting: 0.2, ..Default::default() };
+    let mut b = Bench::with_image(image);
+    let seeds = 8u64;
+    let (mut floor, mut got, mut chi) = ((0.0, 0.0), (0.0, 0.0), 0.0);
+    let mut per_draw = Vec::new();
+    for seed in 0..seeds {
+        let (d, obs, chi2) = b.observe(1e-5, seed);
+        chi += chi2 / seeds as f64;
+        let f = sq_errors(&run(&d.with_true_poses(), Method::JointFree), &b.s);
+        let g = sq_errors(&run(&obs, Method::JointFree), &b.s);
+        per_draw.push(((g.0 / f.0).sqrt(), (g.1 / f.1).sqrt()));
+        floor = (floor.0 + f.0 / seeds as f64, floor.1 + f.1 / seeds as f64);
+        got = (got.0 + g.0 / seeds as f64, got.1 + g.1 / seeds as f64);
+    }
+    let r = |x: f64| x.sqrt() * 1e3;
+    let (ra, rb) = (r(got.0) / r(floor.0), r(got.1) / r(floor.1));
+    println!(
+        "realistic images, stops 10 µm, {seeds} data sets: vision χ² per pose {chi:.2}; joint-free A {:.4} mm vs floor {:.4} ({ra:.2}x), B {:.4} mm vs floor {:.4} ({rb:.2}x); per draw A/B: {:?}",
+        r(got.0),
+        r(floor.0),
+        r(got.1),
+        r(floor.1),
+        per_draw.iter().map(|(a, b)| format!("{a:.2}/{b:.2}")).collect::<Vec<_>>()
+    );
+    // Measured (JOINTFREE seeds 0..7 of this test): A 1.54x the floor, B
+    // 1.24x, the draws' own ratios 0.97-2.95 (A, sd 0.63) and 0.98-1.80
+    // (B, sd 0.27). #14's goal is A <= 1.1x and B <= 1.25x: A misses it
+    // (the blurred images carry less information; vision is at 0.94-1.10x
+    // its bound on them), and the README says so. The bounds are the
+    // figures plus twice the standard error of an 8-draw mean.
+    assert!((4.0..9.0).contains(&chi), "vision covariance off: mean χ² {chi}");
+    assert!(ra <= 2.0, "A: {ra:.3}x the floor (measured 1.54x)");
+    assert!(rb <= 1.45, "B: {rb:.3}x the floor (measured 1.24x)");
 }
