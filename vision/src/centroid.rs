@@ -349,9 +349,11 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
             psf: None,
             iterations: it + 1,
         });
-        // The edge fit finishes an EdgeModel centre; the centroid needs full convergence.
+        // The edge fits finish an EdgeModel centre (sharp or blurred, within
+        // a third of a pixel of the start); the centroid alone needs full
+        // convergence.
         let sharp_model = params.method == CentroidMethod::EdgeModel && extra < 0.25;
-        let tol = if sharp_model { 2e-2 } else { 1e-5 };
+        let tol = if params.method == CentroidMethod::EdgeModel { 2e-2 } else { 1e-5 };
         // With the edge width given (tracking), a sharp dot whose first pass
         // barely moved needs no second: the edge fit takes it from there.
         let settled = if params.edge_extra_px.is_none() { it >= 2 } else { it >= 1 || sharp_model };

@@ -416,6 +416,60 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     if !cost.is_finite() {
         return None;
     }
+    if held.is_some() {
+        // The PSF held, the model is linear in the centre and the offset
+        // (and the gain) but for the profile's own curvature: from the
+        // edge-band centroid, hundredths of a pixel away, Gauss-Newton
+        // converges in two or three steps.
+        let hold = |a: &mut Matrix6<f64>, g: &mut Vector6<f64>| {
+            for i in [3usize, 4] {
+                for j in 0..6 {
+                    a[(i, j)] = 0.0;
+                    a[(j, i)] = 0.0;
+                }
+                a[(i, i)] = 1.0;
+                g[i] = 0.0;
+            }
+        };
+        let mut ok = true;
+        for _ in 0..4 {
+            let (mut a, mut g) = (jtj, jtr);
+            hold(&mut a, &mut g);
+            let Some(ch) = a.cholesky() else {
+                ok = false;
+                break;
+            };
+            let step = ch.solve(&g);
+            theta += step;
+            if theta[0].hypot(theta[1]) > MARGIN {
+                return None;
+            }
+            // Converged (1e-4 px, a twentieth of the centre's σ): the
+            // information at the previous point serves.
+            if step[0].hypot(step[1]) < 1e-4 {
+                break;
+            }
+            let (c2, j2, r2) = eval(&theta);
+            // Diverging (a poor start): the damped loop below instead.
+            if !(c2.is_finite() && c2 <= 1.5 * cost) {
+                ok = false;
+                theta = Vector6::new(0.0, 0.0, 0.0, s_start, w_start, 0.0);
+                break;
+            }
+            (cost, jtj, jtr) = (c2, j2, r2);
+        }
+        if ok {
+            let var = theta[3] * theta[3] + 2.0 * theta[4];
+            let cov = jtj.pseudo_inverse(1e-12 * jtj.norm()).ok()?;
+            return Some(BlurFit {
+                center: Point2::new(c0.x + theta[0], c0.y + theta[1]),
+                covariance: Matrix2::new(cov[(0, 0)], cov[(0, 1)], cov[(1, 0)], cov[(1, 1)]),
+                psf: FittedPsf { gaussian_sigma: theta[3], grid_weight: theta[4] },
+                moments: own(var),
+            });
+        }
+        (cost, jtj, jtr) = eval(&theta);
+    }
     let mut lambda = 1e-3;
     // The PSF's two parts can trade slowly along a shallow valley that
     // leaves the centre where it is: a few more steps buy nothing.
