@@ -376,7 +376,9 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
         let sigma_eff = (extra + 0.85) / 2.33;
         let guess = (sigma_eff * sigma_eff - 1.0 / 12.0).max(0.04).sqrt();
         if let Some(fit) = blur_fit(image, &Ellipse { center: r.centroid, moments: r.moments }, &levels, guess, params.psf) {
-            if (fit.center - r.centroid).norm() < 0.5 && fit.covariance.iter().all(|v| v.is_finite()) && fit.moments.determinant() > 0.0 {
+            let c = fit.covariance;
+            let positive = c.iter().all(|v| v.is_finite()) && c[(0, 0)] > 0.0 && c.determinant() > 0.0;
+            if (fit.center - r.centroid).norm() < 0.5 && positive && fit.moments.determinant() > 0.0 {
                 r.centroid = fit.center;
                 r.covariance = fit.covariance * levels.corr_area;
                 r.psf = Some(fit.psf);

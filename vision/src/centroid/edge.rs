@@ -460,7 +460,10 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         }
         if ok {
             let var = theta[3] * theta[3] + 2.0 * theta[4];
-            let cov = jtj.pseudo_inverse(1e-12 * jtj.norm()).ok()?;
+            // The PSF is known here: the information of the other four.
+            let (mut a, mut g) = (jtj, jtr);
+            hold(&mut a, &mut g);
+            let cov = a.cholesky()?.inverse();
             return Some(BlurFit {
                 center: Point2::new(c0.x + theta[0], c0.y + theta[1]),
                 covariance: Matrix2::new(cov[(0, 0)], cov[(0, 1)], cov[(1, 0)], cov[(1, 1)]),
