@@ -18,8 +18,11 @@ use nalgebra::{Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 /// vignetting and shot noise, the same in every direction: the GPU
 /// renderer's images respond 1.1 % less to a pose change than the exact
 /// image formation, where the analytic CPU image (next test) agrees to
-/// 0.5 %. The bound is the exact formation's, so ratios to it measured on
-/// GPU renders are pessimistic by about 1 %.
+/// 0.5 %. Not explained yet: sharp, the gap is 2.1-2.5 % for steps of
+/// 2.5e-6 to 1e-5 (and grows with larger ones, 3.1 % at 2e-5 and 4.9 % at
+/// 4e-5: the difference smooths the edge); blurred, steps under 5e-6 drown
+/// in the 16-bit step. The bound is the exact formation's, so ratios to
+/// it measured on GPU renders are pessimistic by about 1 %.
 #[test]
 fn image_bound_is_the_fisher_information_of_the_rendered_images() {
     let s = Scenario::default_scenario();
