@@ -10,10 +10,11 @@
 //! the answer is [`VisionError::Ambiguous`], never a guess; a previous pose
 //! (`prior`) settles ties and, when it predicts well, skips the search.
 
-use jointfree_scene::{Camera, Pattern};
-use nalgebra::{Isometry3, Matrix2, Matrix3, Point3, Vector2};
+use jointfree_scene::{Camera, GrayImage, Pattern};
+use nalgebra::{Isometry3, Matrix2, Matrix3, Point2, Point3, Vector2};
 
 use crate::centroid::RefinedDot;
+use crate::evidence::{clear_plate, distort_disc, PlateLevel};
 use crate::geometry::{apply_homography, fit_homography, homography_jacobian};
 use crate::pose::IdentifiedDot;
 use crate::VisionError;
@@ -31,11 +32,22 @@ pub struct IdentifyParams {
     /// Largest difference (Frobenius, unit-determinant moments) between a
     /// dot's measured ellipse shape and the one the match predicts.
     pub shape_tolerance: f64,
+    /// A conflicting match whose score is within this of the best one's
+    /// contends with it: the dots alone do not decide between them (one
+    /// unexplained blob weighs 2, and a partly hidden dot can tip either way).
+    pub contention_margin: i64,
+    /// A prior pose predicts a match well when every matched dot lies
+    /// within this fraction of the local dot spacing of its projection.
+    pub prior_tolerance: f64,
+    /// Negative evidence decides between contending matches when one has
+    /// at least this many fewer pattern dots missing from clear plate than
+    /// every other.
+    pub missing_margin: usize,
 }
 
 impl Default for IdentifyParams {
     fn default() -> Self {
-        Self { position_tolerance: 0.3, size_tolerance: 0.3, max_seeds: 12, shape_tolerance: 0.3 }
+        Self { position_tolerance: 0.3, size_tolerance: 0.3, max_seeds: 12, shape_tolerance: 0.3, contention_margin: 2, prior_tolerance: 0.3, missing_margin: 2 }
     }
 }
 
@@ -252,9 +264,29 @@ impl Ctx<'_> {
 
     /// Blobs of a dot's size that fall inside the pattern's outline (its
     /// bounding box grown by half a spacing) but match no pattern dot: a
-    /// right match leaves none there.
+    /// right match leaves none there. A blob where the match puts an
+    /// unmatched dot, smaller than it and not of its shape, is that dot
+    /// partly hidden (a bar's edge, the image border) and is explained; a
+    /// whole dot of another size there (a plain dot where the match puts
+    /// the marker) is round and counts.
     fn unexplained(&self, pairs: &[(usize, usize)], h: &Matrix3<f64>) -> usize {
         let Some(hinv) = h.try_inverse() else { return 0 };
+        let ratio_med = {
+            let mut r: Vec<f64> = pairs.iter().map(|&(j, b)| self.area[b] / self.predicted_area(h, j)).collect();
+            r.sort_by(f64::total_cmp);
+            r.get(r.len() / 2).copied().unwrap_or(1.0)
+        };
+        let partly_hidden = |b: usize| {
+            self.pat.iter().enumerate().filter(|(j, _)| !pairs.iter().any(|p| p.0 == *j)).any(|(j, p)| {
+                let Some(q) = apply_homography(h, p) else { return false };
+                let jac = homography_jacobian(h, p);
+                let tol = self.params.position_tolerance * jac.determinant().abs().sqrt() * self.pat_nn_dist[j];
+                let pred = jac * jac.transpose();
+                let det = pred.determinant();
+                let shape_off = !(det > 0.0 && (pred / det.sqrt() - self.shape[b]).norm() < self.params.shape_tolerance);
+                (self.u[b] - q).norm() < tol && self.area[b] < ratio_med * self.predicted_area(h, j) * (-self.params.size_tolerance).exp() && shape_off
+            })
+        };
         let mut areas: Vec<f64> = pairs.iter().map(|&(_, b)| self.area[b]).collect();
         areas.sort_by(f64::total_cmp);
         let med = areas.get(areas.len() / 2).copied().unwrap_or(0.0);
@@ -270,7 +302,14 @@ impl Ctx<'_> {
                     .map(|q| q.x > lo.x - margin && q.y > lo.y - margin && q.x < hi.x + margin && q.y < hi.y + margin)
                     .unwrap_or(false)
             })
+            .filter(|&b| !partly_hidden(b))
             .count()
+    }
+
+    /// Area (px²) the homography gives pattern dot `j`'s disc.
+    fn predicted_area(&self, h: &Matrix3<f64>, j: usize) -> f64 {
+        let det = homography_jacobian(h, &self.pat[j]).determinant().abs();
+        (std::f64::consts::PI * self.pat_r[j] * self.pat_r[j] * det).max(1e-300)
     }
 }
 
@@ -281,6 +320,17 @@ fn conflicts(a: &Hypothesis, b: &Hypothesis) -> bool {
 /// Identifies detected dots as pattern dots. `prior` is a recent pose of the
 /// pattern (tracking), used for prediction and to settle ties.
 pub fn identify(dots: &[RefinedDot], camera: &Camera, pattern: &Pattern, prior: Option<&Isometry3<f64>>, params: &IdentifyParams) -> Result<Identification, VisionError> {
+    identify_with(dots, None, camera, pattern, prior, params)
+}
+
+/// As [`identify`], with the image the dots came from: where contending
+/// matches remain, a pattern dot that one of them predicts on clear plate
+/// (inside the image, plate all around, no dot there) counts against it.
+pub fn identify_in_image(image: &GrayImage, dots: &[RefinedDot], camera: &Camera, pattern: &Pattern, prior: Option<&Isometry3<f64>>, params: &IdentifyParams) -> Result<Identification, VisionError> {
+    identify_with(dots, Some(image), camera, pattern, prior, params)
+}
+
+fn identify_with(dots: &[RefinedDot], image: Option<&GrayImage>, camera: &Camera, pattern: &Pattern, prior: Option<&Isometry3<f64>>, params: &IdentifyParams) -> Result<Identification, VisionError> {
     // Blobs with broken numbers, and the same blob listed twice, are left out.
     let mut clean: Vec<RefinedDot> = Vec::with_capacity(dots.len());
     for d in dots {
@@ -456,25 +506,157 @@ pub fn identify(dots: &[RefinedDot], camera: &Camera, pattern: &Pattern, prior: 
         return Err(VisionError::PatternNotFound { found });
     }
     hyps.sort_by_key(|h| std::cmp::Reverse(h.0));
+    // The search stops at the first match good enough; the matches that a
+    // partial symmetry of the pattern makes of the same dots (a shifted or
+    // turned grid) must still be weighed against it, or a hidden marker
+    // gives a wrong match instead of an ambiguous one.
+    let best_pairs = hyps[0].1.pairs.clone();
+    for g in symmetric_matches(&ctx, &best_pairs, &pat_nn_dist) {
+        let score = g.score();
+        if !hyps.iter().any(|(s, e)| *s == score && !conflicts(e, &g) && e.pairs.len() == g.pairs.len()) {
+            hyps.push((score, g));
+        }
+    }
+    hyps.sort_by_key(|h| std::cmp::Reverse(h.0));
     let (best_score, best) = (hyps[0].0, hyps[0].1.clone());
-    let rivals: Vec<&Hypothesis> = hyps.iter().skip(1).filter(|(s, h)| *s == best_score && conflicts(h, &best)).map(|(_, h)| h).collect();
+    let rivals: Vec<(i64, &Hypothesis)> = hyps.iter().skip(1).filter(|(s, h)| *s + params.contention_margin >= best_score && conflicts(h, &best)).map(|(s, h)| (*s, h)).collect();
     let runner_up = hyps.iter().skip(1).filter(|(_, h)| conflicts(h, &best)).map(|(s, _)| *s).max().unwrap_or(0).max(0) as usize;
     if best_score < crate::MIN_DOTS as i64 {
         return Err(VisionError::TooFewIdentified { identified: best_score.max(0) as usize, needed: crate::MIN_DOTS, found });
     }
-    let best_score = best_score as usize;
     if !rivals.is_empty() {
-        // A previous pose may settle it: the candidate agreeing most with its prediction.
-        if let Some(pp) = &prior_pairs {
-            let agree = |h: &Hypothesis| h.pairs.iter().filter(|p| pp.contains(p)).count();
-            let mut all: Vec<&Hypothesis> = rivals.clone();
-            all.push(&best);
-            all.sort_by_key(|h| std::cmp::Reverse(agree(h)));
-            if agree(all[0]) > agree(all[1]) {
-                return Ok(finish(all[0], best_score, runner_up, hyps.len(), true));
+        let mut contenders: Vec<(i64, &Hypothesis)> = vec![(best_score, &best)];
+        contenders.extend(rivals);
+        // 1. A prior pose settles it when it predicts exactly one contender
+        // well: every matched dot within `prior_tolerance` of a spacing of
+        // its projection. Contenders conflict, so a conflicting pair puts
+        // one dot near another dot's projection, a spacing away: a prior
+        // good to under half a spacing predicts at most one of them.
+        if let Some(p) = prior {
+            let pred: Vec<Option<Vector2<f64>>> = pattern.dots.iter().map(|d| camera.project_ideal(&(p * Point3::new(d.x, d.y, 0.0))).map(|q| q.coords)).collect();
+            let predicts = |h: &Hypothesis| {
+                h.pairs.len() >= crate::MIN_DOTS
+                    && h.pairs.iter().all(|&(j, b)| {
+                        let Some(q) = pred[j] else { return false };
+                        let sp = pat_nn[j].first().and_then(|&k| pred[k].map(|qk| (qk - q).norm())).unwrap_or(spacing);
+                        (u[b] - q).norm() <= params.prior_tolerance * sp
+                    })
+            };
+            let well: Vec<&(i64, &Hypothesis)> = contenders.iter().filter(|(_, h)| predicts(h)).collect();
+            if let [(s, h)] = well[..] {
+                return Ok(finish(h, (*s).max(0) as usize, runner_up, hyps.len(), true));
             }
         }
-        return Err(VisionError::Ambiguous { candidates: rivals.len() + 1, found });
+        // 2. Negative evidence: the contender that leaves clearly fewer
+        // predicted dots missing from clear plate. Dots under an occluder
+        // or outside the image say nothing; a plate-coloured occluder looks
+        // like plate, hence the margin.
+        if let Some(img) = image {
+            let missing: Vec<usize> = contenders.iter().map(|(_, h)| missing_on_plate(img, camera, pattern, dots, &u, h)).collect();
+            if let Some((w, &m)) = missing.iter().enumerate().min_by_key(|x| *x.1) {
+                if missing.iter().enumerate().all(|(i, &o)| i == w || o >= m + params.missing_margin) {
+                    let (s, h) = contenders[w];
+                    return Ok(finish(h, s.max(0) as usize, runner_up, hyps.len(), false));
+                }
+            }
+        }
+        return Err(VisionError::Ambiguous { candidates: contenders.len(), found });
     }
-    Ok(finish(&best, best_score, runner_up, hyps.len(), false))
+    Ok(finish(&best, best_score as usize, runner_up, hyps.len(), false))
+}
+
+/// Matches of the same blobs through the pattern's partial symmetries: each
+/// orientation-preserving rigid motion T of the pattern plane that maps
+/// nearly all of `pairs`' pattern dots onto pattern dots gives the pairs
+/// (T(j), blob), grown by homography. T is found from anchors, three
+/// matched dots far apart: a rival that keeps two of them is found.
+fn symmetric_matches(ctx: &Ctx, pairs: &[(usize, usize)], pat_nn_dist: &[f64]) -> Vec<Hypothesis> {
+    let pat = ctx.pat;
+    let mut out = Vec::new();
+    if pairs.len() < crate::MIN_DOTS {
+        return out;
+    }
+    let nn = pat_nn_dist.iter().copied().fold(f64::INFINITY, f64::min);
+    if !(nn.is_finite() && nn > 0.0) {
+        return out;
+    }
+    let tol = 0.25 * nn;
+    let pgrid = Grid::new(pat, nn);
+    // Anchors: the first matched dot, the one farthest from it, and the one
+    // farthest from both.
+    let js: Vec<usize> = pairs.iter().map(|p| p.0).collect();
+    let a0 = js[0];
+    let far = |from: &[usize]| js.iter().copied().max_by(|&x, &y| {
+        let dx = from.iter().map(|&f| (pat[x] - pat[f]).norm()).fold(f64::INFINITY, f64::min);
+        let dy = from.iter().map(|&f| (pat[y] - pat[f]).norm()).fold(f64::INFINITY, f64::min);
+        dx.total_cmp(&dy)
+    });
+    let Some(a1) = far(&[a0]) else { return out };
+    let Some(a2) = far(&[a0, a1]) else { return out };
+    // A rival must keep nearly every pair to contend (the score counts pairs).
+    let needed = crate::MIN_DOTS.max(pairs.len().saturating_sub(ctx.params.contention_margin.max(0) as usize + 1));
+    let mut seen: Vec<Vec<(usize, usize)>> = Vec::new();
+    for (ja, jb) in [(a0, a1), (a0, a2), (a1, a2)] {
+        let d1 = pat[jb] - pat[ja];
+        if d1.norm() < tol {
+            continue;
+        }
+        for k in 0..pat.len() {
+            for l in 0..pat.len() {
+                if k == l {
+                    continue;
+                }
+                let d2 = pat[l] - pat[k];
+                if (d2.norm() - d1.norm()).abs() > tol {
+                    continue;
+                }
+                let theta = cross(&d1, &d2).atan2(d1.dot(&d2));
+                let rot = Matrix2::new(theta.cos(), -theta.sin(), theta.sin(), theta.cos());
+                let map = |j: usize| rot * (pat[j] - pat[ja]) + pat[k];
+                let mut moved = Vec::with_capacity(pairs.len());
+                let mut lost = 0usize;
+                for &(j, b) in pairs {
+                    match pgrid.nearest(pat, &map(j), tol) {
+                        Some(t) => moved.push((t, b)),
+                        None => lost += 1,
+                    }
+                    if lost + needed > pairs.len() {
+                        break;
+                    }
+                }
+                if moved.len() < needed {
+                    continue;
+                }
+                moved.sort();
+                if moved.iter().all(|p| pairs.contains(p)) || seen.contains(&moved) {
+                    continue;
+                }
+                seen.push(moved.clone());
+                if let Some(g) = ctx.grow(moved) {
+                    out.push(g);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Pattern dots that `h` predicts on clear plate in the image, where no
+/// detected dot is: each counts against `h`. The plate's level and the
+/// contrast come from the matched dot nearest to the prediction.
+fn missing_on_plate(image: &GrayImage, camera: &Camera, pattern: &Pattern, dots: &[RefinedDot], u: &[Vector2<f64>], h: &Hypothesis) -> usize {
+    pattern
+        .dots
+        .iter()
+        .enumerate()
+        .filter(|(j, _)| !h.pairs.iter().any(|p| p.0 == *j))
+        .filter(|(_, d)| {
+            let p = Vector2::new(d.x, d.y);
+            let Some(q) = apply_homography(&h.h, &p) else { return false };
+            let Some(&(_, near)) = h.pairs.iter().min_by(|a, b| (u[a.1] - q).norm().total_cmp(&(u[b.1] - q).norm())) else { return false };
+            let plate = PlateLevel { level: dots[near].background, contrast: dots[near].contrast };
+            let (c, m) = distort_disc(camera, &Point2::from(q), &(homography_jacobian(&h.h, &p) * d.r));
+            clear_plate(image, &c, &m, &plate)
+        })
+        .count()
 }

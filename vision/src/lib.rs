@@ -65,6 +65,7 @@ mod centroid;
 mod detect;
 mod error;
 pub mod bound;
+mod evidence;
 pub mod geometry;
 mod identify;
 pub mod overlay;
@@ -77,9 +78,9 @@ pub use centroid::{refine_dot, CentroidMethod, CentroidParams, DotRefusal, Ellip
 pub use detect::{detect_dots, Detection, DetectionDiagnostics, DotParams, Refusals};
 pub use error::VisionError;
 pub use geometry::{project_disc, DiscProjection};
-pub use identify::{identify, Identification, IdentifyParams};
+pub use identify::{identify, identify_in_image, Identification, IdentifyParams};
 pub use pose::{estimate_pose, pose_information_bound, IdentifiedDot, PoseDiagnostics, PoseEstimate, PoseParams};
-pub use tracker::{locate_pattern, PoseSource, Tracker, VisionParams};
+pub use tracker::{locate_pattern, locate_pattern_with_prior, PoseSource, Tracker, VisionParams};
 
 pub use jointfree_scene::{Camera, GrayImage, Pattern};
 

@@ -8,7 +8,7 @@ use nalgebra::{Isometry3, Point3};
 use crate::centroid::{refine_dot, DotRefusal, Ellipse};
 use crate::detect::{check_image, detect_dots, DotParams};
 use crate::geometry::project_disc;
-use crate::identify::{identify, IdentifyParams};
+use crate::identify::{identify_in_image, IdentifyParams};
 use crate::pose::{estimate_pose, IdentifiedDot, PoseEstimate, PoseParams};
 use crate::{RefinedDot, VisionError};
 
@@ -102,7 +102,7 @@ fn detect_and_pose(image: &GrayImage, camera: &Camera, pattern: &Pattern, prior:
             return Err(VisionError::TooBlurred { blurred, spread_px: crate::MAX_EDGE_SPREAD_PX, found, needed: crate::MIN_DOTS });
         }
         let attempt = (|| {
-            let id = identify(&det.dots, camera, pattern, prior, &params.identify)?;
+            let id = identify_in_image(image, &det.dots, camera, pattern, prior, &params.identify)?;
             let est = estimate_pose(&id.dots, camera, pattern, prior, &params.pose)?;
             let dots = complete(&est, &det.dots, camera, pattern, params);
             // The same measurements as posed (complete() rebuilds them, so
@@ -135,6 +135,18 @@ fn detect_and_pose(image: &GrayImage, camera: &Camera, pattern: &Pattern, prior:
 pub fn locate_pattern(image: &GrayImage, camera: &Camera, pattern: &Pattern, params: &VisionParams) -> Result<PoseEstimate, VisionError> {
     check_size(image, camera)?;
     detect_and_pose(image, camera, pattern, None, params)
+}
+
+/// As [`locate_pattern`], with a predicted pose of the pattern (the CAD
+/// model's forward kinematics for the commanded configuration, another
+/// sensor): it starts the pose fit, and where the dots leave contending
+/// matches it settles them when it predicts exactly one of them to within
+/// [`IdentifyParams::prior_tolerance`] of a dot spacing. A prediction off
+/// by a dot spacing or more gives a wrong match: the prior must be good to
+/// well under a spacing.
+pub fn locate_pattern_with_prior(image: &GrayImage, camera: &Camera, pattern: &Pattern, prior: &Isometry3<f64>, params: &VisionParams) -> Result<PoseEstimate, VisionError> {
+    check_size(image, camera)?;
+    detect_and_pose(image, camera, pattern, Some(prior), params)
 }
 
 /// Frame-to-frame pose of the pattern: windows around the dots predicted
