@@ -40,6 +40,15 @@ pub struct Args {
     /// Start from the CAD model of this calibration file instead of the closed form.
     #[arg(long)]
     start: Option<PathBuf>,
+    /// The CAD model (a calib.toml with a, b, q_min and q_max on every leg;
+    /// default: --start's file). An image that vision alone refuses (a
+    /// hidden marker, the pattern partly hidden or out of view), with every
+    /// leg at a listed limit, is tried again with the pose the model's
+    /// forward kinematics predicts for its leg states (millimetres off,
+    /// much finer than a dot spacing), which tells apart the matches of the
+    /// dots that remain. The calibration itself does not use it.
+    #[arg(long)]
+    nominal: Option<PathBuf>,
 }
 
 struct Posed {
@@ -74,13 +83,32 @@ pub fn run(args: Args) -> Result<()> {
         Some(p) => Start::Nominal(Box::new(jointfree_scene::dataset::Calibration::load(p).with_context(|| format!("loading start model {}", p.display()))?.model())),
     };
 
+    let nominal_path = args.nominal.as_ref().or(args.start.as_ref());
+    let nominal = match nominal_path {
+        None => None,
+        Some(p) => {
+            let c = jointfree_scene::dataset::Calibration::load(p).with_context(|| format!("loading the CAD model {}", p.display()))?;
+            let limits: Option<Vec<(f64, f64)>> = c.legs.iter().map(|l| l.q_min.zip(l.q_max)).collect();
+            match limits {
+                Some(l) => Some((c.model(), l)),
+                None if args.nominal.is_some() => bail!("{}: the CAD model must give q_min and q_max on every leg, to predict the poses at the joint limits", p.display()),
+                None => None,
+            }
+        }
+    };
+
     // Vision on every image, in parallel.
     let bar = if args.json { ProgressBar::hidden() } else { ProgressBar::new(ds.images.len() as u64) };
     bar.set_style(ProgressStyle::with_template("{prefix} [{bar:40}] {pos}/{len} {elapsed_precise} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()));
     bar.set_prefix("vision");
     let params = jointfree_vision::VisionParams::default();
     let t_vision = Instant::now();
-    let posed: Vec<Posed> = ds
+    let to_posed = |est: jointfree_vision::PoseEstimate| {
+        let o = jointfree_rig::SensorPose::from_estimate(ds.configuration, &est);
+        let cov = o.covariance.ok_or_else(|| "no pose: vision gave no covariance".to_string())?;
+        Ok((o.fixed_from_mobile, cov, est.reprojection_rms_px))
+    };
+    let mut posed: Vec<Posed> = ds
         .images
         .par_iter()
         .enumerate()
@@ -88,16 +116,36 @@ pub fn run(args: Args) -> Result<()> {
             let path = ds.image_path(entry);
             let pose = load_image(&path)
                 .and_then(|img| jointfree_vision::locate_pattern(&img, &ds.camera, &ds.pattern, &params).map_err(|e| format!("no pose: {e}")))
-                .and_then(|est| {
-                    let o = jointfree_rig::SensorPose::from_estimate(ds.configuration, &est);
-                    let cov = o.covariance.ok_or_else(|| "no pose: vision gave no covariance".to_string())?;
-                    Ok((o.fixed_from_mobile, cov, est.reprojection_rms_px))
-                });
+                .and_then(to_posed);
             bar.inc(1);
             Posed { index, pose }
         })
         .collect();
     bar.finish_and_clear();
+    // The refused images again, with the CAD model's prediction as the prior.
+    let mut posed_with_model = 0usize;
+    if let Some((model, limits)) = &nominal {
+        let known: Vec<(usize, nalgebra::Isometry3<f64>)> = posed.iter().filter_map(|p| p.pose.as_ref().ok().map(|x| (p.index, x.0))).collect();
+        let retried: Vec<(usize, Result<(nalgebra::Isometry3<f64>, nalgebra::Matrix6<f64>, f64), String>)> = posed
+            .par_iter()
+            .filter(|p| p.pose.is_err())
+            .filter_map(|p| {
+                let entry = &ds.images[p.index];
+                let prior = predicted_pose(model, limits, entry, &ds.images, &known)?;
+                let camera_from_pattern = ds.configuration.camera_from_pattern(&prior);
+                let img = load_image(&ds.image_path(entry)).ok()?;
+                let est = jointfree_vision::locate_pattern_with_prior(&img, &ds.camera, &ds.pattern, &camera_from_pattern, &params).ok()?;
+                Some((p.index, to_posed(est)))
+            })
+            .collect();
+        for (index, pose) in retried {
+            if pose.is_ok() {
+                posed_with_model += 1;
+                tracing::debug!("{}: posed with the CAD model's prediction", ds.images[index].file);
+                posed[index].pose = pose;
+            }
+        }
+    }
     let vision_ms = t_vision.elapsed().as_secs_f64() * 1e3;
 
     let mut rejected: Vec<(usize, String)> = Vec::new();
@@ -199,6 +247,7 @@ pub fn run(args: Args) -> Result<()> {
             "coupled": cal.coupled,
             "solve_ms": cal.solve_seconds * 1e3,
             "vision_ms": vision_ms,
+            "images_posed_with_model": posed_with_model,
             "total_ms": total_ms,
             "out": args.out.display().to_string(),
         });
@@ -211,6 +260,9 @@ pub fn run(args: Args) -> Result<()> {
     }
 
     println!("{} images in {}: {} posed, {} used by {method}, vision {:.0} ms", ds.images.len(), ds.root.display(), obs.len(), used.len(), vision_ms);
+    if posed_with_model > 0 {
+        println!("{posed_with_model} of them posed with the CAD model's predicted pose (vision alone refused them)");
+    }
     println!("leg  A_i (fixed frame, mm)               ±1σ (µm)             B_i (mobile frame, mm)              ±1σ (µm)             rms (µm)  cond");
     for l in &cal.legs {
         let mm = |v: &nalgebra::Vector3<f64>| format!("{:9.4} {:9.4} {:9.4}", v.x * 1e3, v.y * 1e3, v.z * 1e3);
@@ -246,6 +298,33 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// fixed_from_mobile that the CAD model's forward kinematics gives for an
+/// image with every leg at a listed limit; the Newton iteration starts from
+/// the posed image whose leg states differ least (the same assembly
+/// branch). `None` for an image with a free leg, or when no image is posed.
+fn predicted_pose(
+    model: &jointfree_kinematics::GoughStewart,
+    limits: &[(f64, f64)],
+    entry: &jointfree_scene::dataset::ImageEntry,
+    images: &[jointfree_scene::dataset::ImageEntry],
+    known: &[(usize, nalgebra::Isometry3<f64>)],
+) -> Option<nalgebra::Isometry3<f64>> {
+    use jointfree_kinematics::limits::LegState;
+    let q: Vec<f64> = entry
+        .legs
+        .iter()
+        .zip(limits)
+        .map(|(s, &(lo, hi))| match s {
+            LegState::Min => Some(lo),
+            LegState::Max => Some(hi),
+            LegState::Free => None,
+        })
+        .collect::<Option<Vec<f64>>>()?;
+    let differ = |k: usize| images[k].legs.iter().zip(&entry.legs).filter(|(a, b)| a != b).count();
+    let (_, guess) = known.iter().min_by_key(|(k, _)| differ(*k))?;
+    jointfree_kinematics::forward_kinematics(model, &q, guess, &jointfree_kinematics::FkOptions::default()).ok().map(|s| s.fixed_from_mobile)
 }
 
 /// An image from disk, or why not, in words that name the file.

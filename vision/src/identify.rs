@@ -547,13 +547,17 @@ fn identify_with(dots: &[RefinedDot], image: Option<&GrayImage>, camera: &Camera
                 return Ok(finish(h, (*s).max(0) as usize, runner_up, hyps.len(), true));
             }
         }
-        // 2. Negative evidence: the contender that leaves clearly fewer
-        // predicted dots missing from clear plate. Dots under an occluder
-        // or outside the image say nothing; a plate-coloured occluder looks
-        // like plate, hence the margin.
+        // 2. Negative evidence: among the contenders of the best score, the
+        // one that leaves clearly fewer predicted dots missing from clear
+        // plate than every other contender. Dots under an occluder or
+        // outside the image say nothing; a plate-coloured occluder looks
+        // like plate, hence the margin, and hence it never lifts a match of
+        // a lower score over a better one (over 8 x 560 occlusions that
+        // gave one wrong pose).
         if let Some(img) = image {
             let missing: Vec<usize> = contenders.iter().map(|(_, h)| missing_on_plate(img, camera, pattern, dots, &u, h)).collect();
-            if let Some((w, &m)) = missing.iter().enumerate().min_by_key(|x| *x.1) {
+            let top = contenders.iter().map(|c| c.0).max().unwrap_or(best_score);
+            if let Some((w, &m)) = missing.iter().enumerate().filter(|(i, _)| contenders[*i].0 == top).min_by_key(|x| *x.1) {
                 if missing.iter().enumerate().all(|(i, &o)| i == w || o >= m + params.missing_margin) {
                     let (s, h) = contenders[w];
                     return Ok(finish(h, s.max(0) as usize, runner_up, hyps.len(), false));

@@ -269,6 +269,35 @@ fn camera_and_pattern(s: &Scenario) -> (Camera, Pattern) {
     (s.camera_model(), s.pattern())
 }
 
+/// The fewest images of 70 that must be posed, per pattern (with or
+/// without a predicted pose 2 mm / 5 mrad off) and occlusion: the mean
+/// minus 3 sd of the posed count over `JOINTFREE_SEED=0..7`
+/// (mean [range] there: default bar 65.5 [63-67], +prior 69.6 [69-70]; cut
+/// frame 4.5 [0-8], +prior 7.5 [5-13]; hidden marker 41.0 [35-44], +prior
+/// 69.9 [69-70]; plate-coloured runs 58.9 [53-63], +prior 69.6 [69-70];
+/// dense bar 68.1 [66-70], +prior 69.8 [69-70]; cut frame 15.2 [13-19],
+/// +prior 46.1 [43-52]; hidden marker 57.8 [52-61], +prior 69.6 [69-70];
+/// plate-coloured runs 67.1 [65-68], +prior 68.1 [67-69]). On the default
+/// pattern a cut frame leaves too few dots in most cases (no pose is right).
+const MIN_POSED: [(&str, &str, usize); 16] = [
+    ("default", "bar", 61),
+    ("default+prior", "bar", 68),
+    ("default", "cut frame", 0),
+    ("default+prior", "cut frame", 0),
+    ("default", "hidden marker", 31),
+    ("default+prior", "hidden marker", 68),
+    ("default", "plate-coloured runs", 49),
+    ("default+prior", "plate-coloured runs", 68),
+    ("dense", "bar", 64),
+    ("dense+prior", "bar", 68),
+    ("dense", "cut frame", 9),
+    ("dense+prior", "cut frame", 37),
+    ("dense", "hidden marker", 48),
+    ("dense+prior", "hidden marker", 68),
+    ("dense", "plate-coloured runs", 64),
+    ("dense+prior", "plate-coloured runs", 65),
+];
+
 #[test]
 fn occluded_images_give_the_true_pose_or_none() {
     let base = seed_base();
@@ -305,5 +334,11 @@ fn occluded_images_give_the_true_pose_or_none() {
         println!("{name:<14} {kind:<20} {:>5} {:>6} {:>10} {:>6} {:>9.2}", t.cases, t.posed, t.ambiguous, t.wrong, t.worst_sigma);
     }
     assert!(failures.is_empty(), "{} wrong poses:\n{}", failures.len(), failures.join("\n"));
+    // Not a test that passes by refusing.
+    for (name, kind, t) in &rows {
+        let (_, _, min) = MIN_POSED.iter().find(|(n, k, _)| n == name && k == kind).expect("a bound for every row");
+        assert!(t.posed >= *min, "{name} {kind}: {} of {} posed ({:.0} %), the measured floor is {min}", t.posed, t.cases, 100.0 * t.share());
+    }
 }
+
 
