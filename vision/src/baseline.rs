@@ -63,7 +63,8 @@ pub fn baseline_dots(image: &GrayImage, polarity: Polarity) -> Result<Vec<Refine
 /// The plain pipeline on one image.
 pub fn baseline_pose(image: &GrayImage, camera: &Camera, pattern: &Pattern) -> Result<BaselinePose, VisionError> {
     let dots = baseline_dots(image, pattern.polarity)?;
-    let params = IdentifyParams { size_tolerance: 0.45, shape_tolerance: f64::INFINITY, ..Default::default() };
+    // The plain pipeline checks no shapes and no absolute size.
+    let params = IdentifyParams { size_tolerance: 0.45, shape_tolerance: f64::INFINITY, whole_shape_tolerance: f64::INFINITY, scale_tolerance: f64::INFINITY, ..Default::default() };
     let id = identify(&dots, camera, pattern, None, &params)?;
     let obj: Vector<Point3d> = id.dots.iter().map(|d| Point3d::new(pattern.dots[d.id].x, pattern.dots[d.id].y, 0.0)).collect();
     let img: Vector<Point2d> = id.dots.iter().map(|d| Point2d::new(d.centroid.x, d.centroid.y)).collect();

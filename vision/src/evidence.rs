@@ -32,7 +32,7 @@ pub(crate) struct PlateLevel {
 /// |v| = 1 (`m`, px). `false` when the region leaves the image, or anything
 /// but plate (a dot, an occluder of another grey, an edge) shows in it.
 pub(crate) fn clear_plate(image: &GrayImage, centre: &Point2<f64>, m: &Matrix2<f64>, plate: &PlateLevel) -> bool {
-    if !(plate.contrast > 0.0) || !centre.x.is_finite() || !centre.y.is_finite() {
+    if plate.contrast.is_nan() || plate.contrast <= 0.0 || !centre.x.is_finite() || !centre.y.is_finite() {
         return false;
     }
     let a = m * m.transpose();

@@ -6,9 +6,15 @@
 //! the pair predicts the nearby dots; a hypothesis that finds them grows by
 //! homography to the whole pattern. Matches count only when position and
 //! size agree (a marker dot of another radius breaks the symmetry of a
-//! grid). The best hypothesis must beat every conflicting one, otherwise
-//! the answer is [`VisionError::Ambiguous`], never a guess; a previous pose
+//! grid), and a match must predict the dots' own size (a grid's diagonal
+//! sub-lattice fits the positions of a corner of it, at half the area).
+//! The best hypothesis must beat every conflicting one, otherwise the
+//! answer is [`VisionError::Ambiguous`], never a guess; a previous pose
 //! (`prior`) settles ties and, when it predicts well, skips the search.
+//! Contenders are also told apart by the dots one of them matches just
+//! outside another's outline, and by dots predicted on clear plate where
+//! none is. A matched dot that an occluder's edge cuts keeps its identity
+//! and is left out of the pose.
 
 use jointfree_scene::{Camera, GrayImage, Pattern};
 use nalgebra::{Isometry3, Matrix2, Matrix3, Point2, Point3, Vector2};
@@ -27,11 +33,23 @@ pub struct IdentifyParams {
     pub position_tolerance: f64,
     /// Largest |ln(measured area / predicted area)|, relative to the median.
     pub size_tolerance: f64,
+    /// Largest |ln(median measured area / predicted area)| of a match. The
+    /// area is the dot's coverage, unbiased by blur, so a right match has
+    /// a ratio near 1; a match that puts the dots on a sub-lattice of the
+    /// pattern (a grid's diagonals, every other dot) predicts them half or
+    /// twice their size or less. ln √2 lies halfway.
+    pub scale_tolerance: f64,
     /// Image triangles tried before giving up.
     pub max_seeds: usize,
     /// Largest difference (Frobenius, unit-determinant moments) between a
     /// dot's measured ellipse shape and the one the match predicts.
     pub shape_tolerance: f64,
+    /// A matched dot is used for the pose only when its shape agrees with
+    /// the match's this closely (as `shape_tolerance`). Whole dots agree to
+    /// 0.001-0.003 on the renders; one that an occluder's edge cuts by a
+    /// tenth of its area is about 0.1 off, and its centroid by a good part
+    /// of a pixel.
+    pub whole_shape_tolerance: f64,
     /// A conflicting match whose score is within this of the best one's
     /// contends with it: the dots alone do not decide between them (one
     /// unexplained blob weighs 2, and a partly hidden dot can tip either way).
@@ -47,7 +65,7 @@ pub struct IdentifyParams {
 
 impl Default for IdentifyParams {
     fn default() -> Self {
-        Self { position_tolerance: 0.3, size_tolerance: 0.3, max_seeds: 12, shape_tolerance: 0.3, contention_margin: 2, prior_tolerance: 0.3, missing_margin: 2 }
+        Self { position_tolerance: 0.3, size_tolerance: 0.3, scale_tolerance: std::f64::consts::LN_2 / 2.0, max_seeds: 12, shape_tolerance: 0.3, whole_shape_tolerance: 0.05, contention_margin: 2, prior_tolerance: 0.3, missing_margin: 2 }
     }
 }
 
@@ -208,6 +226,9 @@ impl Ctx<'_> {
         let mut sorted = ratios.clone();
         sorted.sort_by(f64::total_cmp);
         let med = if sorted.is_empty() { 0.0 } else { sorted[sorted.len() / 2] };
+        if med.abs() > self.params.scale_tolerance {
+            return Vec::new();
+        }
         pairs
             .into_iter()
             .zip(ratios)
@@ -270,7 +291,14 @@ impl Ctx<'_> {
     /// whole dot of another size there (a plain dot where the match puts
     /// the marker) is round and counts.
     fn unexplained(&self, pairs: &[(usize, usize)], h: &Matrix3<f64>) -> usize {
-        let Some(hinv) = h.try_inverse() else { return 0 };
+        self.unexplained_within(pairs, h, (f64::NEG_INFINITY, 0.5)).len()
+    }
+
+    /// As [`Ctx::unexplained`], the blobs whose pattern-plane position lies
+    /// beyond the bounding box grown by `band.0` spacings and within the
+    /// box grown by `band.1`.
+    fn unexplained_within(&self, pairs: &[(usize, usize)], h: &Matrix3<f64>, band: (f64, f64)) -> Vec<usize> {
+        let Some(hinv) = h.try_inverse() else { return Vec::new() };
         let ratio_med = {
             let mut r: Vec<f64> = pairs.iter().map(|&(j, b)| self.area[b] / self.predicted_area(h, j)).collect();
             r.sort_by(f64::total_cmp);
@@ -292,18 +320,28 @@ impl Ctx<'_> {
         let med = areas.get(areas.len() / 2).copied().unwrap_or(0.0);
         let mut nn: Vec<f64> = self.pat_nn_dist.to_vec();
         nn.sort_by(f64::total_cmp);
-        let margin = 0.5 * nn.first().copied().unwrap_or(0.0);
+        let spacing = nn.first().copied().unwrap_or(0.0);
         let (lo, hi) = self.pat_box;
+        let inside = |q: &Vector2<f64>, m: f64| {
+            let m = m * spacing;
+            q.x > lo.x - m && q.y > lo.y - m && q.x < hi.x + m && q.y < hi.y + m
+        };
         (0..self.u.len())
             .filter(|b| !pairs.iter().any(|p| p.1 == *b))
             .filter(|&b| self.area[b] > med / 3.0 && self.area[b] < med * 3.0)
-            .filter(|&b| {
-                apply_homography(&hinv, &self.u[b])
-                    .map(|q| q.x > lo.x - margin && q.y > lo.y - margin && q.x < hi.x + margin && q.y < hi.y + margin)
-                    .unwrap_or(false)
-            })
+            .filter(|&b| apply_homography(&hinv, &self.u[b]).map(|q| inside(&q, band.1) && !(band.0.is_finite() && inside(&q, band.0))).unwrap_or(false))
             .filter(|&b| !partly_hidden(b))
-            .count()
+            .collect()
+    }
+
+    /// Whether blob `b` has the shape that `h` gives pattern dot `j` as
+    /// closely as a whole dot does: one that an occluder's edge cuts keeps
+    /// its identity but not its centroid, and is left out of the pose.
+    fn whole(&self, h: &Matrix3<f64>, j: usize, b: usize) -> bool {
+        let jac = homography_jacobian(h, &self.pat[j]);
+        let pred = jac * jac.transpose();
+        let det = pred.determinant();
+        det > 0.0 && (pred / det.sqrt() - self.shape[b]).norm() <= self.params.whole_shape_tolerance
     }
 
     /// Area (px²) the homography gives pattern dot `j`'s disc.
@@ -312,6 +350,16 @@ impl Ctx<'_> {
         (std::f64::consts::PI * self.pat_r[j] * self.pat_r[j] * det).max(1e-300)
     }
 }
+
+/// How far beyond the pattern's bounding box grown by half a spacing, in
+/// dot spacings, a contending match must explain the blobs that another
+/// contender matches as pattern dots. A match shifted or turned by a
+/// spacing leaves a row of real dots, or the marker, one spacing outside
+/// its box, where it counted for nothing and let such a match tie the
+/// right one (a 3x3 grid with two dots hidden and the marker in view).
+/// Blobs there that no contender matches (anything near the pattern) say
+/// nothing: counting them too refused 4 of 16 images with spurious blobs.
+const OUTLINE_REACH: f64 = 1.5;
 
 fn conflicts(a: &Hypothesis, b: &Hypothesis) -> bool {
     a.pairs.iter().any(|&(j, blob)| b.pairs.iter().any(|&(j2, blob2)| (blob == blob2) != (j == j2)))
@@ -345,8 +393,25 @@ fn identify_with(dots: &[RefinedDot], image: Option<&GrayImage>, camera: &Camera
         return Err(VisionError::TooFewDots { found, needed: crate::MIN_DOTS });
     }
     let u: Vec<Vector2<f64>> = dots.iter().map(|d| camera.undistort_pixel(&d.centroid).coords).collect();
-    let area: Vec<f64> = dots.iter().map(|d| d.area).collect();
-    let shape: Vec<Matrix2<f64>> = dots.iter().map(|d| d.moments / d.moments.determinant().max(1e-300).sqrt()).collect();
+    // Areas and shapes in ideal pixels, as the homography predicts them:
+    // the lens's Jacobian D (pixels) maps an ideal outline to the image, so
+    // moments M there are D⁻¹ M D⁻ᵀ here, and areas there |det D| times these.
+    let lens: Vec<Matrix2<f64>> = u
+        .iter()
+        .map(|q| {
+            let d = camera.distortion_jacobian(camera.pixel_to_normalized(&Point2::from(*q)));
+            Matrix2::new(camera.fx, 0.0, 0.0, camera.fy) * d * Matrix2::new(1.0 / camera.fx, 0.0, 0.0, 1.0 / camera.fy)
+        })
+        .collect();
+    let area: Vec<f64> = dots.iter().zip(&lens).map(|(d, l)| d.area / l.determinant().abs().max(1e-12)).collect();
+    let shape: Vec<Matrix2<f64>> = dots
+        .iter()
+        .zip(&lens)
+        .map(|(d, l)| {
+            let m = l.try_inverse().map(|li| li * d.moments * li.transpose()).unwrap_or(d.moments);
+            m / m.determinant().max(1e-300).sqrt()
+        })
+        .collect();
     let pat: Vec<Vector2<f64>> = pattern.dots.iter().map(|d| Vector2::new(d.x, d.y)).collect();
     let pat_r: Vec<f64> = pattern.dots.iter().map(|d| d.r).collect();
     let pat_nn = nearest_lists(&pat, 8);
@@ -369,7 +434,7 @@ fn identify_with(dots: &[RefinedDot], image: Option<&GrayImage>, camera: &Camera
     let orient = -face;
 
     let finish = |hyp: &Hypothesis, score: usize, runner_up: usize, hypotheses: usize, from_prior: bool| {
-        let mut ids: Vec<IdentifiedDot> = hyp.pairs.iter().map(|&(j, b)| IdentifiedDot { edge_extra_px: Some(dots[b].edge_extra_px), ..IdentifiedDot::new(j, dots[b].centroid, dots[b].covariance, dots[b].area) }).collect();
+        let mut ids: Vec<IdentifiedDot> = hyp.pairs.iter().filter(|&&(j, b)| ctx.whole(&hyp.h, j, b)).map(|&(j, b)| IdentifiedDot { edge_extra_px: Some(dots[b].edge_extra_px), ..IdentifiedDot::new(j, dots[b].centroid, dots[b].covariance, dots[b].area) }).collect();
         ids.sort_by_key(|d| d.id);
         Identification { dots: ids, homography: hyp.h, score, runner_up, hypotheses, from_prior }
     };
@@ -547,7 +612,23 @@ fn identify_with(dots: &[RefinedDot], image: Option<&GrayImage>, camera: &Camera
                 return Ok(finish(h, (*s).max(0) as usize, runner_up, hyps.len(), true));
             }
         }
-        // 2. Negative evidence: among the contenders of the best score, the
+        // 2. Dots that a contender leaves just outside its outline and
+        // another contender matches count against it, as unexplained blobs
+        // inside do. A right match has no pattern dot outside its outline:
+        // there, only a foreign blob that a wrong match takes for a dot
+        // counts against it.
+        let matched_elsewhere = |i: usize, b: usize| contenders.iter().enumerate().any(|(k, (_, h))| k != i && h.pairs.iter().any(|p| p.1 == b));
+        let adjusted: Vec<i64> = contenders
+            .iter()
+            .enumerate()
+            .map(|(i, (s, h))| s - 2 * ctx.unexplained_within(&h.pairs, &h.h, (0.5, OUTLINE_REACH)).into_iter().filter(|&b| matched_elsewhere(i, b)).count() as i64)
+            .collect();
+        let top = adjusted.iter().copied().max().unwrap_or(best_score);
+        if let [w] = adjusted.iter().enumerate().filter(|(_, &a)| a + params.contention_margin >= top).map(|(i, _)| i).collect::<Vec<_>>()[..] {
+            let (s, h) = contenders[w];
+            return Ok(finish(h, s.max(0) as usize, runner_up, hyps.len(), false));
+        }
+        // 3. Negative evidence: among the contenders of the best score, the
         // one that leaves clearly fewer predicted dots missing from clear
         // plate than every other contender. Dots under an occluder or
         // outside the image say nothing; a plate-coloured occluder looks

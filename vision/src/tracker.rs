@@ -59,6 +59,14 @@ fn check_size(image: &GrayImage, camera: &Camera) -> Result<(), VisionError> {
     Ok(())
 }
 
+/// Whether a detected dot has its projected disc's shape as closely as a
+/// whole dot does ([`IdentifyParams::whole_shape_tolerance`]): an
+/// occluder's edge across it moves its centroid.
+fn whole_shape(d: &RefinedDot, p: &crate::DiscProjection, params: &VisionParams) -> bool {
+    let (dm, pm) = (d.moments.determinant(), p.moments.determinant());
+    dm > 0.0 && pm > 0.0 && (d.moments / dm.sqrt() - p.moments / pm.sqrt()).norm() <= params.identify.whole_shape_tolerance
+}
+
 /// Keeps the dots whose measured area agrees with the modelled one, then
 /// adds detected dots that sit where unidentified pattern dots project.
 fn complete(est: &PoseEstimate, detected: &[RefinedDot], camera: &Camera, pattern: &Pattern, params: &VisionParams) -> Vec<IdentifiedDot> {
@@ -75,7 +83,7 @@ fn complete(est: &PoseEstimate, detected: &[RefinedDot], camera: &Camera, patter
         let tol = 0.25 * (p.area / std::f64::consts::PI).sqrt();
         let near = detected.iter().filter(|d| (d.centroid - p.centroid).norm() < tol).min_by(|a, b| (a.centroid - p.centroid).norm().total_cmp(&(b.centroid - p.centroid).norm()));
         if let Some(d) = near {
-            if (d.area / p.area).ln().abs() < params.area_tolerance && out.iter().all(|o| (o.centroid - d.centroid).norm() > 0.5) {
+            if (d.area / p.area).ln().abs() < params.area_tolerance && whole_shape(d, &p, params) && out.iter().all(|o| (o.centroid - d.centroid).norm() > 0.5) {
                 out.push(IdentifiedDot { edge_extra_px: Some(d.edge_extra_px), ..IdentifiedDot::new(id, d.centroid, d.covariance, d.area) });
             }
         }

@@ -62,6 +62,7 @@ fn paint(img: &mut GrayImage, bbox: (f64, f64, f64, f64), level: f64, noise: f64
 
 /// A band of `width` px through `c` along `dir`, from `-half_len` to `half_len`
 /// (a capsule: round ends), anti-aliased over a pixel.
+#[allow(clippy::too_many_arguments)]
 fn band(img: &mut GrayImage, c: Vector2<f64>, dir: Vector2<f64>, half_len: f64, width: f64, level: f64, noise: f64, rng: &mut ChaCha8Rng) {
     let d = dir.normalize();
     let reach = half_len + width;
@@ -106,7 +107,7 @@ fn grid_n(pat: &Pattern) -> usize {
 
 fn make_case(kind: &str, s: &Scenario, r: &mut Renderer, rng: &mut ChaCha8Rng, noise_seed: u64) -> Case {
     let (cam, pat) = (s.camera_model(), s.pattern());
-    let look = PatternLook::from_scenario(&s);
+    let look = PatternLook::from_scenario(s);
     let full = 255.0;
     let plate = s.pattern.plate_level * full;
     let noise = s.image.read_noise;
@@ -271,31 +272,31 @@ fn camera_and_pattern(s: &Scenario) -> (Camera, Pattern) {
 
 /// The fewest images of 70 that must be posed, per pattern (with or
 /// without a predicted pose 2 mm / 5 mrad off) and occlusion: the mean
-/// minus 3 sd of the posed count over `JOINTFREE_SEED=0..7`
-/// (mean [range] there: default bar 65.5 [63-67], +prior 69.6 [69-70]; cut
-/// frame 4.5 [0-8], +prior 7.5 [5-13]; hidden marker 41.0 [35-44], +prior
-/// 69.9 [69-70]; plate-coloured runs 58.9 [53-63], +prior 69.6 [69-70];
-/// dense bar 68.1 [66-70], +prior 69.8 [69-70]; cut frame 15.2 [13-19],
-/// +prior 46.1 [43-52]; hidden marker 57.8 [52-61], +prior 69.6 [69-70];
-/// plate-coloured runs 67.1 [65-68], +prior 68.1 [67-69]). On the default
+/// minus 3 sd of the posed count over `JOINTFREE_SEED=0..7`, rounded down
+/// (mean [range] there: default bar 65.8 [63-68], +prior 69.6 [69-70]; cut
+/// frame 4.6 [1-8], +prior 7.5 [5-13]; hidden marker 43.8 [39-47], +prior
+/// 69.9 [69-70]; plate-coloured runs 65.1 [62-67], +prior 69.6 [69-70];
+/// dense bar 68.1 [66-70], +prior 69.8 [69-70]; cut frame 16.8 [14-19],
+/// +prior 46.1 [43-52]; hidden marker 58.0 [53-61], +prior 69.5 [69-70];
+/// plate-coloured runs 66.6 [65-68], +prior 67.4 [65-69]). On the default
 /// pattern a cut frame leaves too few dots in most cases (no pose is right).
 const MIN_POSED: [(&str, &str, usize); 16] = [
     ("default", "bar", 61),
     ("default+prior", "bar", 68),
     ("default", "cut frame", 0),
     ("default+prior", "cut frame", 0),
-    ("default", "hidden marker", 31),
+    ("default", "hidden marker", 35),
     ("default+prior", "hidden marker", 68),
-    ("default", "plate-coloured runs", 49),
+    ("default", "plate-coloured runs", 60),
     ("default+prior", "plate-coloured runs", 68),
     ("dense", "bar", 64),
     ("dense+prior", "bar", 68),
-    ("dense", "cut frame", 9),
+    ("dense", "cut frame", 11),
     ("dense+prior", "cut frame", 37),
-    ("dense", "hidden marker", 48),
-    ("dense+prior", "hidden marker", 68),
-    ("dense", "plate-coloured runs", 64),
-    ("dense+prior", "plate-coloured runs", 65),
+    ("dense", "hidden marker", 49),
+    ("dense+prior", "hidden marker", 67),
+    ("dense", "plate-coloured runs", 63),
+    ("dense+prior", "plate-coloured runs", 63),
 ];
 
 #[test]
