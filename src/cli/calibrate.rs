@@ -51,9 +51,12 @@ pub struct Args {
     nominal: Option<PathBuf>,
 }
 
+/// An image's `fixed_from_mobile`, its covariance and reprojection RMS (px), or why not.
+type PoseResult = Result<(nalgebra::Isometry3<f64>, nalgebra::Matrix6<f64>, f64), String>;
+
 struct Posed {
     index: usize,
-    pose: Result<(nalgebra::Isometry3<f64>, nalgebra::Matrix6<f64>, f64), String>,
+    pose: PoseResult,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -126,7 +129,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut posed_with_model = 0usize;
     if let Some((model, limits)) = &nominal {
         let known: Vec<(usize, nalgebra::Isometry3<f64>)> = posed.iter().filter_map(|p| p.pose.as_ref().ok().map(|x| (p.index, x.0))).collect();
-        let retried: Vec<(usize, Result<(nalgebra::Isometry3<f64>, nalgebra::Matrix6<f64>, f64), String>)> = posed
+        let retried: Vec<(usize, PoseResult)> = posed
             .par_iter()
             .filter(|p| p.pose.is_err())
             .filter_map(|p| {
