@@ -41,7 +41,11 @@
 //!   [`DetectionDiagnostics::refused`].
 //! - [`identify`]: dots → which pattern dot each one is (any coplanar
 //!   pattern without rotational symmetry; missing dots, extra blobs, any
-//!   in-plane rotation), verified by a homography and dot sizes.
+//!   in-plane rotation), verified by a homography and dot sizes; matches
+//!   that the dots leave in contention are settled by a predicted pose or,
+//!   with [`identify_in_image`], by predicted dots missing from clear
+//!   plate, or refused as ambiguous. Dots an occluder's edge cuts are
+//!   identified but not handed to the pose.
 //! - [`estimate_pose`]: identified dots → pose (OpenCV IPPE, both planar
 //!   solutions tried, OpenCV LM refinement, then a weighted Gauss-Newton on
 //!   the model of each projected disc's *area centroid*: the perspective
