@@ -41,7 +41,11 @@
 //!   [`DetectionDiagnostics::refused`].
 //! - [`identify`]: dots → which pattern dot each one is (any coplanar
 //!   pattern without rotational symmetry; missing dots, extra blobs, any
-//!   in-plane rotation), verified by a homography and dot sizes.
+//!   in-plane rotation), verified by a homography and dot sizes; matches
+//!   that the dots leave in contention are settled by a predicted pose or,
+//!   with [`identify_in_image`], by predicted dots missing from clear
+//!   plate, or refused as ambiguous. Dots an occluder's edge cuts are
+//!   identified but not handed to the pose.
 //! - [`estimate_pose`]: identified dots → pose (OpenCV IPPE, both planar
 //!   solutions tried, OpenCV LM refinement, then a weighted Gauss-Newton on
 //!   the model of each projected disc's *area centroid*: the perspective
@@ -65,6 +69,7 @@ mod centroid;
 mod detect;
 mod error;
 pub mod bound;
+mod evidence;
 pub mod geometry;
 mod identify;
 pub mod overlay;
@@ -77,9 +82,9 @@ pub use centroid::{refine_dot, CentroidMethod, CentroidParams, DotRefusal, Ellip
 pub use detect::{detect_dots, Detection, DetectionDiagnostics, DotParams, Refusals};
 pub use error::VisionError;
 pub use geometry::{project_disc, DiscProjection};
-pub use identify::{identify, Identification, IdentifyParams};
+pub use identify::{identify, identify_in_image, Identification, IdentifyParams};
 pub use pose::{estimate_pose, pose_information_bound, IdentifiedDot, PoseDiagnostics, PoseEstimate, PoseParams};
-pub use tracker::{locate_pattern, PoseSource, Tracker, VisionParams};
+pub use tracker::{locate_pattern, locate_pattern_with_prior, PoseSource, Tracker, VisionParams};
 
 pub use jointfree_scene::{Camera, GrayImage, Pattern};
 

@@ -8,7 +8,7 @@ use nalgebra::{Isometry3, Point3};
 use crate::centroid::{refine_dot, DotRefusal, Ellipse};
 use crate::detect::{check_image, detect_dots, DotParams};
 use crate::geometry::project_disc;
-use crate::identify::{identify, IdentifyParams};
+use crate::identify::{identify_in_image, IdentifyParams};
 use crate::pose::{estimate_pose, IdentifiedDot, PoseEstimate, PoseParams};
 use crate::{RefinedDot, VisionError};
 
@@ -59,6 +59,14 @@ fn check_size(image: &GrayImage, camera: &Camera) -> Result<(), VisionError> {
     Ok(())
 }
 
+/// Whether a detected dot has its projected disc's shape as closely as a
+/// whole dot does ([`IdentifyParams::whole_shape_tolerance`]): an
+/// occluder's edge across it moves its centroid.
+fn whole_shape(d: &RefinedDot, p: &crate::DiscProjection, params: &VisionParams) -> bool {
+    let (dm, pm) = (d.moments.determinant(), p.moments.determinant());
+    dm > 0.0 && pm > 0.0 && (d.moments / dm.sqrt() - p.moments / pm.sqrt()).norm() <= params.identify.whole_shape_tolerance
+}
+
 /// Keeps the dots whose measured area agrees with the modelled one, then
 /// adds detected dots that sit where unidentified pattern dots project.
 fn complete(est: &PoseEstimate, detected: &[RefinedDot], camera: &Camera, pattern: &Pattern, params: &VisionParams) -> Vec<IdentifiedDot> {
@@ -75,7 +83,7 @@ fn complete(est: &PoseEstimate, detected: &[RefinedDot], camera: &Camera, patter
         let tol = 0.25 * (p.area / std::f64::consts::PI).sqrt();
         let near = detected.iter().filter(|d| (d.centroid - p.centroid).norm() < tol).min_by(|a, b| (a.centroid - p.centroid).norm().total_cmp(&(b.centroid - p.centroid).norm()));
         if let Some(d) = near {
-            if (d.area / p.area).ln().abs() < params.area_tolerance && out.iter().all(|o| (o.centroid - d.centroid).norm() > 0.5) {
+            if (d.area / p.area).ln().abs() < params.area_tolerance && whole_shape(d, &p, params) && out.iter().all(|o| (o.centroid - d.centroid).norm() > 0.5) {
                 out.push(IdentifiedDot { edge_extra_px: Some(d.edge_extra_px), psf: d.psf, ..IdentifiedDot::new(id, d.centroid, d.covariance, d.area) });
             }
         }
@@ -102,7 +110,7 @@ fn detect_and_pose(image: &GrayImage, camera: &Camera, pattern: &Pattern, prior:
             return Err(VisionError::TooBlurred { blurred, spread_px: crate::MAX_EDGE_SPREAD_PX, found, needed: crate::MIN_DOTS });
         }
         let attempt = (|| {
-            let id = identify(&det.dots, camera, pattern, prior, &params.identify)?;
+            let id = identify_in_image(image, &det.dots, camera, pattern, prior, &params.identify)?;
             let est = estimate_pose(&id.dots, camera, pattern, prior, &params.pose)?;
             let dots = complete(&est, &det.dots, camera, pattern, params);
             // The same measurements as posed (complete() rebuilds them, so
@@ -135,6 +143,18 @@ fn detect_and_pose(image: &GrayImage, camera: &Camera, pattern: &Pattern, prior:
 pub fn locate_pattern(image: &GrayImage, camera: &Camera, pattern: &Pattern, params: &VisionParams) -> Result<PoseEstimate, VisionError> {
     check_size(image, camera)?;
     detect_and_pose(image, camera, pattern, None, params)
+}
+
+/// As [`locate_pattern`], with a predicted pose of the pattern (the CAD
+/// model's forward kinematics for the commanded configuration, another
+/// sensor): it starts the pose fit, and where the dots leave contending
+/// matches it settles them when it predicts exactly one of them to within
+/// [`IdentifyParams::prior_tolerance`] of a dot spacing. A prediction off
+/// by a dot spacing or more gives a wrong match: the prior must be good to
+/// well under a spacing.
+pub fn locate_pattern_with_prior(image: &GrayImage, camera: &Camera, pattern: &Pattern, prior: &Isometry3<f64>, params: &VisionParams) -> Result<PoseEstimate, VisionError> {
+    check_size(image, camera)?;
+    detect_and_pose(image, camera, pattern, Some(prior), params)
 }
 
 /// Frame-to-frame pose of the pattern: windows around the dots predicted
