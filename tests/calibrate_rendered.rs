@@ -121,13 +121,12 @@ fn rendered_limit_images_calibrate_at_the_information_floor() {
     }
 }
 
-/// #14's realistic camera: blur 0.7 px, read and shot noise, vignetting,
-/// 8 bits; the 64 limit images at 10 µm stops over 8 image-noise draws,
+/// The `realistic` scenario's camera (#14): blur 0.7 px, read and shot
+/// noise, vignetting, 8 bits; the 64 limit images at 10 µm stops over 8 image-noise draws,
 /// joint-free against its floor, each draw's ratio printed.
 #[test]
 fn realistic_limit_images_calibrate_near_the_information_floor() {
-    let image = jointfree_scene::scenario::ImageSpec { blur_sigma: 0.7, read_noise: 2.0, full_well: 20000.0, vignetting: 0.2, ..Default::default() };
-    let mut b = Bench::with_image(image);
+    let mut b = Bench::with_image(Scenario::realistic_scenario().image);
     let seeds = 8u64;
     let (mut floor, mut got, mut chi) = ((0.0, 0.0), (0.0, 0.0), 0.0);
     let mut per_draw = Vec::new();

@@ -16,12 +16,16 @@ fn a_killed_run_leaves_a_readable_log() {
         .stderr(Stdio::null())
         .spawn()
         .expect("starts");
-    // Wait until some frames are on disk, then kill it without warning.
+    // Wait until several frames are on disk, then kill it without warning.
+    // Each frame carries its 1280x1024 8-bit image (1.3 MB): 400 kB, the
+    // old threshold, was reached with the first frame, and a kill then
+    // left 1 or 2 frames depending on the poll's phase.
+    let frame_bytes = 1280 * 1024;
     let start = Instant::now();
     loop {
-        std::thread::sleep(Duration::from_millis(200));
+        std::thread::sleep(Duration::from_millis(20));
         let size = std::fs::metadata(&log).map(|m| m.len()).unwrap_or(0);
-        if size > 400_000 || start.elapsed() > Duration::from_secs(60) {
+        if size > 6 * frame_bytes || start.elapsed() > Duration::from_secs(60) {
             break;
         }
         if let Ok(Some(status)) = child.try_wait() {

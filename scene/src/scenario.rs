@@ -14,6 +14,8 @@ use crate::{Camera, Pattern, Polarity, SceneError};
 pub const DEFAULT_SCENARIO: &str = include_str!("../scenarios/default.toml");
 /// The same rig with a dense 7x7 pattern.
 pub const DENSE_SCENARIO: &str = include_str!("../scenarios/dense.toml");
+/// The default rig through a realistic camera: blur, shot noise, vignetting.
+pub const REALISTIC_SCENARIO: &str = include_str!("../scenarios/realistic.toml");
 
 /// Where the sensor sits (section 2, Figs. 2-4).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -270,11 +272,19 @@ impl Scenario {
             .unwrap_or_else(|e| panic!("built-in scenario is invalid: {e}"))
     }
 
-    /// A built-in scenario by name (`default`, `dense`).
+    /// The built-in default rig seen through a realistic camera (blur σ
+    /// 0.7 px, shot and read noise, vignetting, 8 bits).
+    pub fn realistic_scenario() -> Self {
+        Self::from_toml_str(REALISTIC_SCENARIO, Path::new("<built-in realistic>"))
+            .unwrap_or_else(|e| panic!("built-in scenario is invalid: {e}"))
+    }
+
+    /// A built-in scenario by name (`default`, `dense`, `realistic`).
     pub fn builtin(name: &str) -> Option<Self> {
         match name {
             "default" => Some(Self::default_scenario()),
             "dense" => Some(Self::dense_scenario()),
+            "realistic" => Some(Self::realistic_scenario()),
             _ => None,
         }
     }
@@ -499,6 +509,10 @@ mod tests {
         assert_eq!(d.pattern().dots.len(), 9);
         assert_eq!((d.camera.width, d.camera.height), (1280, 1024));
         assert_eq!(Scenario::dense_scenario().pattern().dots.len(), 49);
+        // The realistic one is the default rig through another camera.
+        let r = Scenario::realistic_scenario();
+        assert_eq!((r.robot.clone(), r.pattern(), r.camera_model()), (d.robot.clone(), d.pattern(), d.camera_model()));
+        assert!(r.image.blur_sigma == 0.7 && r.image.full_well > 0.0 && r.image.vignetting > 0.0, "{:?}", r.image);
         // Serialising and parsing again gives the same scenario.
         let again = Scenario::from_toml_str(&d.to_toml_string(), Path::new("x")).expect("round trip");
         assert_eq!(again, d);
