@@ -39,6 +39,11 @@ fn detect_poses_every_foreign_image_better_than_the_plain_pipeline() {
         sr += dr * dr;
         let cov = row["covariance"].as_array().expect("6x6 covariance");
         assert_eq!(cov.len(), 6);
+        // The folder's renderer blurred by σ 0.6 px on the pixel grid
+        // (vision/tests/blur_efficiency.rs finds it from the pixels): the
+        // focus the fit reports.
+        let psf = row["psf_sigma_px"].as_f64().unwrap_or_else(|| panic!("{file}: no psf_sigma_px: {}", row["psf_sigma_px"]));
+        assert!((psf - 0.6).abs() < 0.05, "{file}: PSF σ {psf} px, the folder's is 0.6");
     }
     let (rt, rr) = ((st / 68.0).sqrt(), (sr / 68.0).sqrt());
     eprintln!("foreign-b via the CLI: {:.4} mm, {:.3} mrad RMS", rt * 1e3, rr * 1e3);

@@ -90,7 +90,16 @@ fn summary(file: &str, est: &PoseEstimate) -> Value {
         "covariance": cov,
         "ids": est.dots.iter().map(|d| d.id).collect::<Vec<_>>(),
         "mode": format!("{:?}", est.mode).to_lowercase(),
+        "psf_sigma_px": psf_sigma(est).map_or(Value::Null, |s| json!(s)),
     })
+}
+
+/// The median σ of the point-spread function the dots' blurred-edge fits
+/// found (px; `None` on sharp images): how far the camera is out of focus.
+fn psf_sigma(est: &PoseEstimate) -> Option<f64> {
+    let mut s: Vec<f64> = est.dots.iter().filter_map(|d| d.psf).map(|p| p.sigma()).filter(|v| v.is_finite()).collect();
+    s.sort_by(f64::total_cmp);
+    s.get(s.len() / 2).copied()
 }
 
 fn write_overlay(out: &Path, img: &GrayImage, ds: &Dataset, est: Option<&PoseEstimate>, params: &VisionParams) -> Result<()> {
