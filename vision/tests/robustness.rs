@@ -153,7 +153,9 @@ fn damaged_images_give_a_pose_within_5_sigma_or_an_error() {
 /// about the optical axis, with errors of 0.06-0.07 mm that repeat across draws (a
 /// bias of the blurred edges that the covariance does not carry), and 5.4σ
 /// once at 1 px. The contract's 5σ held for the default seed of the old
-/// stream only.
+/// stream only. With the blurred-edge fit, over 16 draws
+/// (`JOINTFREE_SEED=0..15`): worst 3.1-6.4σ, above 5σ in 7 of them; the
+/// bound stays.
 const HEAVY_BLUR_BOUND: f64 = 8.0;
 
 /// Blur applied after the sensor noise (1, 2.5 and 5 px): it leaves the
@@ -164,6 +166,13 @@ const HEAVY_BLUR_BOUND: f64 = 8.0;
 #[test]
 fn heavy_blur_gives_a_pose_within_5_sigma_or_an_error() {
     exercise(&["undamaged", "heavy blur"]);
+}
+
+/// The image-noise draw: `JOINTFREE_SEED=K` renders every image with
+/// another noise stream (0, the default, is the stream the README's table
+/// comes from).
+fn noise_draw() -> u64 {
+    std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0)
 }
 
 /// Renders, damages and poses the cases of the damage kinds in `kinds`.
@@ -224,7 +233,7 @@ fn exercise(kinds: &[&str]) {
     };
 
     for (k, pose) in poses.iter().enumerate() {
-        let f = r.render_pattern(&look, pose, &s.image, 800 + k as u64).expect("renders");
+        let f = r.render_pattern(&look, pose, &s.image, noise_draw() * 10_000 + 800 + k as u64).expect("renders");
         let truth = f.truth.camera_from_pattern;
         let n = f.truth.dots.len();
         assert!(f.truth.dots.iter().all(|d| d.visible), "pose {k}: the undamaged view must show every dot");
