@@ -75,12 +75,14 @@ fn rendered_limit_images_calibrate_at_the_information_floor() {
     for (rep, seeds) in [(1e-5, 8u64), (2e-6, 4)] {
         let (mut floor, mut got, mut chi) = ((0.0, 0.0), (0.0, 0.0), 0.0);
         let (mut worst_gap, mut zmax) = (0.0f64, 0.0f64);
+        let mut per_draw = Vec::new();
         for seed in 0..seeds {
             let (d, obs, chi2) = b.observe(rep, seed);
             chi += chi2 / seeds as f64;
             let f = sq_errors(&run(&d.with_true_poses(), Method::JointFree), &b.s);
             let jf = run(&obs, Method::JointFree);
             let g = sq_errors(&jf, &b.s);
+            per_draw.push(format!("{:.2}/{:.2}", (g.0 / f.0).sqrt(), (g.1 / f.1).sqrt()));
             floor = (floor.0 + f.0 / seeds as f64, floor.1 + f.1 / seeds as f64);
             got = (got.0 + g.0 / seeds as f64, got.1 + g.1 / seeds as f64);
             let jr = run(&obs, Method::Joints);
@@ -95,7 +97,7 @@ fn rendered_limit_images_calibrate_at_the_information_floor() {
         let r = |x: f64| x.sqrt() * 1e3;
         let (ra, rb) = (r(got.0) / r(floor.0), r(got.1) / r(floor.1));
         println!(
-            "stops {:.0} µm, {seeds} data sets: vision χ² per pose {chi:.2} (6 expected); joint-free A {:.4} mm vs floor {:.4} ({ra:.2}x), B {:.4} mm vs floor {:.4} ({rb:.2}x); joint-free vs joints: largest {:.4} mm, {zmax:.2} combined σ",
+            "stops {:.0} µm, {seeds} data sets: vision χ² per pose {chi:.2} (6 expected); joint-free A {:.4} mm vs floor {:.4} ({ra:.2}x), B {:.4} mm vs floor {:.4} ({rb:.2}x); joint-free vs joints: largest {:.4} mm, {zmax:.2} combined σ; per draw A/B {per_draw:?}",
             rep * 1e6,
             r(got.0),
             r(floor.0),
@@ -109,6 +111,11 @@ fn rendered_limit_images_calibrate_at_the_information_floor() {
         // (mean 1.17), B 1.06-1.18x and a largest difference of 2.5-3.4
         // combined σ. 288 coordinates are compared: the largest of 288
         // normal deviates exceeds 3σ half the time and 4σ 2 % of the time.
+        // Today's 8 draws, each on its own (printed): A 0.81-1.45x (sd
+        // 0.22), B 0.82-1.59x (sd 0.26), so an 8-draw mean spreads by 0.08
+        // (A) and 0.09 (B): the limits are the figures (1.17x, 1.15x) plus
+        // 2.4 and 1.7 of those. The draws are seeded: the figure is fixed,
+        // and the limit catches a loss of about 1.5 % in pose accuracy.
         assert!((4.0..9.0).contains(&chi), "vision covariance off: mean χ² {chi}");
         assert!(zmax < 4.0, "methods differ by {zmax:.2} combined σ");
         if rep >= 1e-5 {
