@@ -115,7 +115,7 @@ fn rendered_limit_images_calibrate_at_the_information_floor() {
         // 0.22), B 0.82-1.59x (sd 0.26), so an 8-draw mean spreads by 0.08
         // (A) and 0.09 (B): the limits are the figures (1.17x, 1.15x) plus
         // 2.4 and 1.7 of those. The draws are seeded: the figure is fixed,
-        // and the limit catches a loss of about 1.5 % in pose accuracy.
+        // and the limits catch a calibration 15 % (A) or 13 % (B) worse.
         assert!((4.0..9.0).contains(&chi), "vision covariance off: mean χ² {chi}");
         assert!(zmax < 4.0, "methods differ by {zmax:.2} combined σ");
         if rep >= 1e-5 {
