@@ -1,5 +1,7 @@
 //! The dot's edge: how wide it is spread (blur), the area a straight edge
-//! covers of a pixel, and the maximum-likelihood fit of a sharp edge.
+//! covers of a pixel, the maximum-likelihood fit of a sharp edge
+//! ([`edge_fit`]) and of a blurred one ([`blur_fit`], with its
+//! point-spread function, [`FittedPsf`], fitted or held).
 
 use jointfree_scene::GrayImage;
 use nalgebra::{Matrix2, Matrix6, Point2, Vector6};
@@ -195,7 +197,7 @@ pub(super) struct BlurFit {
     pub moments: Matrix2<f64>,
 }
 
-/// A blurred dot's point-spread function as [`blur_fit`] models it: a
+/// A blurred dot's point-spread function as the blurred-edge fit models it: a
 /// Gaussian of σ on the pixel's area, then the taps (w, 1 - 2w, w) along
 /// each axis of the pixel grid. A property of the camera's focus (and of
 /// any digital blur after it), shared by every dot of a frame.
@@ -254,12 +256,13 @@ pub(crate) fn blurred_coverage(t: f64, a: f64, b: f64, sigma: f64) -> (f64, f64,
 /// modelled as the plate's plane plus the contrast times the dot's
 /// coverage through a point-spread function of two parts: a continuous
 /// Gaussian of σ on the pixel's area (a lens out of focus:
-/// [`blurred_coverage`] at the pixel's distance from the ellipse) and a
+/// [`blurred_coverage_fast`] at the pixel's distance from the ellipse) and a
 /// 3-tap kernel (w, 1 - 2w, w) along each axis of the pixel grid (a
 /// digital blur after the sampling, which a renderer or a camera's
 /// processing applies; w = 0 without one). Fitted together, by damped
 /// Gauss-Newton over the pixels the blurred edge reaches: the centre, the
-/// edge's offset (the size), σ, w and the contrast's gain. The shape is
+/// edge's offset (the size), σ, w and the contrast's gain; the centre then
+/// comes from a second fit that holds the PSF found. The shape is
 /// the coverage moments' less the PSF's variance. Pixels are weighted by
 /// their noise, which may differ between plate and dot (shot noise).
 /// With `held` the PSF is not fitted but taken from it (the frame's other
