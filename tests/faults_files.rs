@@ -262,6 +262,27 @@ fn too_few_limit_poses_refuse_and_say_so_and_keep_the_previous_result() {
     assert_eq!(std::fs::read_to_string(&out).expect("read"), "previous result\n");
 }
 
+/// Enough limit images for the count (12 of them, joint-free needs 11 a
+/// leg) but too few for the closed-form start, whose linear system has 17
+/// unknowns: one equation an image.
+#[test]
+fn too_few_for_the_closed_form_start_refuse_and_say_so() {
+    let d = copy_foreign_b(true);
+    for k in 12..64 {
+        std::fs::remove_file(d.path().join(format!("images/limits_{k:02}.png"))).expect("rm");
+    }
+    let out = d.path().join("calib.toml");
+    std::fs::write(&out, "previous result\n").expect("write");
+    let err = refused(d.path(), &out, &[]);
+    assert!(
+        err.contains("too few or too similar poses: the closed-form start for leg 1 failed (12 equations for 17 linear unknowns)") && err.contains("52 rejected") && err.contains("nothing written"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read_to_string(&out).expect("read"), "previous result\n", "a refusal must not touch the previous calib.toml");
+    let v = json(&calibrate(d.path(), &out, &["--json"]));
+    assert!(v["error"].as_str().is_some_and(|e| e.contains("closed-form start for leg 1 failed")), "{v:#}");
+}
+
 #[test]
 fn degenerate_poses_refuse_and_say_so() {
     // Every limit image the same picture: 64 labels, one pose.
