@@ -230,6 +230,10 @@ fn reported_sigma_matches_monte_carlo_scatter() {
         let mean_ratio = ratios.iter().sum::<f64>() / ratios.len() as f64;
         println!("{method}: reported σ / Monte Carlo scatter over {trials} data sets: mean {mean_ratio:.3}, worst {worst:.3}");
         assert!((0.7..=1.3).contains(&worst), "{method}: a parameter's reported σ is {worst:.3}x its scatter");
+        // Each scatter from 80 data sets is itself uncertain by 1/√158 (8 %);
+        // the mean over the 42-48 parameters, by about 1.2 %: a reported σ
+        // off by more than 5 % on average is a defect, not chance.
+        assert!((mean_ratio - 1.0).abs() < 0.05, "{method}: reported σ / scatter {mean_ratio:.3} on average");
     }
 }
 
