@@ -163,8 +163,10 @@ const HEAVY_BLUR_BOUND: f64 = 8.0;
 /// background ring and carries into the covariance; at 5 px the edges
 /// spread beyond what the centroid model measures and vision refuses
 /// ("image too blurred"). Before both, a 5 px blur gave a pose 5.7σ off.
+/// The damage contract's 5σ does not hold here (see [`HEAVY_BLUR_BOUND`]):
+/// the bound is 8σ.
 #[test]
-fn heavy_blur_gives_a_pose_within_5_sigma_or_an_error() {
+fn heavy_blur_gives_a_pose_within_8_sigma_or_an_error() {
     exercise(&["undamaged", "heavy blur"]);
 }
 
