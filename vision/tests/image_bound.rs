@@ -22,7 +22,8 @@ use nalgebra::{Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 /// 2.5e-6 to 1e-5 (and grows with larger ones, 3.1 % at 2e-5 and 4.9 % at
 /// 4e-5: the difference smooths the edge); blurred, steps under 5e-6 drown
 /// in the 16-bit step. The bound is the exact formation's, so ratios to
-/// it measured on GPU renders are pessimistic by about 1 %.
+/// it measured on GPU renders are pessimistic by about 1 %. Mutation: the
+/// bound without the vignetting the images have gives 3.8 % (fails).
 #[test]
 fn image_bound_is_the_fisher_information_of_the_rendered_images() {
     let s = Scenario::default_scenario();
@@ -83,7 +84,8 @@ fn image_bound_is_the_fisher_information_of_the_rendered_images() {
 }
 
 /// The same against the analytic CPU image (`synthetic`, exact edge cells,
-/// f32 coverage), sharp: no GPU involved.
+/// f32 coverage), sharp: no GPU involved. Mutation: a 0.3 px Gaussian PSF
+/// in the bound, which the image does not have, gives 30 % (fails).
 #[test]
 fn image_bound_is_the_fisher_information_of_the_analytic_cpu_images() {
     use jointfree_vision::bound::Psf;
