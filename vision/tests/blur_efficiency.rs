@@ -152,7 +152,8 @@ fn foreign_b_model(ds: &jointfree_scene::dataset::Dataset, pose: &nalgebra::Isom
 /// plate and dot); drawn with the exact pixel area instead (16 x 16
 /// samples) they differ by 1.92: the 6 x 6 sampling's own error, about
 /// 1.1 grey levels RMS on every edge pixel, which no estimator can tell
-/// from the dot's position.
+/// from the dot's position. Mutation: 8 x 8 samples instead of 6 x 6
+/// leave 2.04 on the edge pixels (fails), 5 x 5 leave 2.40.
 #[test]
 fn foreign_b_was_drawn_with_6x6_samples_a_pixel_and_a_blur_on_the_pixel_grid() {
     let (ds, truth) = foreign_b();
@@ -244,7 +245,8 @@ const RATIO_FOREIGN_B: f64 = 1.980;
 /// noise (σ 1.53 + the 8-bit step, its levels), once with its 6 x 6
 /// samples and once with the exact pixel area (16 x 16). Exact, vision
 /// reaches the bound of the formation; with the 6 x 6 samples it is as far
-/// from it as on foreign-b itself: the gap is in the images.
+/// from it as on foreign-b itself: the gap is in the images. (The two
+/// asserts are each other's mutation: 1.12x against 2.03x.)
 #[test]
 fn foreign_b_redrawn_with_the_exact_pixel_area_is_posed_at_the_bound() {
     use jointfree_vision::bound::{ImageFormation, Psf};
