@@ -103,9 +103,23 @@ fn joint_free_reaches_its_information_floor() {
             floor.1 * 1e3
         );
         if px == 0.001 {
+            // The acceptance goal, at the pose noise where it holds.
             assert!(ra <= 1.15, "A: {ra:.3}x the floor (limit 1.15x)");
             assert!(rb <= 1.3, "B: {rb:.3}x the floor (limit 1.3x)");
         }
+        // Every level at what it achieves: over 5 sets of 12 data sets
+        // (seeds 0..60), the 12-set ratios were A 1.02-1.12 / B 1.01-1.09
+        // at 0.001 px, 1.13-1.23 / 1.08-1.20 at 0.002, 1.42-1.55 /
+        // 1.24-1.38 at 0.004 and 2.40-2.75 / 1.44-1.77 at 0.01 px (vision's
+        // noise on the 9-dot pattern, where it dominates the 10 µm stops);
+        // the limits are each level's mean + 4 sd.
+        let (la, lb) = match px {
+            p if p == 0.001 => (1.22, 1.18),
+            p if p == 0.002 => (1.33, 1.33),
+            p if p == 0.004 => (1.67, 1.53),
+            _ => (3.16, 2.13),
+        };
+        assert!(ra <= la && rb <= lb, "PnP noise {px} px: A {ra:.3}x, B {rb:.3}x the floor (limits {la}x, {lb}x)");
     }
 }
 
