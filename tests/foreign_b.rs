@@ -106,7 +106,8 @@ fn foreign_b_calibrates_from_every_image_and_beats_the_plain_pipeline() {
     // (0.028 mm, 0.31 mrad, A 0.27, B 0.17) are far above them. (Before
     // the blurred-edge centroid: 0.01066 mm, 0.1978 mrad; A 0.2359
     // (0.3711), B 0.0378 (0.0559), joints 0.1401 / 0.0234: B's largest
-    // error grew to the floor's own, 0.0622.)
+    // error grew to the floor's own, 0.0622.) Mutation: without the
+    // blurred-edge fit, those older figures: the pose and A asserts fail.
     assert!(pose_t < 1.02 * 0.00937e-3 && pose_r < 1.02 * 0.1777e-3, "pose error {pose_t:e} m, {pose_r:e} rad");
     assert!(a_rms < 1.02 * 0.2144e-3 && a_max < 1.02 * 0.3228e-3, "joint-free A {a_rms:e} ({a_max:e})");
     assert!(b_rms < 1.02 * 0.0380e-3 && b_max < 1.02 * 0.0615e-3, "joint-free B {b_rms:e} ({b_max:e})");

@@ -46,5 +46,7 @@ fn every_foreign_b_image_is_posed_closer_than_the_plain_pipeline() {
     // Fixed data, deterministic vision: the README's figure (0.00937 mm,
     // 0.1777 mrad; 0.01066 mm, 0.1978 mrad before the blurred-edge fit)
     // plus 2 % for floating point; the plain pipeline gives 0.028 mm, 0.31 mrad.
+    // Mutation: without the blurred-edge fit (the edge-band centroid on
+    // blurred dots, as before it) the figure is 0.01066 mm, 0.1978 mrad: fails.
     assert!(rt < 1.02 * 0.00937e-3 && rr < 1.02 * 0.1777e-3, "pose error RMS {rt} m, {rr} rad (README: 0.00937 mm, 0.1777 mrad)");
 }
