@@ -19,19 +19,30 @@ fn look(s: &Scenario) -> SyntheticParams {
     SyntheticParams { plate_level: s.pattern.plate_level, dot_level: s.pattern.dot_level, noise_sigma: s.image.read_noise, ..Default::default() }
 }
 
+/// The image-noise draw: `JOINTFREE_SEED=K` adds K x 10 000 to every
+/// image's noise seed (the bounds below come from the spread over K).
+fn draw() -> u64 {
+    std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0) * 10_000
+}
+
 fn contrast(s: &Scenario) -> f64 {
     (s.pattern.plate_level - s.pattern.dot_level).abs() * 255.0
 }
 
+/// The goal was 0.01 px. Over 8 noise draws (`JOINTFREE_SEED=0..7`) the
+/// corrected centroids are 0.00216-0.00243 px RMS on the default pattern
+/// (mean 0.00225, sd 0.00008) and 0.00275-0.00288 px on the dense one (mean
+/// 0.00281, sd 0.00005): the bounds are each mean + 4 sd. Mutation: the
+/// uncorrected centroid (the bias left in) is 0.068 / 0.034 px.
 #[test]
-fn centroids_after_bias_correction_are_within_0_01_px_rms() {
-    for s in [Scenario::default_scenario(), Scenario::dense_scenario()] {
+fn centroids_after_bias_correction_hold_their_measured_accuracy() {
+    for (s, bound) in [(Scenario::default_scenario(), 0.0026), (Scenario::dense_scenario(), 0.0030)] {
         let (cam, pat) = (s.camera_model(), s.pattern());
         let p = look(&s);
         let (mut se, mut sb, mut n) = (0.0, 0.0, 0usize);
         for (k, pose) in sweep(&s).iter().enumerate() {
             let (ideal, truth) = render_ideal(&cam, &pat, pose, &p);
-            let img = to_image(&ideal, cam.width, cam.height, &p, 100 + k as u64);
+            let img = to_image(&ideal, cam.width, cam.height, &p, draw() + 100 + k as u64);
             let est = locate_pattern(&img, &cam, &pat, &VisionParams::default()).unwrap_or_else(|e| panic!("{}: pose {k}: {e}", s.name));
             assert_eq!(est.dots_identified, pat.dots.len(), "{}: pose {k}", s.name);
             for d in &est.dots {
@@ -44,7 +55,7 @@ fn centroids_after_bias_correction_are_within_0_01_px_rms() {
         let rms = (se / n as f64).sqrt();
         let raw = (sb / n as f64).sqrt();
         eprintln!("{}: centroid error vs true projected centre over {n} dots: {rms:.5} px RMS after bias correction, {raw:.5} px before", s.name);
-        assert!(rms <= 0.01, "{}: {rms} px RMS > 0.01 px", s.name);
+        assert!(rms <= bound, "{}: {rms} px RMS > {bound} px", s.name);
         assert!(raw > 2.0 * rms, "{}: the perspective bias ({raw} px) should dwarf the corrected error ({rms} px)", s.name);
     }
 }
@@ -135,9 +146,14 @@ fn hidden_set(n: usize, count: usize, include: Option<usize>, exclude: Option<us
     ids
 }
 
+/// Over 8 noise draws (`JOINTFREE_SEED=0..7`) the ratio to the bound of
+/// the visible dots is 0.88-1.12 (mean 1.02, sd 0.09) with 3 of 9 hidden
+/// and 0.90-1.19 (mean 1.05, sd 0.13) with 15 of 49: eight frames a draw
+/// make it spread; the bounds are each mean + 4 sd (1.4 / 1.6; the goal
+/// was 2).
 #[test]
-fn thirty_percent_hidden_stays_within_2x_the_bound() {
-    for s in [Scenario::default_scenario(), Scenario::dense_scenario()] {
+fn thirty_percent_hidden_holds_its_measured_ratio_to_the_bound() {
+    for (s, limit) in [(Scenario::default_scenario(), 1.4), (Scenario::dense_scenario(), 1.6)] {
         let (cam, pat) = (s.camera_model(), s.pattern());
         let n = pat.dots.len();
         let hide = (0.3 * n as f64).round() as usize;
@@ -150,7 +166,7 @@ fn thirty_percent_hidden_stays_within_2x_the_bound() {
             let hidden = hidden_set(n, hide, marker_hidden.then_some(marker), (!marker_hidden).then_some(marker), 77 + k as u64);
             let p = SyntheticParams { hidden: hidden.clone(), ..look(&s) };
             let (ideal, _) = render_ideal(&cam, &pat, pose, &p);
-            let img = to_image(&ideal, cam.width, cam.height, &p, 500 + k as u64);
+            let img = to_image(&ideal, cam.width, cam.height, &p, draw() + 500 + k as u64);
             let visible: Vec<usize> = (0..n).filter(|i| !hidden.contains(i)).collect();
             let bound = pose_crb(&cam, &pat, pose, &visible, contrast(&s), sigma);
             let est = match locate_pattern(&img, &cam, &pat, &VisionParams::default()) {
@@ -171,7 +187,7 @@ fn thirty_percent_hidden_stays_within_2x_the_bound() {
             eff.add(&error_vector(&est.camera_from_pattern, pose), &bound);
         }
         eprintln!("{}: {hide} of {n} dots hidden: pose error / bound = {:.3} over 8 frames ({ambiguous} ambiguous in detection, posed by tracking)", s.name, eff.ratio());
-        assert!(eff.ratio() <= 2.0, "{}: {:.3} x the bound with 30 % hidden", s.name, eff.ratio());
+        assert!(eff.ratio() <= limit, "{}: {:.3} x the bound with 30 % hidden (limit {limit})", s.name, eff.ratio());
     }
 }
 
