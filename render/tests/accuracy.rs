@@ -44,6 +44,9 @@ fn tilted_poses() -> Vec<nalgebra::Isometry3<f64>> {
     poses
 }
 
+/// Mutation: comparing with the truth's projected centres instead of its
+/// area centroids fails by the perspective bias, up to 0.166 px here (the
+/// test asserts it exceeds 0.1 px, 50x the tolerance).
 #[test]
 fn centroids_and_areas_match_the_projected_discs_up_to_45_degrees() {
     let cam = camera();
@@ -70,6 +73,8 @@ fn bright_dots_on_a_dark_plate_are_as_exact() {
     assert!(c <= 0.002 && a <= 1e-3, "centroid {c} px, area {a}");
 }
 
+/// Mutation: the projected centres instead of the area centroids fail by
+/// up to 0.187 px through this lens (printed, and asserted large).
 #[test]
 fn distorted_centroids_match_the_truth_and_show_the_bias_against_projected_centres() {
     let cam = Camera { distortion: [-0.22, 0.09, 6e-4, -4e-4, -0.01], ..camera() };
