@@ -319,17 +319,33 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     // The likelihood's pixels: window index, plate, contrast, grey level.
     let mut obs: Vec<(usize, f64, f64, f64)> = Vec::with_capacity(2048);
     let mut needs_h = vec![false; nw * nh];
+    // Only the rows' spans near the edge need the distance: |dist| is at
+    // least the minor semi-axis times |s - 1| (s the Mahalanobis radius,
+    // 1 on the boundary), so pixels inside radius 1 - band/b are wholly in
+    // and those beyond 1 + band/b wholly out.
+    let (s_lo, s_hi) = (1.0 - band / b_ax, 1.0 + band / b_ax);
     for yy in 0..nh {
         let y = y0 + yy as i64;
         let dy = y as f64 - c0.y;
-        for xx in 0..nw {
+        let Some((xo0, xo1)) = span(&inv, c0.x, dy, s_hi) else { continue };
+        let (xa, xb) = ((iceil(xo0).max(x0) - x0) as usize, (ifloor(xo1).min(x1) - x0).max(-1));
+        if xb < xa as i64 {
+            continue;
+        }
+        let inner = if s_lo > 0.0 { span(&inv, c0.x, dy, s_lo) } else { None };
+        let (ia, ib) = inner.map(|(i0, i1)| (ifloor(i0) + 1 - x0, iceil(i1) - 1 - x0)).unwrap_or((1, 0));
+        for xx in xa..=xb as usize {
+            let idx = yy * nw + xx;
+            if (xx as i64) >= ia && (xx as i64) <= ib {
+                cov_img[idx][0] = 1.0;
+                continue;
+            }
             let x = x0 + xx as i64;
             let dx = x as f64 - c0.x;
             let (gx, gy) = (inv[(0, 0)] * dx + inv[(0, 1)] * dy, inv[(1, 0)] * dx + inv[(1, 1)] * dy);
             let gn = (gx * gx + gy * gy).sqrt();
             let sm = (dx * gx + dy * gy).max(0.0).sqrt();
             let dist = if gn > 0.0 { sm * (sm - 2.0) / gn } else { -1e3 };
-            let idx = yy * nw + xx;
             if dist < -band {
                 cov_img[idx][0] = 1.0;
             } else if dist <= band && gn > 0.0 {
