@@ -299,6 +299,9 @@ const MIN_POSED: [(&str, &str, usize); 16] = [
     ("dense+prior", "plate-coloured runs", 63),
 ];
 
+/// Mutation: `JF_NO_EVIDENCE=1` turns the negative evidence off; on seed 0
+/// the 3x3 hidden-marker row then drops from 35 posed to 0 and the 3x3 bar
+/// row from 66 to 29, and the asserted floors fail.
 #[test]
 fn occluded_images_give_the_true_pose_or_none() {
     let base = seed_base();
