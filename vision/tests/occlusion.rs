@@ -299,9 +299,11 @@ const MIN_POSED: [(&str, &str, usize); 16] = [
     ("dense+prior", "plate-coloured runs", 63),
 ];
 
-/// Mutation: `JF_NO_EVIDENCE=1` turns the negative evidence off; on seed 0
-/// the 3x3 hidden-marker row then drops from 35 posed to 0 and the 3x3 bar
-/// row from 66 to 29, and the asserted floors fail.
+/// `JF_NO_EVIDENCE=1` turns the negative evidence off. In the first
+/// version of these rules that dropped seed 0's 3x3 hidden-marker row from
+/// 35 posed to 0; since the area and outline rules, seeds 0 and 3 give the
+/// same table with it off: negative evidence settles none of these cases
+/// on its own any more (it is kept for what these occluders do not make).
 #[test]
 fn occluded_images_give_the_true_pose_or_none() {
     let base = seed_base();
