@@ -2,7 +2,7 @@
 //! ([`SensorKey`]), sensor.wgsl's uniform, the blur's weights, and the
 //! plate's exact output value.
 
-use jointfree_scene::scenario::ImageSpec;
+use jointfree_scene::scenario::{blur_radius, ImageSpec};
 use jointfree_scene::Camera;
 
 /// The sensor switches and output depth a pipeline is specialised for.
@@ -67,15 +67,6 @@ impl SensorKey {
     }
 }
 
-/// Half-width of the blur kernel: 3 σ (the weights are renormalised).
-pub(crate) fn blur_radius(sigma: f64) -> u32 {
-    if sigma > 0.0 {
-        (3.0 * sigma).ceil().max(1.0) as u32
-    } else {
-        0
-    }
-}
-
 #[repr(C)]
 #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 pub(crate) struct SensorGpu {
@@ -96,13 +87,11 @@ impl SensorGpu {
     /// seed and the frame index, vignetting about the principal point.
     pub(crate) fn new(c: &Camera, image: &ImageSpec, key: SensorKey, plate: f64, frame_index: u64) -> Self {
         let (w, h) = (c.width, c.height);
-        let corners = [(-0.5, -0.5), (w as f64 - 0.5, -0.5), (-0.5, h as f64 - 0.5), (w as f64 - 0.5, h as f64 - 0.5)];
-        let corner2 = corners.iter().map(|&(x, y)| (x - c.cx).powi(2) + (y - c.cy).powi(2)).fold(0.0, f64::max);
         let noise_key = splitmix(splitmix(image.seed) ^ frame_index.wrapping_mul(0xD1B5_4A32_D192_ED03));
         SensorGpu {
             size_keys: [w, h, noise_key as u32, (noise_key >> 32) as u32],
             center: [c.cx as f32, c.cy as f32],
-            inv_corner2: (1.0 / corner2.max(1.0)) as f32,
+            inv_corner2: (1.0 / c.farthest_corner2()) as f32,
             vignetting: image.vignetting as f32,
             exposure: image.exposure as f32,
             inv_full_well: if image.full_well > 0.0 { (1.0 / image.full_well) as f32 } else { 0.0 },
@@ -121,12 +110,9 @@ fn splitmix(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// The blur's normalised Gaussian weights, taps −radius..=radius.
-pub(crate) fn blur_weights(sigma: f64, radius: u32) -> Vec<f32> {
-    let r = radius as i64;
-    let raw: Vec<f64> = (-r..=r).map(|k| (-0.5 * (k as f64 / sigma).powi(2)).exp()).collect();
-    let sum: f64 = raw.iter().sum();
-    raw.iter().map(|v| (v / sum) as f32).collect()
+/// The blur's normalised Gaussian weights ([`jointfree_scene::scenario::blur_taps`]), as the shader takes them.
+pub(crate) fn blur_weights(sigma: f64) -> Vec<f32> {
+    jointfree_scene::scenario::blur_taps(sigma).iter().map(|&v| v as f32).collect()
 }
 
 /// The plate's output value without noise or vignetting, exactly as the

@@ -213,6 +213,15 @@ impl Camera {
         self.normalized_to_pixel(self.undistort(self.pixel_to_normalized(p)))
     }
 
+    /// The squared distance from the principal point to the farthest image
+    /// corner, px² (at least 1): vignetting's scale, which reaches its full
+    /// loss there.
+    pub fn farthest_corner2(&self) -> f64 {
+        let (w, h) = (self.width as f64, self.height as f64);
+        let corners = [(-0.5, -0.5), (w - 0.5, -0.5), (-0.5, h - 0.5), (w - 0.5, h - 0.5)];
+        corners.iter().map(|&(x, y)| (x - self.cx).powi(2) + (y - self.cy).powi(2)).fold(1.0, f64::max)
+    }
+
     /// Whether a pixel lies in the image (OpenCV convention: the image
     /// covers [-0.5, width - 0.5] x [-0.5, height - 0.5]).
     pub fn contains(&self, p: &Point2<f64>) -> bool {

@@ -175,6 +175,30 @@ impl Default for ImageSpec {
     }
 }
 
+/// Half-width of the image blur's kernel, px: 3σ rounded up, at least 1
+/// (0 without blur).
+pub fn blur_radius(sigma: f64) -> u32 {
+    if sigma > 0.0 {
+        (3.0 * sigma).ceil().max(1.0) as u32
+    } else {
+        0
+    }
+}
+
+/// The image blur's normalised Gaussian weights on the pixel grid, taps
+/// −[`blur_radius`]..=[`blur_radius`] (`[1]` without blur): what the
+/// renderer applies after the pixel's area, and what the image-formation
+/// bound models for its images.
+pub fn blur_taps(sigma: f64) -> Vec<f64> {
+    let r = blur_radius(sigma) as i64;
+    if r == 0 {
+        return vec![1.0];
+    }
+    let raw: Vec<f64> = (-r..=r).map(|k| (-0.5 * (k as f64 / sigma).powi(2)).exp()).collect();
+    let sum: f64 = raw.iter().sum();
+    raw.iter().map(|v| v / sum).collect()
+}
+
 impl ImageSpec {
     /// The most blur the renderer's kernel holds, σ in pixels.
     pub const MAX_BLUR_SIGMA: f64 = 20.0;

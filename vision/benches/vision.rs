@@ -11,6 +11,7 @@
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use jointfree_scene::scenario::{blur_radius, blur_taps};
 use jointfree_scene::{GrayImage, Scenario};
 use jointfree_vision::baseline::baseline_pose;
 use jointfree_vision::bench::bench_figures;
@@ -18,18 +19,16 @@ use jointfree_vision::synthetic::{render, render_ideal, to_image, SyntheticParam
 use jointfree_vision::{locate_pattern, Tracker, VisionParams};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
-/// A Gaussian blur of σ px on the pixel grid (taps out to 3σ, normalised),
-/// as the renderer applies it.
+/// A Gaussian blur of σ px on the pixel grid, with the renderer's taps.
 fn blur(ideal: &[f32], w: usize, h: usize, sigma: f64) -> Vec<f32> {
-    let r = (3.0 * sigma).ceil() as i64;
-    let taps: Vec<f64> = (-r..=r).map(|k| (-0.5 * (k as f64 / sigma).powi(2)).exp()).collect();
-    let sum: f64 = taps.iter().sum();
+    let r = blur_radius(sigma) as i64;
+    let taps = blur_taps(sigma);
     let pass = |src: &[f32], dx: i64, dy: i64| -> Vec<f32> {
         let mut out = src.to_vec();
         for y in r..h as i64 - r {
             for x in r..w as i64 - r {
                 let v: f64 = (-r..=r).map(|k| taps[(k + r) as usize] * src[((y + k * dy) * w as i64 + x + k * dx) as usize] as f64).sum();
-                out[(y * w as i64 + x) as usize] = (v / sum) as f32;
+                out[(y * w as i64 + x) as usize] = v as f32;
             }
         }
         out

@@ -14,7 +14,7 @@
 //! quantisation step: [`ImageFormation`]. `tests/image_bound.rs` checks
 //! this against finite differences of the GPU renderer.
 
-use jointfree_scene::scenario::ImageSpec;
+use jointfree_scene::scenario::{blur_radius, blur_taps, ImageSpec};
 use jointfree_scene::{camera::PosePerturbation, pattern::Dot, Camera, Pattern};
 use nalgebra::{Isometry3, Matrix2, Matrix6, Point2, Point3, SMatrix, SVector, Vector2};
 
@@ -47,28 +47,15 @@ impl Psf {
         match *self {
             Psf::Sharp => 0.5,
             Psf::Gaussian(s) => 0.5 + 5.0 * s,
-            Psf::Sampled(s) => 0.5 + sampled_radius(s) as f64,
+            Psf::Sampled(s) => 0.5 + blur_radius(s) as f64,
         }
-    }
-}
-
-fn sampled_radius(sigma: f64) -> i64 {
-    if sigma > 0.0 {
-        (3.0 * sigma).ceil().max(1.0) as i64
-    } else {
-        0
     }
 }
 
 /// (offset, weight) of the renderer's blur taps.
 fn sampled_taps(sigma: f64) -> Vec<(f64, f64)> {
-    let r = sampled_radius(sigma);
-    if r == 0 {
-        return vec![(0.0, 1.0)];
-    }
-    let raw: Vec<f64> = (-r..=r).map(|k| (-0.5 * (k as f64 / sigma).powi(2)).exp()).collect();
-    let sum: f64 = raw.iter().sum();
-    (-r..=r).zip(raw).map(|(k, v)| (k as f64, v / sum)).collect()
+    let r = blur_radius(sigma) as i64;
+    (-r..=r).zip(blur_taps(sigma)).map(|(k, v)| (k as f64, v)).collect()
 }
 
 /// Φ, the standard normal distribution function.
@@ -203,9 +190,7 @@ fn dot_information<const P: usize>(
     // blurred edge at the pixel's distance from the projected ellipse.
     let inv = proj.moments.try_inverse()?;
     let sigma_eff = (formation.psf.variance() + 1.0 / 12.0).sqrt();
-    let (w, h) = (camera.width as f64, camera.height as f64);
-    let corners = [(-0.5, -0.5), (w - 0.5, -0.5), (-0.5, h - 0.5), (w - 0.5, h - 0.5)];
-    let corner2 = corners.iter().map(|&(x, y)| (x - camera.cx).powi(2) + (y - camera.cy).powi(2)).fold(1.0, f64::max);
+    let corner2 = camera.farthest_corner2();
     let mut info = SMatrix::<f64, P, P>::zeros();
     for ((x, y), g) in grad {
         let xy = Vector2::new(x as f64, y as f64);

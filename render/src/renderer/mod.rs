@@ -256,7 +256,7 @@ impl Renderer {
     /// packed row targets (one fragment pass).
     fn effects(&mut self, encoder: &mut wgpu::CommandEncoder, image: &ImageSpec, key: SensorKey) -> Packed {
         if key.radius > 0 {
-            let weights = blur_weights(image.blur_sigma, key.radius);
+            let weights = blur_weights(image.blur_sigma);
             self.queue.write_buffer(&self.weights_buf, 0, bytemuck::cast_slice(&weights));
         }
         let pipeline = self.post_pipeline(key);
