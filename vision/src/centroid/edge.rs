@@ -208,10 +208,28 @@ pub struct FittedPsf {
 }
 
 impl FittedPsf {
+    /// Both parts' variance together, px² along an axis.
+    pub fn variance(&self) -> f64 {
+        self.gaussian_sigma * self.gaussian_sigma + 2.0 * self.grid_weight
+    }
     /// Both parts' σ together, px (the PSF's standard deviation along an axis).
     pub fn sigma(&self) -> f64 {
-        (self.gaussian_sigma * self.gaussian_sigma + 2.0 * self.grid_weight).sqrt()
+        self.variance().sqrt()
     }
+}
+
+/// The PSF parameters of [`blur_fit`]'s θ = (cx, cy, offset, σ, w, gain).
+const PSF_PARAMS: [usize; 2] = [3, 4];
+
+/// Holds parameter `i` of a Gauss-Newton system: its row and column out,
+/// its step zero.
+fn hold_param(a: &mut Matrix6<f64>, g: &mut Vector6<f64>, i: usize) {
+    for j in 0..6 {
+        a[(i, j)] = 0.0;
+        a[(j, i)] = 0.0;
+    }
+    a[(i, i)] = 1.0;
+    g[i] = 0.0;
 }
 
 /// The profile across a straight edge blurred by a Gaussian PSF of σ and
@@ -377,6 +395,14 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         }
     };
     let mut theta = Vector6::new(0.0, 0.0, 0.0, s_start, w_start, 0.0);
+    let psf_of = |t: &Vector6<f64>| FittedPsf { gaussian_sigma: t[3], grid_weight: t[4] };
+    // The fit at θ, the centre's covariance from `cov` (over θ).
+    let result = |t: &Vector6<f64>, cov: &Matrix6<f64>| BlurFit {
+        center: Point2::new(c0.x + t[0], c0.y + t[1]),
+        covariance: cov.fixed_view::<2, 2>(0, 0).into_owned(),
+        psf: psf_of(t),
+        moments: own(psf_of(t).variance()),
+    };
     // Cost, JᵀWJ and JᵀWr at θ.
     let mut eval = |theta: &Vector6<f64>| -> (f64, Matrix6<f64>, Vector6<f64>) {
         let (ox, oy, off, sg, wt, gain) = (theta[0], theta[1], theta[2], theta[3], theta[4], theta[5]);
@@ -440,16 +466,7 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         // (and the gain) but for the profile's own curvature: from the
         // edge-band centroid, hundredths of a pixel away, Gauss-Newton
         // converges in two or three steps.
-        let hold = |a: &mut Matrix6<f64>, g: &mut Vector6<f64>| {
-            for i in [3usize, 4] {
-                for j in 0..6 {
-                    a[(i, j)] = 0.0;
-                    a[(j, i)] = 0.0;
-                }
-                a[(i, i)] = 1.0;
-                g[i] = 0.0;
-            }
-        };
+        let hold = |a: &mut Matrix6<f64>, g: &mut Vector6<f64>| PSF_PARAMS.iter().for_each(|&i| hold_param(a, g, i));
         let mut ok = true;
         for _ in 0..4 {
             let (mut a, mut g) = (jtj, jtr);
@@ -478,17 +495,10 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
             (cost, jtj, jtr) = (c2, j2, r2);
         }
         if ok {
-            let var = theta[3] * theta[3] + 2.0 * theta[4];
             // The PSF is known here: the information of the other four.
             let (mut a, mut g) = (jtj, jtr);
             hold(&mut a, &mut g);
-            let cov = a.cholesky()?.inverse();
-            return Some(BlurFit {
-                center: Point2::new(c0.x + theta[0], c0.y + theta[1]),
-                covariance: Matrix2::new(cov[(0, 0)], cov[(0, 1)], cov[(1, 0)], cov[(1, 1)]),
-                psf: FittedPsf { gaussian_sigma: theta[3], grid_weight: theta[4] },
-                moments: own(var),
-            });
+            return Some(result(&theta, &a.cholesky()?.inverse()));
         }
         (cost, jtj, jtr) = eval(&theta);
     }
@@ -504,14 +514,9 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
             a[(i, i)] = a[(i, i)] * (1.0 + lambda) + ridge;
         }
         // A PSF parameter held at its bound by the gradient leaves the step.
-        for (i, lo, hi) in [(3usize, 0.05, sigma_max), (4, 0.0, 0.3)] {
+        for (i, lo, hi) in [(PSF_PARAMS[0], 0.05, sigma_max), (PSF_PARAMS[1], 0.0, 0.3)] {
             if held.is_some() || (theta[i] <= lo && g[i] < 0.0) || (theta[i] >= hi && g[i] > 0.0) {
-                for j in 0..6 {
-                    a[(i, j)] = 0.0;
-                    a[(j, i)] = 0.0;
-                }
-                a[(i, i)] = 1.0;
-                g[i] = 0.0;
+                hold_param(&mut a, &mut g, i);
             }
         }
         let Some(ch) = a.cholesky() else {
@@ -547,25 +552,14 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         // the centre comes from the fit that holds the PSF it found. Its
         // covariance still carries the PSF's uncertainty (below, from the
         // free fit's information).
-        let psf = FittedPsf { gaussian_sigma: theta[3], grid_weight: theta[4] };
-        let info = jtj;
-        let cov = info.pseudo_inverse(1e-12 * info.norm()).ok()?;
-        let mut fit = blur_fit(image, ell, levels, sigma_guess, Some(psf))?;
-        fit.covariance = Matrix2::new(cov[(0, 0)], cov[(0, 1)], cov[(1, 0)], cov[(1, 1)]);
-        return Some(fit);
+        let cov = jtj.pseudo_inverse(1e-12 * jtj.norm()).ok()?;
+        let fit = blur_fit(image, ell, levels, sigma_guess, Some(psf_of(&theta)))?;
+        return Some(BlurFit { covariance: cov.fixed_view::<2, 2>(0, 0).into_owned(), ..fit });
     }
     // The centre block of the inverse information of all six parameters
     // (σ and w may be nearly confounded: that does not touch the centre,
     // which is orthogonal to them on a symmetric dot).
-    let info = jtj;
-    let cov = info.pseudo_inverse(1e-12 * info.norm()).ok()?;
-    let var = theta[3] * theta[3] + 2.0 * theta[4];
-    Some(BlurFit {
-        center: Point2::new(c0.x + theta[0], c0.y + theta[1]),
-        covariance: Matrix2::new(cov[(0, 0)], cov[(0, 1)], cov[(1, 0)], cov[(1, 1)]),
-        psf: FittedPsf { gaussian_sigma: theta[3], grid_weight: theta[4] },
-        moments: own(var),
-    })
+    Some(result(&theta, &jtj.pseudo_inverse(1e-12 * jtj.norm()).ok()?))
 }
 
 /// Φ(z) and φ(z) from one exponential (Abramowitz & Stegun 7.1.26: |error
