@@ -339,9 +339,12 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     let mut needs_h = vec![false; nw * nh];
     // Only the rows' spans near the edge need the distance: |dist| is at
     // least the minor semi-axis times |s - 1| (s the Mahalanobis radius,
-    // 1 on the boundary), so pixels inside radius 1 - band/b are wholly in
-    // and those beyond 1 + band/b wholly out.
-    let (s_lo, s_hi) = (1.0 - band / b_ax, 1.0 + band / b_ax);
+    // 1 on the boundary), so pixels inside radius 1 - d/b are wholly in and
+    // those beyond 1 + d/b wholly out, d the farther of the band and the
+    // likelihood's reach (with a held PSF of large w the reach is the
+    // farther).
+    let near = band.max(reach);
+    let (s_lo, s_hi) = (1.0 - near / b_ax, 1.0 + near / b_ax);
     for yy in 0..nh {
         let y = y0 + yy as i64;
         let dy = y as f64 - c0.y;
