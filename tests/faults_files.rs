@@ -234,14 +234,21 @@ fn sixteen_bit_rgb_and_rgba_images_are_read_and_posed() {
     assert_finite_calibration(&out);
 }
 
-#[test]
-fn too_few_limit_poses_refuse_and_say_so_and_keep_the_previous_result() {
+/// foreign-b with only its first `n` limit images on disk (the rest listed
+/// but missing), and a previous calib.toml that a refusal must leave alone.
+fn with_limit_images(n: usize) -> (tempfile::TempDir, std::path::PathBuf) {
     let d = copy_foreign_b(true);
-    for k in 8..64 {
+    for k in n..64 {
         std::fs::remove_file(d.path().join(format!("images/limits_{k:02}.png"))).expect("rm");
     }
     let out = d.path().join("calib.toml");
     std::fs::write(&out, "previous result\n").expect("write");
+    (d, out)
+}
+
+#[test]
+fn too_few_limit_poses_refuse_and_say_so_and_keep_the_previous_result() {
+    let (d, out) = with_limit_images(8);
     let err = refused(d.path(), &out, &[]);
     assert!(err.contains("too few poses at a joint limit") && err.contains("at least") && err.contains("56 rejected") && err.contains("nothing written"), "{err}");
     // The rejected images are listed, each named.
@@ -267,12 +274,7 @@ fn too_few_limit_poses_refuse_and_say_so_and_keep_the_previous_result() {
 /// unknowns: one equation an image.
 #[test]
 fn too_few_for_the_closed_form_start_refuse_and_say_so() {
-    let d = copy_foreign_b(true);
-    for k in 12..64 {
-        std::fs::remove_file(d.path().join(format!("images/limits_{k:02}.png"))).expect("rm");
-    }
-    let out = d.path().join("calib.toml");
-    std::fs::write(&out, "previous result\n").expect("write");
+    let (d, out) = with_limit_images(12);
     let err = refused(d.path(), &out, &[]);
     assert!(
         err.contains("too few or too similar poses: the closed-form start for leg 1 failed (12 equations for 17 linear unknowns)") && err.contains("52 rejected") && err.contains("nothing written"),
