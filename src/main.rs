@@ -48,6 +48,9 @@ enum Command {
     Demo(cli::demo::Args),
     /// Runs vision and calibration again on the images an MCAP log holds.
     Replay(cli::replay::Args),
+    /// The README's figure tables from the figures the tests and `bench`
+    /// recorded (scripts/report runs them all), and what moved.
+    Report(cli::report::Args),
     /// The simulated rig in its own process, behind the rig protocol (TCP):
     /// `jointfree servo --rig ADDR` drives it.
     RigSim(cli::rig_sim::Args),
@@ -79,6 +82,7 @@ fn main() -> Result<()> {
         Command::Bench(args) => cli::bench::run(args),
         Command::Demo(args) => cli::demo::run(args),
         Command::Replay(args) => cli::replay::run(args),
+        Command::Report(args) => cli::report::run(args),
         Command::RigSim(args) => cli::rig_sim::run(args),
     }
 }

@@ -119,11 +119,41 @@ fn rendered_limit_images_calibrate_at_the_information_floor() {
         assert!((4.0..9.0).contains(&chi), "vision covariance off: mean χ² {chi}");
         assert!(zmax < 4.0, "methods differ by {zmax:.2} combined σ");
         if rep >= 1e-5 {
-            assert!(ra <= 1.35, "A: {ra:.3}x the floor (limit 1.35x)");
-            assert!(rb <= 1.3, "B: {rb:.3}x the floor (limit 1.3x)");
+            let why = "the 8-draw figure plus 2.4 (A) and 1.7 (B) standard errors of an 8-draw mean";
+            jointfree_figures::figure!("accuracy.calib.rendered.a_floor", ra)
+                .what(format!("joint-free calibration from rendered images (default scenario, 10 µm stops), A_i / its information floor, {seeds} draws"))
+                .unit("x")
+                .at_most(1.35, why)
+                .goal_at_most(1.1)
+                .note(format!("A_i {:.4} mm RMS, floor {:.4}; per draw A/B {}", r(got.0), r(floor.0), per_draw.join(" ")))
+                .check();
+            jointfree_figures::figure!("accuracy.calib.rendered.b_floor", rb)
+                .what(format!("the same, B_i / its information floor, {seeds} draws"))
+                .unit("x")
+                .at_most(1.3, why)
+                .goal_at_most(1.25)
+                .note(format!("B_i {:.4} mm RMS, floor {:.4}", r(got.1), r(floor.1)))
+                .check();
         } else {
-            assert!(r(got.0) < 0.05 && r(got.1) < 0.05, "A {:.4} mm, B {:.4} mm RMS (limit 0.05 mm)", r(got.0), r(got.1));
-            assert!(worst_gap < 1e-4, "joint-free and joints differ by {worst_gap:e} m (limit 0.1 mm)");
+            let why = "the stops' goal (0.05 mm)";
+            jointfree_figures::figure!("accuracy.calib.rendered.2um.a", r(got.0))
+                .what(format!("the same with 2 µm stops, A_i RMS, {seeds} draws"))
+                .unit("mm RMS")
+                .digits(4)
+                .at_most(0.05, why)
+                .check();
+            jointfree_figures::figure!("accuracy.calib.rendered.2um.b", r(got.1))
+                .what(format!("the same with 2 µm stops, B_i RMS, {seeds} draws"))
+                .unit("mm RMS")
+                .digits(4)
+                .at_most(0.05, why)
+                .check();
+            jointfree_figures::figure!("accuracy.calib.rendered.2um.gap", worst_gap * 1e3)
+                .what("the same with 2 µm stops: joint-free vs joint readings, largest difference")
+                .unit("mm")
+                .digits(4)
+                .at_most(0.1, "the project's 0.1 mm")
+                .check();
         }
     }
 }

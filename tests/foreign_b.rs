@@ -109,12 +109,40 @@ fn foreign_b_calibrates_from_every_image_and_beats_the_plain_pipeline() {
     // error grew to the floor's own, 0.0622.) Mutation: without the
     // blurred-edge fit, those older figures: the pose and A asserts fail.
     assert!(pose_t < 1.02 * 0.00937e-3 && pose_r < 1.02 * 0.1777e-3, "pose error {pose_t:e} m, {pose_r:e} rad");
-    assert!(a_rms < 1.02 * 0.2144e-3 && a_max < 1.02 * 0.3228e-3, "joint-free A {a_rms:e} ({a_max:e})");
-    assert!(b_rms < 1.02 * 0.0380e-3 && b_max < 1.02 * 0.0615e-3, "joint-free B {b_rms:e} ({b_max:e})");
-    assert!(ja < 1.02 * 0.1154e-3 && jb < 1.02 * 0.0208e-3, "joint-reading A {ja:e}, B {jb:e}");
+    let why = "fixed data, deterministic pipeline: the figure plus 2 %";
+    jointfree_figures::figure!("accuracy.calib.foreign_b.a", a_rms * 1e3)
+        .what("foreign-b calibration, joint-free, A_i RMS")
+        .unit("mm")
+        .digits(4)
+        .at_most(1.02 * 0.2144, why)
+        .note(format!("largest {:.4} mm; floor (true poses) {:.4} mm; plain pipeline 0.27 mm", a_max * 1e3, fa_rms * 1e3))
+        .check();
+    assert!(a_max < 1.02 * 0.3228e-3, "joint-free A largest {a_max:e}");
+    jointfree_figures::figure!("accuracy.calib.foreign_b.b", b_rms * 1e3)
+        .what("foreign-b calibration, joint-free, B_i RMS")
+        .unit("mm")
+        .digits(4)
+        .at_most(1.02 * 0.0380, why)
+        .note(format!("largest {:.4} mm; floor {:.4} mm; plain pipeline 0.17 mm", b_max * 1e3, fb_rms * 1e3))
+        .check();
+    assert!(b_max < 1.02 * 0.0615e-3, "joint-free B largest {b_max:e}");
+    jointfree_figures::figure!("accuracy.calib.foreign_b.joints_a", ja * 1e3)
+        .what("foreign-b calibration with joint readings, A_i RMS")
+        .unit("mm")
+        .digits(4)
+        .at_most(1.02 * 0.1154, why)
+        .note(format!("B_i {:.4} mm", jb * 1e3))
+        .check();
+    assert!(jb < 1.02 * 0.0208e-3, "joint-reading B {jb:e}");
     // The README's 0.23 mm disagreement is below what the true poses give
     // (0.26 mm): no pipeline can reliably beat it. The methods must agree
     // within their combined 2σ and within 1.15x the true-pose disagreement.
     assert!(zmax < 2.0, "methods differ by {zmax:.2} combined σ");
-    assert!(disagreement < 1.15 * floor_disagreement, "methods disagree by {disagreement:e} m, true poses {floor_disagreement:e} m");
+    jointfree_figures::figure!("accuracy.calib.foreign_b.disagreement", disagreement * 1e3)
+        .what("foreign-b: joint-free vs joint readings, largest difference")
+        .unit("mm")
+        .digits(3)
+        .at_most(1.15 * floor_disagreement * 1e3, "1.15x what the true poses give, below which no pipeline can reliably go")
+        .note(format!("{:.3} mm with the true poses; {zmax:.2} combined σ", floor_disagreement * 1e3))
+        .check();
 }

@@ -130,6 +130,22 @@ fn table_1_with_the_joint_free_calibration_from_rendered_images() {
         assert!(v["model"].as_str().is_some_and(|m| m.starts_with("calibrated (joint-free")), "{}", v["model"]);
         let (tf, rf) = (num(&v, &["final_true", "translation_error"]), num(&v, &["final_true", "rotation_error"]));
         println!("joint-free calibration, λ = {gain}: final true {:.5} mm, {:.5} mrad", tf * 1e3, rf * 1e3);
-        assert!(tf <= 1.02 * t && rf <= 1.02 * r, "λ = {gain}: final true {tf} m, {rf} rad (README: {t}, {r})");
+        let why = "seeded end to end: the figure plus 2 %";
+        jointfree_figures::figure!(format!("accuracy.servo.table1.{gain}.translation"), tf * 1e3)
+            .what(format!("Table 1 from rendered pixels with the joint-free calibration, ideal actuators, λ = {gain}: true final error"))
+            .unit("mm")
+            .digits(4)
+            .at_most(1.02 * t * 1e3, why)
+            .goal_at_most(0.05)
+            .note(format!("paper: {} mm", match gain { "3" => "1.7", "8" => "0.6", _ => "0.7" }))
+            .check();
+        jointfree_figures::figure!(format!("accuracy.servo.table1.{gain}.rotation"), rf * 1e3)
+            .what(format!("the same, λ = {gain}: true final rotation error"))
+            .unit("mrad")
+            .digits(4)
+            .at_most(1.02 * r * 1e3, why)
+            .goal_at_most(0.2)
+            .note(format!("paper: {} mrad", match gain { "3" => "8", "8" => "3", _ => "4" }))
+            .check();
     }
 }

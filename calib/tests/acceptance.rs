@@ -119,7 +119,18 @@ fn joint_free_reaches_its_information_floor() {
             p if p == 0.004 => (1.67, 1.53),
             _ => (3.16, 2.13),
         };
-        assert!(ra <= la && rb <= lb, "PnP noise {px} px: A {ra:.3}x, B {rb:.3}x the floor (limits {la}x, {lb}x)");
+        let why = "mean + 4 sd of 5 sets of 12 data sets";
+        let mut fa = jointfree_figures::figure!(format!("accuracy.calib.floor_vs_pnp.{px}px.a"), ra)
+            .what(format!("joint-free calibration vs its floor, synthetic poses with vision-like correlated noise {px} px, 10 µm stops, 12 data sets: A_i"))
+            .unit("x")
+            .at_most(la, why);
+        let mut fb = jointfree_figures::figure!(format!("accuracy.calib.floor_vs_pnp.{px}px.b"), rb).what(format!("the same at {px} px: B_i")).unit("x").at_most(lb, why);
+        if px == 0.001 {
+            // The acceptance goal, asserted above, at the noise where it holds.
+            (fa, fb) = (fa.goal_at_most(1.15), fb.goal_at_most(1.3));
+        }
+        fa.check();
+        fb.check();
     }
 }
 
@@ -247,7 +258,13 @@ fn reported_sigma_matches_monte_carlo_scatter() {
         // Each scatter from 80 data sets is itself uncertain by 1/√158 (8 %);
         // the mean over the 42-48 parameters, by about 1.2 %: a reported σ
         // off by more than 5 % on average is a defect, not chance.
-        assert!((mean_ratio - 1.0).abs() < 0.05, "{method}: reported σ / scatter {mean_ratio:.3} on average");
+        jointfree_figures::figure!(format!("accuracy.calib.sigma_vs_monte_carlo.{method}"), mean_ratio)
+            .what(format!("calibration ({method}): reported 1σ / Monte Carlo scatter over {trials} data sets, mean over the parameters"))
+            .unit("x")
+            .at_least(0.95, "within 5 % (the mean's own spread is about 1.2 %); every parameter within 30 %")
+            .at_most(1.05, "within 5 % (the mean's own spread is about 1.2 %); every parameter within 30 %")
+            .note(format!("worst parameter {worst:.3}"))
+            .check();
     }
 }
 

@@ -91,7 +91,14 @@ fn errors_decay_exponentially_at_rate_lambda() {
         // A zero-order hold at period T decays as (1 − λT)^k: rate −ln(1 − λT)/T.
         let expected = -(1.0 - lambda * period).ln() / period;
         println!("λ = {lambda}: fitted rates {rate_t:.5} (translation), {rate_r:.5} (rotation), expected {expected:.5}");
-        assert!((rate_t / expected - 1.0).abs() < 2e-3, "translation rate {rate_t} vs {expected}");
+        jointfree_figures::figure!(format!("accuracy.control.decay_rate.{lambda}"), rate_t)
+            .what(format!("decoupling: fitted decay rate of the translation error at λ = {lambda} (period 1 ms)"))
+            .unit("1/s")
+            .digits(4)
+            .at_least(expected * (1.0 - 2e-3), format!("{expected:.4} expected with a zero-order hold, within 0.2 %"))
+            .at_most(expected * (1.0 + 2e-3), format!("{expected:.4} expected with a zero-order hold, within 0.2 %"))
+            .note(format!("rotation {rate_r:.4}"))
+            .check();
         assert!((rate_r / expected - 1.0).abs() < 2e-3, "rotation rate {rate_r} vs {expected}");
         // And it is λ itself to within the discretisation, λT/2.
         assert!((rate_t / lambda - 1.0).abs() < lambda * period, "rate {rate_t} vs λ {lambda}");

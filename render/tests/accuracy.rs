@@ -53,8 +53,19 @@ fn centroids_and_areas_match_the_projected_discs_up_to_45_degrees() {
     let mut r = renderer(&cam);
     let (c, a, bias) = worst_errors(&mut r, &cam, &look(), &tilted_poses(), "tilt");
     eprintln!("dark dots, tilts 0-45 deg: worst centroid error {c:.5} px (limit 0.002), worst area error {:.4} % (limit 0.1 %), perspective bias up to {bias:.3} px", a * 100.0);
-    assert!(c <= 0.002, "centroid error {c} px > 0.002 px");
-    assert!(a <= 1e-3, "area error {a} > 0.1 %");
+    // Noise-free: the bounds are the renderer's own accuracy goal.
+    jointfree_figures::figure!("accuracy.render.centroid", c)
+        .what("rendered dot centroid vs analytic, tilts to 45°, worst")
+        .unit("px")
+        .digits(4)
+        .at_most(0.002, "the renderer's goal (noise-free images)")
+        .check();
+    jointfree_figures::figure!("accuracy.render.area", a * 100.0)
+        .what("rendered dot area vs analytic ellipse, worst")
+        .unit("%")
+        .digits(4)
+        .at_most(0.1, "the renderer's goal (noise-free images)")
+        .check();
     // The test can tell: the bias it would have missed is 50x the tolerance.
     assert!(bias > 0.1, "perspective bias {bias}");
 }
@@ -201,7 +212,12 @@ fn edge_pixel_coverage_matches_the_exact_area() {
     }
     eprintln!("coverage of {edge_pixels} edge pixels: worst error {:.5} % of a pixel (limit 0.2 %)", worst * 100.0);
     assert!(edge_pixels > 200);
-    assert!(worst <= 0.002, "coverage error {worst}");
+    jointfree_figures::figure!("accuracy.render.coverage", worst * 100.0)
+        .what(format!("edge-pixel coverage vs exact area, worst of {edge_pixels} pixels"))
+        .unit("% of a pixel")
+        .digits(3)
+        .at_most(0.2, "the renderer's goal (noise-free images)")
+        .check();
 }
 
 #[test]

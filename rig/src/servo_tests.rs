@@ -231,6 +231,14 @@ fn calibration_error_sweep() {
             assert_eq!(ok, 1, "σ = 60 mm: {times:?}");
         }
     }
+    jointfree_figures::figure!("accuracy.servo.calibration_error", all_ok.last().copied().unwrap_or(0.0) * 1e3)
+        .what("robustness to calibration error: largest σ per axis of A_i, B_i at which 3 of 3 seeds converge")
+        .unit("mm")
+        .digits(0)
+        .at_least(0.05e3, "fixed seeds: the figure itself")
+        .at_most(0.05e3, "fixed seeds: the figure itself")
+        .note("1 of 3 at 60 mm, 0 of 3 at 80 mm")
+        .record();
     assert_eq!(all_ok, vec![0.005, 0.01, 0.02, 0.03, 0.04, 0.05], "σ at which all 3 seeds converge");
 }
 

@@ -27,6 +27,12 @@ pub struct Args {
     json: bool,
 }
 
+/// A speed figure for `jointfree report` (recorded when
+/// `JOINTFREE_FIGURES` names a file; see scripts/report).
+fn speed(key: &str, what: &str, v: f64, unit: &str) -> jointfree_figures::Figure {
+    jointfree_figures::Figure::new(format!("speed.{key}"), v, "`jointfree bench`").what(what).unit(unit)
+}
+
 /// A figure for the JSON object; a non-finite one is written as null.
 fn put(out: &mut Map<String, Value>, key: &str, v: f64) {
     out.insert(key.into(), json!(if v.is_finite() { Some(v) } else { None }));
@@ -59,6 +65,12 @@ pub fn run(args: Args) -> Result<()> {
     rows.push(("render", "baseline: full-frame 8x8 supersampling, one disc".into(), r.baseline_single_disc_fps, "fps"));
     rows.push(("render", "baseline: full-frame 8x8 supersampling, all dots".into(), r.baseline_fps, "fps"));
     rows.push(("render", "speed-up over the one-disc baseline".into(), r.pattern_fps / r.baseline_single_disc_fps, "x"));
+    speed("render.pattern", &format!("render: pattern only, {}x{}, exact AA, read-back", r.width, r.height), r.pattern_fps, "fps")
+        .digits(0)
+        .baseline("naive full-frame 8x8 supersampling of one disc", r.baseline_single_disc_fps)
+        .goal_at_least(500.0)
+        .record();
+    speed("render.scene", "render: full scene (legs, platform, base) with blur and noise", r.scene_fps, "fps").digits(0).goal_at_least(100.0).record();
 
     tracing::info!("vision benchmark");
     // Frames of the pattern moving along the servo task's path from its
@@ -91,6 +103,49 @@ pub fn run(args: Args) -> Result<()> {
     rows.push(("vision", "pose error, detection mode".into(), v.detect_translation_rms_m * 1e6, "µm RMS"));
     rows.push(("vision", "pose error, baseline".into(), v.baseline_translation_rms_m * 1e6, "µm RMS"));
     rows.push(("vision", "accuracy gain over the baseline (translation, rotation)".into(), gain_t.min(gain_r), "x (min)"));
+    let base = "SimpleBlobDetector + solvePnP ITERATIVE";
+    speed("vision.detect", &format!("vision: detection mode, {} dots, one core, {} frames of the moving pattern (the servo path)", s.pattern().dots.len(), v.frames), v.detect_ms, "ms")
+        .baseline(base, v.baseline_ms)
+        .goal_at_most(1.0)
+        .record();
+    speed("vision.track", "vision: tracking mode, one core, each frame from the tracker's pose of the previous frame", v.track_ms, "ms")
+        .baseline(base, v.baseline_ms)
+        .goal_at_most(0.2)
+        .record();
+    speed("vision.pose_error", "vision: pose error on the same frames, detection mode", v.detect_translation_rms_m * 1e6, "µm RMS")
+        .digits(2)
+        .baseline(base, v.baseline_translation_rms_m * 1e6)
+        .record();
+
+    // The same path blurred by σ 0.7 px (the realistic scenario's lens):
+    // the blurred-edge fit's cost, against the sharp frames above.
+    let mut blurred = s.image.clone();
+    blurred.blur_sigma = 0.7;
+    let (mut bimages, mut btruth) = (Vec::new(), Vec::new());
+    for k in 0..args.images.max(2) {
+        let pose = start * exp_twist(&(step * k as f64));
+        let cp = s.camera_from_pattern(&pose);
+        bimages.push(renderer.render_pattern(&look, &cp, &blurred, k as u64)?.image);
+        btruth.push(cp);
+    }
+    let vb = jointfree_vision::bench::bench_figures(&bimages, &btruth, &camera, &s.pattern(), 3);
+    put(&mut out, "vision_blurred_detect_ms", vb.detect_ms);
+    put(&mut out, "vision_blurred_track_ms", vb.track_ms);
+    put(&mut out, "baseline_vision_blurred_ms", vb.baseline_ms);
+    put(&mut out, "vision_blurred_translation_rms_m", vb.detect_translation_rms_m);
+    rows.push(("vision", "blurred σ 0.7 px: detection mode".into(), vb.detect_ms, "ms"));
+    rows.push(("vision", "blurred σ 0.7 px: tracking mode".into(), vb.track_ms, "ms"));
+    rows.push(("vision", "blurred σ 0.7 px: baseline".into(), vb.baseline_ms, "ms"));
+    speed("vision.blurred_detect", "vision: the same frames blurred by σ 0.7 px, detection mode", vb.detect_ms, "ms")
+        .baseline(base, vb.baseline_ms)
+        .goal_at_most(1.0)
+        .note(format!("{:.1}x the sharp frames' detection", vb.detect_ms / v.detect_ms))
+        .record();
+    speed("vision.blurred_track", "vision: the same blurred frames, tracking mode", vb.track_ms, "ms")
+        .baseline(base, vb.baseline_ms)
+        .goal_at_most(0.2)
+        .note(format!("{:.1}x the sharp frames' tracking; pose error {:.2} µm RMS", vb.track_ms / v.track_ms, vb.detect_translation_rms_m * 1e6))
+        .record();
 
     tracing::info!("calibration benchmark");
     let c = jointfree_calib::bench::run(7)?;
@@ -102,6 +157,12 @@ pub fn run(args: Args) -> Result<()> {
     rows.push(("calib", "solve, 1000 poses x 6 legs".into(), c.calib_solve_1000_ms, "ms"));
     rows.push(("calib", "baseline: finite-difference Jacobians".into(), c.baseline_fd_ms, "ms"));
     rows.push(("calib", "baseline: literal eq. 30 over all pairs".into(), c.baseline_eq30_pairs_ms, "ms"));
+    speed("calib.solve", "calib: solve, 64 poses x 6 legs", c.calib_solve_ms, "ms")
+        .baseline("literal eq. 30 over all 992 pairs", c.baseline_eq30_pairs_ms)
+        .goal_at_most(5.0)
+        .record();
+    speed("calib.solve_coupled", "calib: the same with pose covariances (coupled GLS)", c.calib_solve_coupled_ms, "ms").goal_at_most(5.0).record();
+    speed("calib.solve_1000", "calib: solve, 1000 poses x 6 legs", c.calib_solve_1000_ms, "ms").record();
 
     tracing::info!("closed-loop benchmark");
     drop(renderer);
@@ -132,6 +193,17 @@ pub fn run(args: Args) -> Result<()> {
     put(&mut out, "loop_full_scene_hz", full.loop_hz);
     rows.push(("loop", "closed loop, full-scene render + tracking".into(), full.loop_hz, "Hz"));
     out.insert("adapter".into(), Value::String(r.adapter.clone()));
+    speed("loop.noisy", "loop: closed loop, pattern-only render + tracking, with the scenario's sensor noise", l.loop_hz, "Hz")
+        .digits(0)
+        .note(format!("render {:.2} ms, vision {:.2} ms, control {:.0} µs a frame", l.render_ms, l.vision_ms, l.control_us))
+        .record();
+    speed("loop.noise_free", "loop: the same, images without sensor noise (the render draws only the dots)", nf.loop_hz, "Hz").digits(0).goal_at_least(300.0).record();
+    speed("loop.remote", "loop: the same against a rig in another thread over the rig protocol (TCP loopback, lock-step)", remote.loop_hz, "Hz")
+        .digits(0)
+        .baseline("the in-process loop", l.loop_hz)
+        .note(format!("capture to command at the rig {:.2} ms median, {:.2} ms 99th percentile", remote.latency_p50_ms, remote.latency_p99_ms))
+        .record();
+    speed("loop.full_scene", "loop: closed loop, full-scene render + tracking", full.loop_hz, "Hz").digits(0).record();
 
     if args.json {
         println!("{}", serde_json::to_string_pretty(&Value::Object(out))?);

@@ -8,6 +8,7 @@ pub mod detect;
 pub mod limits;
 pub mod render;
 pub mod replay;
+pub mod report;
 pub mod rig_sim;
 pub mod scenario;
 pub mod servo;

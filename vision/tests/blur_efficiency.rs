@@ -58,6 +58,7 @@ fn measure(s: &Scenario, frames: u64) -> (f64, f64, f64, usize) {
 /// with the covariance 1.4x too small.
 #[test]
 fn blurred_renders_are_posed_within_1_2x_of_the_image_bound_with_an_honest_covariance() {
+    let (mut ratios, mut owns) = (Vec::new(), Vec::new());
     for dense in [false, true] {
         for b in [0.5, 0.7, 1.0, 1.5] {
             let mut s = if dense { Scenario::dense_scenario() } else { Scenario::default_scenario() };
@@ -66,8 +67,35 @@ fn blurred_renders_are_posed_within_1_2x_of_the_image_bound_with_an_honest_covar
             eprintln!("[gpu] {} blur {b}: pose error / image bound {ratio:.3}, chi2/dof {chi2:.2}, error / own covariance {own:.3} ({n} frames)", s.name);
             assert!(ratio <= 1.2, "{} blur {b}: {ratio:.3} x the image bound", s.name);
             assert!((0.76..=1.21).contains(&own), "{} blur {b}: error / own covariance {own:.3}", s.name);
+            ratios.push(ratio);
+            owns.push(own);
         }
     }
+    // The worst of the 8 cases is what each case's assert holds.
+    let (lo, hi, mean) = spread(&ratios);
+    jointfree_figures::figure!("accuracy.vision.blurred.bound", hi)
+        .what("blurred renders (σ 0.5, 0.7, 1, 1.5 px; 9 dots and 7x7): pose error / image-formation bound, worst of 8 cases")
+        .unit("x")
+        .spread(lo, hi)
+        .at_most(1.2, "the goal, in every case")
+        .goal_at_most(1.2)
+        .note(format!("mean {mean:.3}"))
+        .record();
+    let (lo, hi, mean) = spread(&owns);
+    jointfree_figures::figure!("accuracy.vision.blurred.own_covariance", mean)
+        .what("the same: pose error / the estimator's own covariance, mean of 8 cases")
+        .unit("x")
+        .spread(lo, hi)
+        .at_least(0.76, "each case within mean ± 4 sd over 4 draws (0.76-1.21)")
+        .at_most(1.21, "each case within mean ± 4 sd over 4 draws (0.76-1.21)")
+        .record();
+}
+
+/// (smallest, largest, mean)
+fn spread(v: &[f64]) -> (f64, f64, f64) {
+    let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    (lo, hi, v.iter().sum::<f64>() / v.len() as f64)
 }
 
 #[test]
@@ -235,7 +263,13 @@ fn foreign_b_against_the_bound_of_its_image_formation() {
         (se / n as f64).sqrt()
     );
     // Fixed data, deterministic vision: the figures plus 2 %.
-    assert!(bound.ratio() < 1.02 * RATIO_FOREIGN_B, "{}", bound.ratio());
+    jointfree_figures::figure!("accuracy.vision.foreign_b.bound", bound.ratio())
+        .what("foreign-b (another program's folder) against the bound of its image formation (exact pixel area)")
+        .unit("x")
+        .at_most(1.02 * RATIO_FOREIGN_B, "fixed data, deterministic vision: the figure plus 2 %")
+        .goal_at_most(1.2)
+        .note(format!("bound {:.4} mm / {:.3} mrad RMS; its renderer averaged 6 x 6 point samples a pixel", (bt / m).sqrt() * 1e3, (br / m).sqrt() * 1e3))
+        .check();
     assert!(own.ratio() < 1.25 && own.ratio() > 0.8, "{}", own.ratio());
 }
 
@@ -273,7 +307,13 @@ fn foreign_b_redrawn_with_the_exact_pixel_area_is_posed_at_the_bound() {
         eprintln!("foreign-b redrawn with {n} x {n} samples a pixel: pose error / bound {:.3} over {} frames", eff.ratio(), eff.n);
         ratios.push(eff.ratio());
     }
-    assert!(ratios[0] <= 1.2, "exact area: {:.3} x the bound", ratios[0]);
+    jointfree_figures::figure!("accuracy.vision.foreign_b.redrawn_exact", ratios[0])
+        .what("foreign-b's formation redrawn from its truth with the exact pixel area: pose error / bound")
+        .unit("x")
+        .at_most(1.2, "the goal")
+        .goal_at_most(1.2)
+        .note(format!("{:.2}x redrawn with its 6 x 6 samples", ratios[1]))
+        .check();
     assert!(ratios[1] > 1.5, "6 x 6 samples: {:.3} x the bound", ratios[1]);
 }
 

@@ -48,5 +48,18 @@ fn every_foreign_b_image_is_posed_closer_than_the_plain_pipeline() {
     // plus 2 % for floating point; the plain pipeline gives 0.028 mm, 0.31 mrad.
     // Mutation: without the blurred-edge fit (the edge-band centroid on
     // blurred dots, as before it) the figure is 0.01066 mm, 0.1978 mrad: fails.
-    assert!(rt < 1.02 * 0.00937e-3 && rr < 1.02 * 0.1777e-3, "pose error RMS {rt} m, {rr} rad (README: 0.00937 mm, 0.1777 mrad)");
+    jointfree_figures::figure!("accuracy.vision.foreign_b.translation", rt * 1e3)
+        .what(format!("foreign-b (another program's folder): pose error, {n} of 68 images posed"))
+        .unit("mm RMS")
+        .digits(5)
+        .at_most(1.02 * 0.00937, "fixed data, deterministic vision: the figure plus 2 %")
+        .note("plain pipeline (SimpleBlobDetector + solvePnP) 0.028 mm")
+        .check();
+    jointfree_figures::figure!("accuracy.vision.foreign_b.rotation", rr * 1e3)
+        .what("foreign-b: pose error, rotation")
+        .unit("mrad RMS")
+        .digits(4)
+        .at_most(1.02 * 0.1777, "fixed data, deterministic vision: the figure plus 2 %")
+        .note("plain pipeline 0.31 mrad")
+        .check();
 }

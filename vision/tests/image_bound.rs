@@ -79,7 +79,15 @@ fn image_bound_is_the_fisher_information_of_the_rendered_images() {
             }
         }
         eprintln!("[gpu] blur {blur}: image bound vs renderer finite differences: largest relative difference {worst:.4}");
-        assert!(worst < 0.03, "blur {blur}: {worst}\nanalytic {analytic}\nfinite differences {fd}");
+        jointfree_figures::figure!(format!("accuracy.vision.image_bound.gpu_blur{blur}"), worst * 100.0)
+            .what(format!("the image-formation bound vs finite differences of the GPU renderer's images (blur {blur} px), largest relative difference"))
+            .unit("%")
+            .digits(2)
+            .at_most(3.0, "1.9-2.4 % measured, the same in every direction (the renderer's images respond 1.1 % less to a pose change; not yet explained)")
+            .check();
+        if worst >= 0.03 {
+            eprintln!("analytic {analytic}\nfinite differences {fd}");
+        }
     }
 }
 
@@ -120,5 +128,13 @@ fn image_bound_is_the_fisher_information_of_the_analytic_cpu_images() {
         ((v.transpose() * analytic * v)[0] / (v.transpose() * fd * v)[0] - 1.0).abs()
     }).fold(0.0, f64::max);
     eprintln!("image bound vs analytic CPU image finite differences: largest relative difference {worst:.4}; diag {:?}", (0..6).map(|k| format!("{:.4}", analytic[(k, k)] / fd[(k, k)])).collect::<Vec<_>>());
-    assert!(worst < 0.01, "{worst}\nanalytic {analytic}\nfinite differences {fd}");
+    jointfree_figures::figure!("accuracy.vision.image_bound.cpu", worst * 100.0)
+        .what("the image-formation bound vs finite differences of the analytic CPU images, largest relative difference")
+        .unit("%")
+        .digits(2)
+        .at_most(1.0, "the finite differences' own error")
+        .check();
+    if worst >= 0.01 {
+        eprintln!("analytic {analytic}\nfinite differences {fd}");
+    }
 }

@@ -339,11 +339,25 @@ fn occluded_images_give_the_true_pose_or_none() {
     for (name, kind, t) in &rows {
         println!("{name:<14} {kind:<20} {:>5} {:>6} {:>10} {:>6} {:>9.2}", t.cases, t.posed, t.ambiguous, t.wrong, t.worst_sigma);
     }
+    jointfree_figures::figure!("occlusion.wrong", failures.len() as f64)
+        .what(format!("wrong poses (a dot identified as another, or a pose 10σ or 1 mm off), of {} cases", rows.iter().map(|(_, _, t)| t.cases).sum::<usize>()))
+        .digits(0)
+        .at_most(0.0, "never a wrong pose")
+        .record();
     assert!(failures.is_empty(), "{} wrong poses:\n{}", failures.len(), failures.join("\n"));
     // Not a test that passes by refusing.
     for (name, kind, t) in &rows {
         let (_, _, min) = MIN_POSED.iter().find(|(n, k, _)| n == name && k == kind).expect("a bound for every row");
-        assert!(t.posed >= *min, "{name} {kind}: {} of {} posed ({:.0} %), the measured floor is {min}", t.posed, t.cases, 100.0 * t.share());
+        let (pattern, column) = match name.strip_suffix("+prior") {
+            Some(p) => (p, "with a predicted pose 2 mm / 5 mrad off"),
+            None => (name.as_str(), "no prediction"),
+        };
+        jointfree_figures::figure!(format!("occlusion.{pattern}.{kind}.{}", if name.ends_with("+prior") { "prior" } else { "plain" }), t.posed as f64)
+            .what(format!("{pattern}|{kind}|{column}"))
+            .digits(1)
+            .at_least(*min as f64, "mean - 3 sd over 8 draws")
+            .note(format!("of {} ({:.0} %)", t.cases, 100.0 * t.share()))
+            .check();
     }
 }
 

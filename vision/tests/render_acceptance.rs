@@ -54,7 +54,14 @@ fn rendered_centroids_after_bias_correction_hold_their_measured_accuracy() {
         let rms = (se / n as f64).sqrt();
         let raw = (sb / n as f64).sqrt();
         eprintln!("[gpu] {}: centroid error vs true projected centre over {n} dots: {rms:.5} px RMS after bias correction, {raw:.5} px before", s.name);
-        assert!(rms <= bound, "{}: {rms} px RMS > {bound} px", s.name);
+        jointfree_figures::figure!(format!("accuracy.vision.centroid.{}", s.name), rms)
+            .what(format!("vision centroid after bias correction, σ = 2 grey levels, tilts to 40° ({} pattern, {} dots)", s.name, pat.dots.len()))
+            .unit("px RMS")
+            .digits(5)
+            .at_most(bound, "mean + 4 sd over 8 noise draws")
+            .goal_at_most(0.01)
+            .note(format!("{raw:.3} px uncorrected"))
+            .check();
         assert!(raw > 2.0 * rms, "{}: bias {raw} px vs corrected {rms} px", s.name);
     }
 }
@@ -85,7 +92,13 @@ fn rendered_pose_is_within_1_2x_of_the_bound_and_the_bias_correction_helps() {
             }
         }
         eprintln!("[gpu] {}: pose error / Cramér-Rao bound {:.3} over {} frames; tilted poses without bias correction {:.3}", s.name, eff.ratio(), eff.n, unc.ratio());
-        assert!(eff.ratio() <= 1.2, "{}: {:.3} x the bound", s.name, eff.ratio());
+        jointfree_figures::figure!(format!("accuracy.vision.pose_bound.{}", s.name), eff.ratio())
+            .what(format!("vision pose error / Cramér-Rao bound ({} pattern, {} dots, {} frames)", s.name, pat.dots.len(), eff.n))
+            .unit("x")
+            .at_most(1.2, "the goal")
+            .goal_at_most(1.2)
+            .note(format!("{:.0}x without the bias correction", unc.ratio()))
+            .check();
         assert!(unc.ratio() > 1.5 * eff.ratio(), "{}: the bias correction should clearly help", s.name);
     }
 }
@@ -134,7 +147,12 @@ fn rendered_with_30_percent_hidden_holds_its_measured_ratio_to_the_bound() {
             eff.add(&error_vector(&est.camera_from_pattern, pose), &bound);
         }
         eprintln!("[gpu] {}: {hide} of {n} hidden: pose error / bound {:.3}", s.name, eff.ratio());
-        assert!(eff.ratio() <= limit, "{}: {:.3} x the bound (limit {limit})", s.name, eff.ratio());
+        jointfree_figures::figure!(format!("accuracy.vision.hidden30.{}", s.name), eff.ratio())
+            .what(format!("30 % of the dots hidden ({hide} of {n}): pose error / bound of the visible dots"))
+            .unit("x")
+            .at_most(limit, "mean + 4 sd over 8 noise draws")
+            .goal_at_most(1.2)
+            .check();
     }
 }
 
