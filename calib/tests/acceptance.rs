@@ -56,6 +56,8 @@ fn floor_and_noisy(r: &Rig, rep: f64, pnp: Option<f64>, seeds: std::ops::Range<u
     acc.map(|(a, b)| ((a / n as f64).sqrt(), (b / n as f64).sqrt()))
 }
 
+/// Mutation: the sign of the closed form's B column flipped (`+2 R_jᵀt_j`
+/// in linear.rs) leaves a start residual of 0.064 m on exact data (bound 1e-9 m): fails.
 #[test]
 fn closed_form_start_is_exact_on_exact_data_and_nominal_start_agrees() {
     let r = rig();
@@ -86,6 +88,9 @@ fn closed_form_start_is_exact_on_exact_data_and_nominal_start_agrees() {
     }
 }
 
+/// Mutation: the rotation part of the leg-length gradient on the pose
+/// negated (`u × R B` for `R B × u` in solve.rs `length_gradient`, which
+/// weights every residual) gives A 1.775x the floor at 0.004 px (limit 1.67x): fails.
 #[test]
 fn joint_free_reaches_its_information_floor() {
     let r = rig();
@@ -123,6 +128,9 @@ fn joint_free_reaches_its_information_floor() {
     }
 }
 
+/// Mutation: the joint refinement's residual covariance without its
+/// cross-leg terms (diagonal `G_j Σ_j G_jᵀ` in coupled.rs) gives a gain of
+/// 1.60x on A but 1.41x on B (limit 2.0x): fails.
 #[test]
 fn coupled_generalised_least_squares_beats_per_leg_fits() {
     // Realistic vision noise on the 9-dot pattern (0.01 px: 30 µm in depth,
@@ -148,6 +156,10 @@ fn coupled_generalised_least_squares_beats_per_leg_fits() {
     assert!(o.0 / g.0 > 1.5 && o.1 / g.1 > 2.0, "GLS gain only {:.2}x on A, {:.2}x on B", o.0 / g.0, o.1 / g.1);
 }
 
+/// Mutations: the pose covariances dropped (`cov: None` in solve.rs
+/// `select_rows`) give A 0.160 mm, B 0.100 mm RMS (limit 0.05 mm): fails;
+/// the joint offset's sign flipped (target `q − q0` in problem.rs) gives leg
+/// 4 q0 = 28.8 mm against the true 12.0 mm (limit 4σ): fails.
 #[test]
 fn two_micron_stops_give_50_um_and_the_two_methods_agree() {
     let r = rig();
@@ -184,6 +196,9 @@ fn two_micron_stops_give_50_um_and_the_two_methods_agree() {
     assert!(within >= 0.95 && zmax < 3.5, "{within} within 2σ, max {zmax}σ");
 }
 
+/// Mutation: the joint refinement's σ0² taken as cost / dof instead of
+/// 2 cost / dof (coupled.rs; every σ √2 too small) leaves 83 % of the
+/// differences within 2σ (limit 90 %): fails.
 #[test]
 fn joint_free_and_joints_agree_within_2_sigma_at_10_um() {
     let r = rig();
@@ -205,6 +220,8 @@ fn joint_free_and_joints_agree_within_2_sigma_at_10_um() {
     assert!(within >= 0.9, "{within}");
 }
 
+/// Mutation: the same σ0² = cost / dof (coupled.rs) gives joint-free σ /
+/// scatter of mean 0.705, worst 0.603 (limits 0.95-1.05, 0.7-1.3): fails.
 #[test]
 fn reported_sigma_matches_monte_carlo_scatter() {
     let r = rig();
@@ -251,6 +268,10 @@ fn reported_sigma_matches_monte_carlo_scatter() {
     }
 }
 
+/// Mutations: the Huber pass's solution discarded (solve.rs) leaves the A
+/// error at 0.1168 mm, the plain fit's (limit half of it): fails; the
+/// per-leg normalised residual without the row weight (`e / s`) flags no
+/// image (17 expected): fails.
 #[test]
 fn an_outlier_image_is_flagged_and_huber_resists_it() {
     let r = rig();
@@ -269,6 +290,9 @@ fn an_outlier_image_is_flagged_and_huber_resists_it() {
     assert!(er.0 < 0.5 * ep.0 && er.0 < 1.5 * ec.0, "Huber {:e} vs plain {:e}, clean {:e}", er.0, ep.0, ec.0);
 }
 
+/// Mutation: the nominal lower and upper limit swapped in problem.rs
+/// `Method::reading` gives IKM with the true limits an A error of 610.7 mm
+/// (limit 1.5x joint-free's 0.0347 mm): fails.
 #[test]
 fn ikm_needs_the_limit_values_the_joint_free_method_does_not() {
     let r = rig();
@@ -313,6 +337,10 @@ fn bad_input_is_named() {
     assert!(calibrate(&same, &CalibParams { start: Start::Nominal(Box::new(r.s.nominal_model())), ..CalibParams::default() }).is_err());
 }
 
+/// Mutations: the contract's `a` written from B (model.rs `to_contract`)
+/// fails the 1e-15 m read-back; the weak directions taken from the
+/// smallest covariance eigenvalues (solve.rs `identifiability_from_covariance`,
+/// the joint refinement's) no longer name q_min and q_max: fails.
 #[test]
 fn result_writes_the_contract() {
     let r = rig();
@@ -336,6 +364,10 @@ fn result_writes_the_contract() {
     assert!(names.contains(&"q_min") && names.contains(&"q_max"), "{names:?}");
 }
 
+/// Mutations: σ0² from the unweighted residuals (solve.rs) gives χ² 6.6e11
+/// (limit 60): fails; the covariance divided by the singular values rather
+/// than their squares (σ far too large) gives χ² 0.0 and failed only once
+/// the lower χ² bound (17.9) was added: before, a σ reported too large passed.
 #[test]
 fn the_simulated_robot_driven_into_its_stops_calibrates_within_its_sigma() {
     // The 64 configurations as an operator records them: every leg driven
@@ -363,7 +395,10 @@ fn the_simulated_robot_driven_into_its_stops_calibrates_within_its_sigma() {
         }
         assert!((l.extra_sigma - 1e-5).abs() < 0.35e-5, "leg {}: stop scatter estimated {:e}", l.leg, l.extra_sigma);
     }
-    // 36 normalised errors: χ²(36) is below 60 with 99 % probability.
+    println!("χ² of the 36 errors against the reported σ: {z2:.1}");
+    // 36 normalised errors: χ²(36) is below 60 with 99 % probability, and
+    // above 17.9 with 99.5 % (a σ reported too large passes the first alone).
     assert!(z2 < 60.0, "χ² of the errors against the reported σ: {z2:.1} (36 dof)");
+    assert!(z2 > 17.9, "χ² of the errors against the reported σ: {z2:.1} (36 dof): the σ are too large");
     assert!(c.outliers().is_empty(), "{:?}", c.outliers());
 }
