@@ -76,6 +76,11 @@ fn unsaturated(gain: Gain) -> ControllerConfig {
     ControllerConfig { gain, max_leg_speed: 1e3, tolerance_translation: 1e-12, tolerance_rotation: 1e-12, ..ControllerConfig::default() }
 }
 
+/// Mutation: the error's translation expressed in the fixed frame instead
+/// of the mobile one (`mRf`-rotated, interaction.rs `servo_error`) fits a
+/// translation rate of 2.963 against 3.0045 at λ = 3 (limit 0.2 %): fails.
+/// (Dropping the `−[t]× W⁻¹` coupling does not change ‖t‖'s rate, only its
+/// direction: the screw test below catches that one.)
 #[test]
 fn errors_decay_exponentially_at_rate_lambda() {
     let (gs, home, _) = hexapod();
@@ -98,6 +103,9 @@ fn errors_decay_exponentially_at_rate_lambda() {
     }
 }
 
+/// Mutation: the interaction inverse without its `−[t]× W⁻¹` coupling
+/// block (interaction.rs) drifts the translation direction by 0.278 rad
+/// (limit 2e-3): fails.
 #[test]
 fn translation_and_rotation_are_decoupled_along_a_screw() {
     // ᵐt_m* keeps its direction in m and the rotation keeps its axis: the
@@ -133,6 +141,9 @@ fn translation_and_rotation_are_decoupled_along_a_screw() {
     }
 }
 
+/// Mutation: D_inv evaluated at the goal instead of the measured pose
+/// (controller.rs) leaves the line by 2.16e-3 m and turns 7.5e-4 rad
+/// (limits 5.4e-6 m, 1e-5 rad): fails.
 #[test]
 fn pure_translation_follows_a_straight_line() {
     let (gs, home, _) = hexapod();
@@ -156,6 +167,9 @@ fn pure_translation_follows_a_straight_line() {
     assert!(off < 1e-4 * travel && turn < 1e-5, "off {off:e} m, turn {turn:e} rad");
 }
 
+/// Mutation: the settle test's translation mean taken on the whole 6-vector
+/// (`mean.norm() < tt`, controller.rs `is_settled`) converges late, at 4.62 s
+/// against 4.21 s, where the frame before would already have passed: fails.
 #[test]
 fn converges_and_then_rests() {
     let (gs, home, _) = hexapod();
@@ -181,6 +195,9 @@ fn converges_and_then_rests() {
     assert!(!(all && translation_part(&mean).norm() < 1e-6 && rotation_part(&mean).norm() < 1e-5));
 }
 
+/// Mutation: each leg clamped to the speed limit on its own instead of the
+/// command scaled as a whole (controller.rs) turns q̇ by cos 0.893 (limit
+/// 1 − 1e-14): fails.
 #[test]
 fn saturation_scales_all_legs_together() {
     let (gs, home, _) = hexapod();
@@ -202,6 +219,10 @@ fn saturation_scales_all_legs_together() {
     assert!((b.twist - a.twist * b.saturation).norm() < 1e-14);
 }
 
+/// Mutation: the margin added to the upper limit instead of taken off
+/// (controller.rs) stops with predicted 0.400539 m and legs at 0.399539 m
+/// (bounds 0.4000 and 0.3995): fails, since the two bounds were tightened
+/// from `predicted > 0.3995` and `q < 0.40` alone, which it passed.
 #[test]
 fn a_command_towards_a_joint_limit_stops_the_motion() {
     let (gs, home, limits) = hexapod();
@@ -215,12 +236,14 @@ fn a_command_towards_a_joint_limit_stops_the_motion() {
         panic!("expected a leg-limit stop, got {:?}", last.status);
     };
     assert_eq!(limit, 0.40);
-    assert!(predicted > 0.40 - 5e-4);
+    // The stop comes in the frame where the prediction crosses limit −
+    // margin: past it by at most one frame's travel at the speed limit.
+    assert!(predicted > 0.40 - 5e-4 && predicted <= 0.40 - 5e-4 + 0.05 * 0.01, "predicted {predicted}");
     assert_eq!(last.q_dot, [0.0; LEGS]);
-    // No leg went past its limit, and the stopped leg is the longest one.
+    // No leg came within the margin of its limit, and the stopped leg is the longest one.
     let q = gs.leg_lengths(r.poses.last().expect("frames"));
     let longest = (0..LEGS).max_by(|&i, &j| q[i].total_cmp(&q[j])).unwrap_or(0);
-    assert!(q.iter().all(|&v| v < 0.40), "{q:?}");
+    assert!(q.iter().all(|&v| v < 0.40 - 5e-4), "{q:?}");
     assert!((q[leg] - q[longest]).abs() < 1e-9, "leg {leg} stopped, leg {longest} longest: {q:?}");
     println!("stopped: {} (legs {q:?})", StopReason::LegLimit { leg, predicted, limit });
     // Latched until reset.
@@ -234,6 +257,8 @@ fn a_command_towards_a_joint_limit_stops_the_motion() {
     assert_eq!(ctl.step(Some(&pose), 0.01).status, Status::Servoing);
 }
 
+/// Mutation: D_inv evaluated at the goal instead of the measured pose
+/// (controller.rs) stops at home already (condition 14.49 > 12.01): fails.
 #[test]
 fn an_ill_conditioned_pose_stops_the_motion() {
     let (gs, home, _) = hexapod();
@@ -251,6 +276,8 @@ fn an_ill_conditioned_pose_stops_the_motion() {
     println!("home condition {cond:.2}, twisted {c2:.2}: {}", StopReason::IllConditioned { condition: c2, max: cond * 1.01 });
 }
 
+/// Mutation: `missing > max_missing_frames` for `>=` (controller.rs) holds a
+/// third frame (`Holding { missing: 3 }` for `PoseLost`): fails.
 #[test]
 fn a_missing_pose_holds_then_rests_then_resumes() {
     let (gs, home, _) = hexapod();
@@ -305,6 +332,8 @@ fn bad_settings_are_refused_by_name() {
     }
 }
 
+/// Mutation: the interaction inverse without its `−[t]× W⁻¹` coupling
+/// block (interaction.rs) drifts 0.338 rad with the coarse model (limit 0.3): fails.
 #[test]
 fn converges_with_a_coarse_model() {
     // Calibration need not be accurate (section 4): A_i, B_i off by 5 mm
@@ -324,6 +353,9 @@ fn converges_with_a_coarse_model() {
     assert!(drift > 1e-4 && drift < 0.3, "{drift}");
 }
 
+/// Mutation: D_inv evaluated at the goal instead of the measured pose
+/// (controller.rs) gives leg 0 q̇ 0.01272 against 0.00075 m/s by finite
+/// differences (limit 1e-8): fails.
 #[test]
 fn the_body_twist_moves_the_pose_as_the_kinematics_says() {
     // The sign convention shared with jointfree-kinematics: q̇ = D_inv τ
@@ -342,6 +374,8 @@ fn the_body_twist_moves_the_pose_as_the_kinematics_says() {
     }
 }
 
+/// Mutation: the settle window judged one frame short (`len + 1 <
+/// settle_frames`, controller.rs) converges at frame 8 (expected 9): fails.
 #[test]
 fn convergence_averages_the_measurement_noise() {
     // Poses scattered ±3 tolerances around the goal converge (the mean is
