@@ -184,6 +184,10 @@ mod tests {
     }
 
     proptest! {
+        /// Mutation: the Newton residual negated (`IKM(pose) − q`, forward.rs)
+        /// does not converge (residual 0.07-0.29 m after 50 iterations): fails.
+        /// (Newton with the step applied in the fixed frame, `exp(δ)·pose`, still
+        /// converges to 1e-10: a slower path to the same root, not a wrong answer.)
         #[test]
         fn inverse_then_forward_round_trip(m in small_motion()) {
             let (gs, home) = sample_robot();
@@ -195,6 +199,8 @@ mod tests {
             prop_assert!(dr <= 1e-10, "rotation error {dr:e}");
         }
 
+        /// Mutation: the rotation columns `u × B` for `B × u` give a relative
+        /// error of 2.0 (bound 1e-6): fails.
         #[test]
         fn d_inv_matches_finite_differences(m in small_motion(), dir in small_motion()) {
             let (gs, home) = sample_robot();
@@ -209,6 +215,8 @@ mod tests {
             prop_assert!(rel <= 1e-6, "relative error {rel:e}");
         }
 
+        /// Mutation: B re-expressed by the inverse of the frame change
+        /// (`in_frames`) changes the lengths (bound 1e-12): fails.
         #[test]
         fn leg_lengths_invariant_to_frame_changes(
             m in small_motion(), new_f in any_pose(), new_m in any_pose()
@@ -226,6 +234,8 @@ mod tests {
             }
         }
 
+        /// Mutation: the generic `differential_inverse` transposed fails the
+        /// equality.
         #[test]
         fn generic_trait_agrees_with_fixed_size(m in small_motion()) {
             let (gs, home) = sample_robot();
@@ -239,6 +249,8 @@ mod tests {
         }
     }
 
+    /// Mutation: A carried into the mobile frame without the translation
+    /// (`transform_vector`) gives 0.1391 m for 0.3918 m: fails.
     #[test]
     fn leg_lengths_equal_the_base_frame_distance() {
         // Independent computation of eq. 22: ‖fRm B + ftm − A‖ in the fixed frame.
@@ -251,6 +263,7 @@ mod tests {
         }
     }
 
+    /// Mutation: the refused leg named one-based (`leg: i + 1`) fails.
     #[test]
     fn limits_check_names_the_leg() {
         let lim = LegLimits::uniform(0.3, 0.4);

@@ -89,6 +89,8 @@ pub fn limit_poses(gs: &GoughStewart, limits: &LegLimits, home: &Isometry3<f64>)
 mod tests {
     use super::*;
 
+    /// Mutation: the bits read from the top (`index >> (LEGS − 1 − i)`) puts
+    /// leg 0 at its minimum in 0b000101: fails.
     #[test]
     fn states_follow_the_bit_convention() {
         let s = limit_states(0b000101);

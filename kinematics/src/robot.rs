@@ -338,6 +338,10 @@ mod tests {
         pose_distance(&r.pose(), &expected)
     }
 
+    /// Mutation: D_inv's rotation columns `u × B` for `B × u`
+    /// (gough_stewart.rs) leaves the workspace (FK does not converge): fails.
+    /// (Dropping the command's sign in `step_leg` passes: this twist lengthens
+    /// all six legs.)
     #[test]
     fn ideal_actuators_follow_the_screw() {
         let (t1, r1) = screw_error(1e-3, 1e-3);
@@ -348,6 +352,8 @@ mod tests {
         assert!((1.6..2.4).contains(&ratio), "error ratio {ratio} (expected ≈ 2)");
     }
 
+    /// Mutation: the friction as a threshold (the full command passed above
+    /// it, not command − friction speed) moves 3 mm (expected 2 mm): fails.
     #[test]
     fn dead_band_blocks_slow_commands() {
         let model = ActuatorModel { friction_speed: 1e-3, ..ActuatorModel::ideal() };
@@ -360,6 +366,8 @@ mod tests {
         assert!((r.leg_lengths()[0] - q0[0] - 2e-3).abs() < 1e-12);
     }
 
+    /// Mutation: the full play on each side (`half = backlash`) delays the
+    /// reversal by 2 mm: fails (bound 1e-9).
     #[test]
     fn backlash_delays_reversal() {
         let model = ActuatorModel { backlash: 1e-3, ..ActuatorModel::ideal() };
@@ -376,6 +384,7 @@ mod tests {
         assert!((q_up - r.leg_lengths()[1] - 1e-3).abs() < 1e-9);
     }
 
+    /// Mutation: the lag's transient term with its sign flipped fails (bound 1e-9).
     #[test]
     fn first_order_lag_reaches_63_percent_at_tau() {
         let model = ActuatorModel { time_constant: 0.1, ..ActuatorModel::ideal() };
@@ -388,35 +397,56 @@ mod tests {
         assert!((r.leg_lengths()[0] - q0 - expected).abs() < 1e-9);
     }
 
+    /// Mutation: the upper stop never redrawn on leaving gives a max-stop
+    /// scatter of 0 (bound 0.5σ): fails; pooled over both stops, as the test
+    /// was, it gave 0.7σ and passed.
     #[test]
     fn stops_hold_the_leg_and_scatter_by_the_repeatability() {
         let sigma = 1e-5;
         let model = ActuatorModel { limit_repeatability: sigma, ..ActuatorModel::ideal() };
         let mut r = robot(model, 1e-3);
         let lim = *r.limits();
-        let mut reached = Vec::new();
+        // Each stop on its own: the scatter pooled over the two would hide
+        // one that is never redrawn (0.7σ pooled).
+        let mut reached = [Vec::new(), Vec::new()];
         for k in 0..40 {
             let at_max = [k % 2 == 0; 6];
             r.drive_to_limits(at_max, 0.05).expect("limits reachable");
             let q = r.leg_lengths();
             let nominal = if at_max[0] { lim.max[0] } else { lim.min[0] };
-            reached.push(q[0] - nominal);
+            reached[usize::from(at_max[0])].push(q[0] - nominal);
             assert_eq!(r.at_stop()[0], Some(at_max[0]));
         }
-        let mean = reached.iter().sum::<f64>() / reached.len() as f64;
-        let sd = (reached.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (reached.len() - 1) as f64).sqrt();
-        assert!(sd > 0.5 * sigma && sd < 1.6 * sigma, "scatter {sd:e} vs σ {sigma:e}");
+        for (side, v) in ["min", "max"].iter().zip(&reached) {
+            let mean = v.iter().sum::<f64>() / v.len() as f64;
+            let sd = (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt();
+            println!("{side} stop: scatter {sd:e} over {} approaches (σ {sigma:e})", v.len());
+            // 20 approaches: the sample σ is within 0.5-1.6 σ with > 99.9 %.
+            assert!(sd > 0.5 * sigma && sd < 1.6 * sigma, "{side} stop: scatter {sd:e} vs σ {sigma:e}");
+        }
     }
 
+    /// Mutations: B left unperturbed gives B 0 (bound 0.95-1.05e-3): fails;
+    /// σ per point instead of per axis gives 5.7e-4: fails. Both passed the
+    /// one-seed 0.5-1.6σ test this replaces.
     #[test]
     fn perturbation_has_the_requested_size() {
+        // A and B each over 200 seeds (3600 draws each): the RMS per axis is
+        // within 1/√7200 = 1.2 % of σ (1σ), so ±5 % is over 4σ. One seed's
+        // 36 draws within 0.5-1.6 σ passed with B left unperturbed (0.71σ)
+        // or σ applied per point instead of per axis (0.58σ).
         let r = robot(ActuatorModel::ideal(), 1e-3);
-        let p = perturbed_geometry(r.truth(), 1e-3, 3);
-        let mut sq = 0.0;
-        for i in 0..6 {
-            sq += (p.a[i] - r.truth().a[i]).norm_squared() + (p.b[i] - r.truth().b[i]).norm_squared();
+        let t = r.truth();
+        let (mut sa, mut sb) = (0.0, 0.0);
+        for seed in 0..200 {
+            let p = perturbed_geometry(t, 1e-3, seed);
+            for i in 0..6 {
+                sa += (p.a[i] - t.a[i]).norm_squared();
+                sb += (p.b[i] - t.b[i]).norm_squared();
+            }
         }
-        let rms_per_axis = (sq / 36.0).sqrt();
-        assert!((0.5e-3..1.6e-3).contains(&rms_per_axis), "{rms_per_axis:e}");
+        let (ra, rb) = ((sa / 3600.0).sqrt(), (sb / 3600.0).sqrt());
+        println!("RMS per axis over 200 seeds: A {ra:e}, B {rb:e} (σ 1e-3)");
+        assert!((0.95e-3..1.05e-3).contains(&ra) && (0.95e-3..1.05e-3).contains(&rb), "A {ra:e}, B {rb:e}");
     }
 }

@@ -98,20 +98,28 @@ mod tests {
     }
 
     proptest! {
+        /// Mutation: the left Jacobian's `[w]×` term negated (`I − a[w]× + b[w]×²`)
+        /// brings back (1.01, 0, 0.28) for the translation (0, 0, 1.05): fails.
         #[test]
         fn log_inverts_exp(t in twist_strategy()) {
             let back = log_pose(&exp_twist(&t));
             prop_assert!((back - t).norm() < 1e-9, "{back} vs {t}");
         }
 
+        /// exp(−τ) exp(τ) = I: running a screw backwards undoes it. (This
+        /// was `p * p.inverse()`, nalgebra's inverse against itself, which
+        /// no mutation of `exp_twist` could fail.) Mutation: the sign of the
+        /// left Jacobian's `[w]×` term flipped (`I − a[w]× + b[w]×²`) gives
+        /// a 0.41 m residual translation (bound 1e-12): fails; the old form passed under it.
         #[test]
-        fn pose_times_inverse_is_identity(t in twist_strategy()) {
-            let p = exp_twist(&t);
-            let id = p * p.inverse();
-            prop_assert!(id.translation.vector.norm() < 1e-12);
+        fn exp_of_the_negated_twist_is_the_inverse(t in twist_strategy()) {
+            let id = exp_twist(&(-t)) * exp_twist(&t);
+            prop_assert!(id.translation.vector.norm() < 1e-12, "{}", id.translation.vector.norm());
             prop_assert!(id.rotation.angle() < 1e-12);
         }
 
+        /// Mutation: the same negated `[w]×` term in the left Jacobian breaks
+        /// the composition's translation (bound 1e-12): fails.
         #[test]
         fn exp_is_a_one_parameter_group(t in twist_strategy(), s in 0.0f64..1.0) {
             // exp(s τ) exp((1-s) τ) = exp(τ): motion along a screw composes.
@@ -122,6 +130,8 @@ mod tests {
         }
     }
 
+    /// Mutation: the twist read as (ω, v) instead of (v, ω) in `exp_twist`
+    /// gives the wrong velocity (bound 1e-8): fails.
     #[test]
     fn exp_derivative_at_zero_is_the_twist() {
         // Central finite difference of exp(h τ) at h = 0 gives (v, ω).
@@ -146,6 +156,8 @@ mod tests {
         Vector6::from_fn(|i, _| c[(i, k)] / c[(k, k)].sqrt())
     }
 
+    /// Mutation: the left Jacobian's `[w]×` term negated fails column 3
+    /// (bound 1e-6).
     #[test]
     fn rvec_covariance_maps_by_the_left_jacobian() {
         // Near π, as for a camera looking down at the pattern.
@@ -163,6 +175,8 @@ mod tests {
         }
     }
 
+    /// Mutation: `+Rᵀ[t]×` for `−Rᵀ[t]×` in `covariance_of_inverse` fails
+    /// (bound 1e-5).
     #[test]
     fn inverse_pose_covariance_matches_perturbing_the_pose() {
         let pose = pose_from_vectors(Vector3::new(0.1, -0.05, 0.9), Vector3::new(2.9, 0.3, 0.1));
