@@ -64,6 +64,9 @@ fn gains() -> [(&'static str, Gain); 3] {
     [("λ = 3", Gain::Constant(3.0)), ("λ = 8", Gain::Constant(8.0)), ("adaptive", Gain::paper_adaptive())]
 }
 
+/// Mutation: two frames of command latency in the rig for one (sim.rs
+/// `latency_frames: 2`) leaves λ = 8 moving 2.19e-6 m after converging
+/// (bound 2e-6): fails.
 #[test]
 fn table1_with_ideal_actuators_reaches_the_goal() {
     let s = scenario();
@@ -85,6 +88,9 @@ fn table1_with_ideal_actuators_reaches_the_goal() {
     }
 }
 
+/// Mutation: the rig building its robot with ideal actuators whatever it
+/// is given (sim.rs) converges λ = 3 instead of stalling: fails. (Stall on
+/// either part (`||` for `&&` in servo.rs `stalled`) gives the same figures: passes.)
 #[test]
 fn friction_leaves_a_residual_that_the_higher_and_adaptive_gains_reduce() {
     // The paper's Figs. 8-10: with the scenario's dead band (0.2 mm/s),
@@ -107,6 +113,8 @@ fn friction_leaves_a_residual_that_the_higher_and_adaptive_gains_reduce() {
     assert!(l3.translation > 0.05e-3, "λ = 3 with friction {l3:?}");
 }
 
+/// Mutation: two frames of latency (sim.rs `latency_frames: 2`) leaves
+/// leg 0 where it was after the second command: fails.
 #[test]
 fn commands_act_one_frame_late() {
     let s = scenario();
@@ -142,6 +150,8 @@ impl<P: PoseSensor> PoseSensor for Dropout<P> {
     }
 }
 
+/// Mutation: the controller's `missing > max_missing_frames` for `>=`
+/// (control) still holds at frame 102 (`Holding { missing: 3 }`): fails.
 #[test]
 fn lost_poses_hold_then_stop_the_legs_and_the_loop_recovers() {
     let s = scenario();
@@ -170,6 +180,10 @@ fn lost_poses_hold_then_stop_the_legs_and_the_loop_recovers() {
     println!("{}", row("λ = 3 with 13 lost frames", &r));
 }
 
+/// Mutation: the controller's margin added to the upper limit (control)
+/// stops with the model's leg 2 at 0.400296 m (bound 0.3995): fails since the
+/// model-leg bound was added (measured 0.399275); the true-limit margin
+/// alone passed it, the robot's own stops keep it positive.
 #[test]
 fn a_goal_past_the_joint_limits_stops_at_the_limit() {
     let s = scenario();
@@ -189,8 +203,17 @@ fn a_goal_past_the_joint_limits_stops_at_the_limit() {
     let q = r.final_frame.as_ref().and_then(|f| f.leg_lengths_true).expect("truth");
     println!("stopped: {} with legs {q:?}", r.detail().unwrap_or_default());
     assert!(lim.margin(&q) > 0.0, "a leg passed its true limit: {q:?}");
+    // The robot's own stops alone keep the true margin positive: what the
+    // controller promises is its model's legs outside the limit margin.
+    let qm = r.records.last().and_then(|x| x.leg_lengths_model).expect("model lengths");
+    let (nominal, margin) = (s.nominal_limits(), ControllerConfig::default().limit_margin);
+    println!("model legs at the stop {qm:?}");
+    assert!((0..LEGS).all(|i| qm[i] > nominal.min[i] + margin && qm[i] < nominal.max[i] - margin), "model legs within the margin: {qm:?}");
 }
 
+/// Mutation: D_inv at the goal instead of the measured pose (control)
+/// converges 3 of 3 at 60 mm (the figure says 1): fails. (Dropping the
+/// `−[t]× W⁻¹` block leaves every count as it is: passes.)
 #[test]
 fn calibration_error_sweep() {
     // How far may A_i and B_i be off while the loop still converges? Each
@@ -234,6 +257,9 @@ fn calibration_error_sweep() {
     assert_eq!(all_ok, vec![0.005, 0.01, 0.02, 0.03, 0.04, 0.05], "σ at which all 3 seeds converge");
 }
 
+/// Mutation: the simulated sensor reporting `fixed_from_mobile` as
+/// `camera_from_pattern` whatever the configuration (sensor.rs) fails the
+/// 1e-14 inversion.
 #[test]
 fn eye_in_hand_measurements_are_inverted_back() {
     let s = scenario();
@@ -250,6 +276,8 @@ fn eye_in_hand_measurements_are_inverted_back() {
     assert!(dt > 0.1, "the eye-in-hand measurement must be the inverse pose");
 }
 
+/// Mutation: the first rotation axis drawn with the translation σ (`i <= 3`,
+/// sensor.rs) gives a rotation RMS of 2.50e-5 for 3e-5 (bound 6 %): fails.
 #[test]
 fn noisy_sensor_has_the_requested_noise() {
     let s = scenario();
@@ -270,6 +298,8 @@ fn noisy_sensor_has_the_requested_noise() {
     assert!((st / 1e-5 - 1.0).abs() < 0.06 && (sr / 3e-5 - 1.0).abs() < 0.06, "{st:e} {sr:e}");
 }
 
+/// Mutation: the observation adapter not inverting the eye-in-hand pose
+/// (observation.rs) times out at 135.5 mm true error: fails.
 #[test]
 fn the_same_loop_servos_eye_in_hand() {
     // Camera on the platform looking down at a pattern on the base (eq. 17):
