@@ -153,7 +153,7 @@ fn read_records(paths: &[PathBuf]) -> Result<Vec<Record>> {
 }
 
 /// The README's generated tables, each between its markers.
-const TABLES: [&str; 3] = ["accuracy", "speed", "occlusion"];
+const TABLES: [&str; 4] = ["accuracy", "speed", "occlusion", "robustness"];
 
 /// The pipeline's order of stages: a key's second part.
 fn stage_rank(key: &str) -> usize {
@@ -379,9 +379,14 @@ pub fn run(args: Args) -> Result<()> {
     for (first, r) in records.into_iter().enumerate() {
         by_key.entry(r.key.clone()).or_insert_with(|| Row { records: Vec::new(), first }).records.push(r);
     }
-    let tables = [("accuracy", accuracy_table(&by_key)), ("speed", speed_table(&by_key)), ("occlusion", grid_table(&by_key, "occlusion", ["pattern", "occlusion"]))];
     // Keys of no table (the figures crate's own tests) are left out.
     by_key.retain(|k, _| TABLES.iter().any(|t| k.starts_with(&format!("{t}."))));
+    let tables = [
+        ("accuracy", accuracy_table(&by_key)),
+        ("speed", speed_table(&by_key)),
+        ("occlusion", grid_table(&by_key, "occlusion", ["pattern", "occlusion"])),
+        ("robustness", grid_table(&by_key, "robustness", ["damage", "cases"])),
+    ];
     let failed: Vec<&String> = by_key.iter().filter(|(_, r)| !r.all_within_bounds()).map(|(k, _)| k).collect();
     if !failed.is_empty() {
         eprintln!("outside their asserted bounds (their tests failed): {}", failed.iter().map(|k| k.as_str()).collect::<Vec<_>>().join(", "));

@@ -343,6 +343,21 @@ fn exercise(kinds: &[&str]) {
     let posed: usize = tallies.iter().map(|t| t.posed).sum();
     let cases: usize = tallies.iter().map(|t| t.cases).sum();
     println!("{posed} of {cases} damaged images posed");
+    // The undamaged views are the same in both tests: recorded once.
+    for t in tallies.iter().filter(|t| !(t.name == "undamaged" && want("heavy blur"))) {
+        let key = t.name.replace(' ', "_");
+        let bound = if t.name == "heavy blur" { HEAVY_BLUR_BOUND } else { 5.0 };
+        let mut f = jointfree_figures::figure!(format!("robustness.{key}.posed"), t.posed as f64).what(format!("{}|{}|posed", t.name, t.cases)).digits(1);
+        if t.must_pose {
+            f = f.at_least(t.cases as f64, "mild damage: every case");
+        }
+        f.record();
+        jointfree_figures::figure!(format!("robustness.{key}.worst"), t.worst)
+            .what(format!("{}|{}|worst (σ)", t.name, t.cases))
+            .digits(2)
+            .at_most(bound, if t.name == "heavy blur" { "the heavy-blur bound (HEAVY_BLUR_BOUND)" } else { "the damage contract" })
+            .record();
+    }
     assert!(failures.is_empty(), "{} wrong answers:\n{}", failures.len(), failures.join("\n"));
     // Not a test that passes by refusing everything.
     assert!(tallies.iter().filter(|t| t.must_pose).all(|t| t.posed == t.cases));
