@@ -54,6 +54,7 @@ pub fn baseline_dots(image: &GrayImage, polarity: Polarity) -> Result<Vec<Refine
                 edge_extra_px: 0.0,
                 noise_correlation_area: 1.0,
                 psf: None,
+                plate: None,
                 iterations: 0,
             }
         })

@@ -20,6 +20,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 mod edge;
+mod illumination;
 mod ring;
 
 use jointfree_scene::{GrayImage, Polarity};
@@ -27,6 +28,7 @@ use nalgebra::{Matrix2, Point2};
 
 use edge::{blur_fit, edge_extent, edge_fit, EXTENT_BINS, EXTENT_STEP};
 pub use edge::FittedPsf;
+pub use illumination::{Illumination, PlateFit};
 #[cfg(any(test, feature = "test-fixtures"))]
 pub(crate) use edge::pixel_coverage;
 use ring::{iceil, ifloor, Levels, RingWindow, Sums};
@@ -73,6 +75,10 @@ pub struct CentroidParams {
     /// frame's other dots, the previous frame): the blurred-edge fit then
     /// holds it instead of fitting it. `None`: fitted per dot.
     pub psf: Option<FittedPsf>,
+    /// The plate's brightness over the frame, when known (the frame's other
+    /// dots): each dot's plate and dot slopes then follow it (see
+    /// `illumination.rs`). `None`: each dot's own.
+    pub illumination: Option<Illumination>,
 }
 
 impl Default for CentroidParams {
@@ -86,6 +92,7 @@ impl Default for CentroidParams {
             max_ring_residual: 0.2,
             max_iterations: 5,
             psf: None,
+            illumination: None,
         }
     }
 }
@@ -138,6 +145,10 @@ pub struct RefinedDot {
     /// The point-spread function the blurred-edge fit found or held
     /// (`None`: the edge was sharp, or the method fits no edge).
     pub psf: Option<FittedPsf>,
+    /// The background ring's plane before its slope test (`None`: the ring
+    /// was fitted again without the pixels that did not fit it), for the
+    /// frame's brightness ([`Illumination::fit`]).
+    pub plate: Option<PlateFit>,
     pub iterations: usize,
 }
 
@@ -280,7 +291,7 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
         let win = RingWindow { data, width: w, height: h, inv, cx, cy, y0: y0.max(0), y1: y1.min(h - 1) };
         if it == 0 || (it == 1 && init_uncertainty_px > 2.5) || refit_ring {
             refit_ring = false;
-            levels = Levels::fit(&win, s_ring_in, s_ring_out, s_fg, image.max_value)?;
+            levels = Levels::fit(&win, s_ring_in, s_ring_out, s_fg, image.max_value, params.illumination.as_ref())?;
         }
         let contrast = pol * (levels.dot(cx, cy) - levels.plate(cx, cy));
         if !(contrast > params.min_contrast * full_scale) {
@@ -347,6 +358,7 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
             edge_extra_px: extra,
             noise_correlation_area: levels.corr_area,
             psf: None,
+            plate: levels.plate,
             iterations: it + 1,
         });
         // The edge fits finish an EdgeModel centre (sharp or blurred, within

@@ -256,6 +256,26 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
             kept.push(dot);
         }
     }
+    // The frame's brightness from every dot's ring; where it varies (a
+    // vignetted or unevenly lit plate), the dots are measured again with
+    // their slopes from it (`centroid/illumination.rs`).
+    if params.centroid.method == crate::CentroidMethod::EdgeModel && params.centroid.illumination.is_none() {
+        let plates: Vec<_> = kept.iter().filter_map(|k| k.plate).collect();
+        if let Some(field) = crate::Illumination::fit(&plates) {
+            local.centroid.illumination = Some(field);
+            for k in kept.iter_mut() {
+                // From where the first pass left it, with its edge width
+                // (as tracking does): the passes that found them are not
+                // repeated.
+                let mut one = local.clone();
+                one.centroid.edge_extra_px = one.centroid.edge_extra_px.or(Some(k.edge_extra_px));
+                let init = Ellipse { center: k.centroid, moments: k.moments };
+                if let Ok(r) = refine_candidate(image, &init, 1.0, &one) {
+                    *k = r;
+                }
+            }
+        }
+    }
     let mut sig: Vec<f64> = kept.iter().map(|k| k.noise_sigma).collect();
     sig.sort_by(f64::total_cmp);
     diag.noise_sigma = sig.get(sig.len() / 2).copied().unwrap_or(0.0);

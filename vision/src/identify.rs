@@ -437,7 +437,7 @@ fn identify_with(dots: &[RefinedDot], image: Option<&GrayImage>, camera: &Camera
     let orient = -face;
 
     let finish = |hyp: &Hypothesis, score: usize, runner_up: usize, hypotheses: usize, from_prior: bool| {
-        let mut ids: Vec<IdentifiedDot> = hyp.pairs.iter().filter(|&&(j, b)| ctx.whole(&hyp.h, j, b)).map(|&(j, b)| IdentifiedDot { edge_extra_px: Some(dots[b].edge_extra_px), psf: dots[b].psf, ..IdentifiedDot::new(j, dots[b].centroid, dots[b].covariance, dots[b].area) }).collect();
+        let mut ids: Vec<IdentifiedDot> = hyp.pairs.iter().filter(|&&(j, b)| ctx.whole(&hyp.h, j, b)).map(|&(j, b)| IdentifiedDot { edge_extra_px: Some(dots[b].edge_extra_px), psf: dots[b].psf, plate: dots[b].plate, ..IdentifiedDot::new(j, dots[b].centroid, dots[b].covariance, dots[b].area) }).collect();
         ids.sort_by_key(|d| d.id);
         Identification { dots: ids, homography: hyp.h, score, runner_up, hypotheses, from_prior }
     };

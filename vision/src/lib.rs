@@ -78,7 +78,7 @@ mod pose;
 pub mod synthetic;
 mod tracker;
 
-pub use centroid::{refine_dot, CentroidMethod, CentroidParams, DotRefusal, Ellipse, FittedPsf, RefinedDot, MAX_EDGE_SPREAD_PX};
+pub use centroid::{refine_dot, CentroidMethod, CentroidParams, DotRefusal, Ellipse, FittedPsf, Illumination, PlateFit, RefinedDot, MAX_EDGE_SPREAD_PX};
 pub use detect::{detect_dots, Detection, DetectionDiagnostics, DotParams, Refusals};
 pub use error::VisionError;
 pub use geometry::{project_disc, DiscProjection};

@@ -60,11 +60,14 @@ pub struct IdentifiedDot {
     pub edge_extra_px: Option<f64>,
     /// The point-spread function its blurred-edge fit found or held.
     pub psf: Option<crate::FittedPsf>,
+    /// Its background ring's plane, for the frame's brightness (the
+    /// tracker holds it for the next frame).
+    pub plate: Option<crate::PlateFit>,
 }
 
 impl IdentifiedDot {
     pub fn new(id: usize, centroid: Point2<f64>, covariance: Matrix2<f64>, area: f64) -> Self {
-        Self { id, centroid, covariance, area, bias: Vector2::zeros(), residual: Vector2::zeros(), edge_extra_px: None, psf: None }
+        Self { id, centroid, covariance, area, bias: Vector2::zeros(), residual: Vector2::zeros(), edge_extra_px: None, psf: None, plate: None }
     }
     /// The measured centroid with the perspective bias removed: where the
     /// dot's centre projects.

@@ -74,7 +74,7 @@ fn complete(est: &PoseEstimate, detected: &[RefinedDot], camera: &Camera, patter
     let area_ok = |id: usize, area: f64| {
         project_disc(camera, &pose, &pattern.dots[id]).map(|p| (area / p.area).ln().abs() < params.area_tolerance).unwrap_or(false)
     };
-    let mut out: Vec<IdentifiedDot> = est.dots.iter().filter(|d| area_ok(d.id, d.area)).map(|d| IdentifiedDot { edge_extra_px: d.edge_extra_px, psf: d.psf, ..IdentifiedDot::new(d.id, d.centroid, d.covariance, d.area) }).collect();
+    let mut out: Vec<IdentifiedDot> = est.dots.iter().filter(|d| area_ok(d.id, d.area)).map(|d| IdentifiedDot { edge_extra_px: d.edge_extra_px, psf: d.psf, plate: d.plate, ..IdentifiedDot::new(d.id, d.centroid, d.covariance, d.area) }).collect();
     for (id, dot) in pattern.dots.iter().enumerate() {
         if out.iter().any(|d| d.id == id) {
             continue;
@@ -84,7 +84,7 @@ fn complete(est: &PoseEstimate, detected: &[RefinedDot], camera: &Camera, patter
         let near = detected.iter().filter(|d| (d.centroid - p.centroid).norm() < tol).min_by(|a, b| (a.centroid - p.centroid).norm().total_cmp(&(b.centroid - p.centroid).norm()));
         if let Some(d) = near {
             if (d.area / p.area).ln().abs() < params.area_tolerance && whole_shape(d, &p, params) && out.iter().all(|o| (o.centroid - d.centroid).norm() > 0.5) {
-                out.push(IdentifiedDot { edge_extra_px: Some(d.edge_extra_px), psf: d.psf, ..IdentifiedDot::new(id, d.centroid, d.covariance, d.area) });
+                out.push(IdentifiedDot { edge_extra_px: Some(d.edge_extra_px), psf: d.psf, plate: d.plate, ..IdentifiedDot::new(id, d.centroid, d.covariance, d.area) });
             }
         }
     }
@@ -170,18 +170,23 @@ pub struct Tracker {
     /// The previous frame's point-spread function (blurred images): the
     /// next frame's blurred-edge fits hold it instead of fitting it.
     psf: Option<crate::FittedPsf>,
+    /// The previous frame's plate brightness, where it varied (vignetting):
+    /// the next frame's dots take their slopes from it, as detection does
+    /// from the frame's own (`centroid/illumination.rs`).
+    illumination: Option<crate::Illumination>,
 }
 
 impl Tracker {
     pub fn new(camera: Camera, pattern: Pattern, params: VisionParams) -> Self {
         let n = pattern.dots.len();
-        Self { camera, pattern, params, last: None, edge_extra: vec![None; n], psf: None }
+        Self { camera, pattern, params, last: None, edge_extra: vec![None; n], psf: None, illumination: None }
     }
 
     /// Forgets the previous pose: the next frame runs detection.
     pub fn reset(&mut self) {
         self.last = None;
         self.psf = None;
+        self.illumination = None;
     }
 
     pub fn last_pose(&self) -> Option<&Isometry3<f64>> {
@@ -220,6 +225,8 @@ impl Tracker {
                 }
             }
             self.psf = crate::centroid::median_psf(e.dots.iter().filter_map(|d| d.psf));
+            let plates: Vec<_> = e.dots.iter().filter_map(|d| d.plate).collect();
+            self.illumination = crate::Illumination::fit(&plates);
         }
         match &result {
             Ok(e) => self.last = Some(e.camera_from_pattern),
@@ -249,6 +256,9 @@ impl Tracker {
             if cp.psf.is_none() {
                 cp.psf = self.psf;
             }
+            if cp.illumination.is_none() && cp.method == crate::CentroidMethod::EdgeModel {
+                cp.illumination = self.illumination;
+            }
             let Ok(d) = refine_dot(image, &init, self.pattern.polarity, 2.0, &cp) else { continue };
             if (d.centroid - c).norm() > p.track_window_px || (d.area / pred.area).ln().abs() > 0.5 {
                 continue;
@@ -256,6 +266,7 @@ impl Tracker {
             let mut dot = IdentifiedDot::new(id, d.centroid, d.covariance, d.area);
             dot.edge_extra_px = Some(d.edge_extra_px);
             dot.psf = d.psf;
+            dot.plate = d.plate;
             dots.push(dot);
         }
         let needed = crate::MIN_DOTS.max((p.track_min_fraction * expected as f64).ceil() as usize);
@@ -269,7 +280,7 @@ impl Tracker {
             .dots
             .iter()
             .filter(|d| project_disc(&self.camera, &pose, &self.pattern.dots[d.id]).map(|q| (d.area / q.area).ln().abs() < p.area_tolerance).unwrap_or(false))
-            .map(|d| IdentifiedDot { edge_extra_px: d.edge_extra_px, psf: d.psf, ..IdentifiedDot::new(d.id, d.centroid, d.covariance, d.area) })
+            .map(|d| IdentifiedDot { edge_extra_px: d.edge_extra_px, psf: d.psf, plate: d.plate, ..IdentifiedDot::new(d.id, d.centroid, d.covariance, d.area) })
             .collect();
         let mut est = if kept.len() == est.dots.len() {
             est

@@ -70,6 +70,45 @@ fn blurred_renders_are_posed_within_1_2x_of_the_image_bound_with_an_honest_covar
     }
 }
 
+/// Vignetting is a brightness slope across each dot that changes with the
+/// dot's place in the image; measured dot by dot it biased the pose along
+/// the pose. Each of 16 poses across the field (the pattern up to 120 mm
+/// off the axis, as at the joint limits) is rendered with the `realistic`
+/// camera 8 times: the mean error of each pose against its covariance / 8
+/// is χ² of 6 degrees of freedom where vision has no bias at that pose,
+/// and their mean over the 16 poses has sd 0.87 (√(12 / 16)). Over
+/// `JOINTFREE_SEED=0..3`: 4.86-7.36 (mean 6.26, sd 1.05); with the
+/// vignetting off 5.06-7.30; before the frame's brightness model
+/// (`centroid/illumination.rs`) 9.87-13.88. Held at 9.5: 6 + 4 x 0.87,
+/// the measured mean + 3 sd.
+#[test]
+fn vignetted_renders_are_posed_without_a_bias_that_follows_the_pose() {
+    let s = Scenario::realistic_scenario();
+    let mut r = renderer(&s);
+    let look = PatternLook::from_scenario(&s);
+    let (cam, pat) = (s.camera_model(), s.pattern());
+    let mut chi2 = 0.0;
+    let mut k = 0u64;
+    for ox in [-0.12, -0.04, 0.04, 0.12] {
+        for oy in [-0.12, -0.04, 0.04, 0.12] {
+            let pose = pose_at(&s, 5.0, 40.0 * k as f64, 11.0 * k as f64, Vector3::new(ox, oy, 0.0));
+            let (mut sum, mut cov) = (nalgebra::Vector6::zeros(), nalgebra::Matrix6::zeros());
+            let draws = 8;
+            for d in 0..draws {
+                let f = r.render_pattern(&look, &pose, &s.image, seed(1000 + 100 * k + d)).expect("render");
+                let est = locate_pattern(&f.image, &cam, &pat, &VisionParams::default()).unwrap_or_else(|e| panic!("pose {k}: {e}"));
+                sum += error_vector(&est.camera_from_pattern, &pose);
+                cov += est.covariance_tvec_rvec;
+            }
+            let (m, c) = (sum / draws as f64, cov / (draws * draws) as f64);
+            chi2 += (m.transpose() * c.try_inverse().expect("invertible") * m)[0] / 16.0;
+            k += 1;
+        }
+    }
+    eprintln!("[gpu] realistic: per-pose mean error χ² {chi2:.2} over 16 poses x 8 draws (6 without a bias)");
+    assert!(chi2 < 9.5, "a bias that follows the pose: χ² {chi2:.2} (limit 9.5)");
+}
+
 #[test]
 #[ignore = "measurement: prints the ratio to the bound by blur"]
 fn print_blur_sweep() {

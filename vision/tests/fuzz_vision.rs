@@ -356,6 +356,7 @@ fn blob(c: Point2<f64>, moments: Matrix2<f64>, area: f64) -> RefinedDot {
         edge_extra_px: 0.5,
         noise_correlation_area: 1.0,
         psf: None,
+        plate: None,
         iterations: 3,
     }
 }

@@ -7,6 +7,7 @@
 
 use nalgebra::{Matrix2, Matrix3, Point2, Vector3};
 
+use super::illumination::{Illumination, PlateFit};
 use super::DotRefusal;
 
 /// `x.floor() as i64` without the libm call the baseline x86-64 target
@@ -283,9 +284,10 @@ fn segment_sums<const LAG: bool>(row: &[u16], max: u16) -> (u64, u64, u64, u64, 
     (s0, s1, s2, lag, clipped)
 }
 
-/// Least-squares plane `v = p0 + p1 dx + p2 dy` from its sums, and the
+/// Least-squares plane `v = p0 + p1 dx + p2 dy` from its sums, with no
+/// test of its slope: the plane, the inverse of its normal matrix and the
 /// residual variance.
-pub(super) fn solve_plane(s: &PlaneSums) -> Option<(Vector3<f64>, f64)> {
+pub(super) fn fit_plane(s: &PlaneSums) -> Option<(Vector3<f64>, Matrix3<f64>, f64)> {
     let PlaneSums { geo: Sums { n, sx, sy, sxx, sxy, syy }, sv, svx, svy, svv, .. } = *s;
     if n < 8.0 {
         return None;
@@ -295,7 +297,14 @@ pub(super) fn solve_plane(s: &PlaneSums) -> Option<(Vector3<f64>, f64)> {
     let inv = ata.try_inverse()?;
     let p = inv * atb;
     let sse = (svv - 2.0 * p.dot(&atb) + (p.transpose() * inv.try_inverse().unwrap_or(ata) * p)[0]).max(0.0);
-    let var = sse / (n - 3.0).max(1.0);
+    Some((p, inv, sse / (n - 3.0).max(1.0)))
+}
+
+/// Least-squares plane `v = p0 + p1 dx + p2 dy` from its sums, and the
+/// residual variance.
+pub(super) fn solve_plane(s: &PlaneSums) -> Option<(Vector3<f64>, f64)> {
+    let PlaneSums { geo: Sums { n, .. }, sv, svv, .. } = *s;
+    let (p, inv, var) = fit_plane(s)?;
     // Keep the slope only where it is significant (about 3σ): a fitted
     // slope of pure noise would add its own noise to the centroid.
     let slope = nalgebra::Vector2::new(p[1], p[2]);
@@ -330,12 +339,15 @@ pub(super) struct Levels {
     pub ring_res: f64,
     /// Fraction of the ring's pixels clipped (0 or full scale).
     pub ring_clipped: f64,
+    /// The ring's plane before the slope test, for the frame's brightness
+    /// (`None` where the ring was fitted again clipped: something lies on it).
+    pub plate: Option<PlateFit>,
 }
 
 impl Levels {
     /// Before any fit (every pass fits them before reading them).
     pub fn unfitted(origin: Point2<f64>) -> Self {
-        Self { bg: Vector3::zeros(), origin, fg: 0.0, fg_grad: (0.0, 0.0), sigma2: 0.0, var_plate: 0.0, var_dot: 0.0, corr_area: 1.0, ring_res: 0.0, ring_clipped: 0.0 }
+        Self { bg: Vector3::zeros(), origin, fg: 0.0, fg_grad: (0.0, 0.0), sigma2: 0.0, var_plate: 0.0, var_dot: 0.0, corr_area: 1.0, ring_res: 0.0, ring_clipped: 0.0, plate: None }
     }
 
     /// The plate's level at (x, y).
@@ -354,12 +366,20 @@ impl Levels {
     /// `s_ring_out` (a second pass, clipped, when the ring is noisier than
     /// the dot: something else intrudes) and the dot's plane to its
     /// interior within `s_fg`, about the window's centre. `NoBackground`
-    /// when the ring holds too few pixels for a plane.
-    pub fn fit(win: &RingWindow<'_>, s_ring_in: f64, s_ring_out: f64, s_fg: f64, max_value: u16) -> Result<Self, DotRefusal> {
+    /// when the ring holds too few pixels for a plane. With the frame's
+    /// brightness (`illum`), the plate's slope is its relative slope times
+    /// the ring's level, and the dot's, unless its interior shows one of
+    /// its own, the same relative slope times the dot's level (see
+    /// `illumination.rs`).
+    pub fn fit(win: &RingWindow<'_>, s_ring_in: f64, s_ring_out: f64, s_fg: f64, max_value: u16, illum: Option<&Illumination>) -> Result<Self, DotRefusal> {
         let ring = win.plane_sums(s_ring_in, s_ring_out, None, max_value, true);
         let (plane0, res0) = solve_plane(&ring).ok_or(DotRefusal::NoBackground)?;
         let ring_clipped = ring.clipped as f64 / ring.geo.n.max(1.0);
         let corr_area = ring.correlation_area(res0);
+        let mut plate = fit_plane(&ring).map(|(p, inv, var)| {
+            let g = &ring.geo;
+            PlateFit { origin: Point2::new(win.cx, win.cy), plane: p, covariance: inv * (var * corr_area), moments: Vector3::new(g.sxx / g.n, g.sxy / g.n, g.syy / g.n) }
+        });
         let (mut plane, mut res2) = (plane0, res0);
         // One pass over the interior gives its level and spread and its plane.
         let interior = win.plane_sums(0.0, if s_fg > 0.3 { s_fg } else { 0.3 }, None, max_value, false);
@@ -369,6 +389,7 @@ impl Levels {
             if let Some((p1, r1)) = win.plane_fit(s_ring_in, s_ring_out, Some((plane0, clip))) {
                 plane = p1;
                 res2 = r1;
+                plate = None;
             }
         }
         let (cx, cy) = (win.cx, win.cy);
@@ -380,6 +401,13 @@ impl Levels {
                 fg = fp[0];
                 fg_grad = (fp[1], fp[2]);
                 var_f = fr;
+            }
+        }
+        if let Some(g) = illum.and_then(|f| f.relative_gradient(win.cx, win.cy)) {
+            plane[1] = plane[0] * g.x;
+            plane[2] = plane[0] * g.y;
+            if fg_grad == (0.0, 0.0) {
+                fg_grad = (fg * g.x, fg * g.y);
             }
         }
         Ok(Self {
@@ -394,6 +422,7 @@ impl Levels {
             corr_area,
             ring_res: res2.sqrt(),
             ring_clipped,
+            plate,
         })
     }
 }
