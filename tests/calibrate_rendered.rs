@@ -29,13 +29,15 @@ impl Bench {
         Self { s, renderer, look }
     }
 
-    /// Synthetic stops, rendered images, vision poses with covariances.
-    fn observe(&mut self, rep: f64, seed: u64) -> (SynthData, Vec<Observation>, f64) {
+    /// Synthetic stops, rendered images, vision poses with covariances,
+    /// the mean χ² of their errors and the errors (δt, δθ).
+    fn observe(&mut self, rep: f64, seed: u64) -> (SynthData, Vec<Observation>, f64, Vec<nalgebra::Vector6<f64>>) {
         let d = limit_observations(&self.s.true_model(), &self.s.true_limits(), &self.s.home_pose(), &SynthSpec { limit_repeatability: rep, seed, ..SynthSpec::default() })
             .expect("limit poses reachable");
         let (cam, pat) = (self.s.camera_model(), self.s.pattern());
         let vp = jointfree_vision::VisionParams::default();
         let mut chi2 = 0.0;
+        let mut errors = Vec::new();
         let obs = d
             .observations
             .iter()
@@ -51,10 +53,11 @@ impl Bench {
                 let dr = (cp.rotation * truth.rotation.inverse()).scaled_axis();
                 let e = nalgebra::Vector6::new(dt.x, dt.y, dt.z, dr.x, dr.y, dr.z);
                 chi2 += (e.transpose() * cov.try_inverse().unwrap_or_default() * e)[0];
+                errors.push(e);
                 Observation { fixed_from_mobile: cp, covariance: Some(cov), ..o.clone() }
             })
             .collect();
-        (d, obs, chi2 / 64.0)
+        (d, obs, chi2 / 64.0, errors)
     }
 }
 
@@ -77,7 +80,7 @@ fn rendered_limit_images_calibrate_at_the_information_floor() {
         let (mut worst_gap, mut zmax) = (0.0f64, 0.0f64);
         let mut per_draw = Vec::new();
         for seed in 0..seeds {
-            let (d, obs, chi2) = b.observe(rep, seed);
+            let (d, obs, chi2, _) = b.observe(rep, seed);
             chi += chi2 / seeds as f64;
             let f = sq_errors(&run(&d.with_true_poses(), Method::JointFree), &b.s);
             let jf = run(&obs, Method::JointFree);
@@ -128,41 +131,87 @@ fn rendered_limit_images_calibrate_at_the_information_floor() {
     }
 }
 
+/// The true poses each moved by a draw of vision's own covariance: what
+/// unbiased poses, exactly as precise as vision says its are, would give.
+fn honest_poses(d: &SynthData, obs: &[Observation], seed: u64) -> Vec<Observation> {
+    use rand::SeedableRng;
+    use rand_distr::Distribution;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    obs.iter()
+        .zip(&d.true_poses)
+        .map(|(o, t)| {
+            let cov = o.covariance.expect("vision gives a covariance");
+            let n = cov.cholesky().expect("positive definite").l() * nalgebra::Vector6::from_fn(|_, _| rand_distr::StandardNormal.sample(&mut rng));
+            let pose = nalgebra::Isometry3::from_parts(
+                nalgebra::Translation3::from(t.translation.vector + n.fixed_rows::<3>(0)),
+                nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::new(n[3], n[4], n[5])) * t.rotation,
+            );
+            Observation { fixed_from_mobile: pose, ..o.clone() }
+        })
+        .collect()
+}
+
 /// The `realistic` scenario's camera (#14): blur 0.7 px, read and shot
-/// noise, vignetting, 8 bits; the 64 limit images at 10 µm stops over 8 image-noise draws,
-/// joint-free against its floor, each draw's ratio printed.
+/// noise, vignetting, 8 bits; the 64 limit images at 10 µm stops over 8
+/// image-noise draws, joint-free against its floor (the true poses: no pose
+/// noise at all), each draw's ratio printed, beside the same calibration
+/// from honest poses (the truth moved by draws of vision's own covariance,
+/// 8 per data set): the floor for poses this precise.
 #[test]
 fn realistic_limit_images_calibrate_near_the_information_floor() {
     let mut b = Bench::with_image(Scenario::realistic_scenario().image);
     let seeds = 8u64;
-    let (mut floor, mut got, mut chi) = ((0.0, 0.0), (0.0, 0.0), 0.0);
+    let (mut floor, mut got, mut honest, mut chi) = ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), 0.0);
     let mut per_draw = Vec::new();
+    let (mut err_sum, mut cov_sum, mut n) = (nalgebra::Vector6::zeros(), nalgebra::Matrix6::zeros(), 0.0);
     for seed in 0..seeds {
-        let (d, obs, chi2) = b.observe(1e-5, seed);
+        let (d, obs, chi2, errors) = b.observe(1e-5, seed);
         chi += chi2 / seeds as f64;
+        for (e, o) in errors.iter().zip(&obs) {
+            err_sum += e;
+            cov_sum += o.covariance.expect("covariance");
+            n += 1.0;
+        }
         let f = sq_errors(&run(&d.with_true_poses(), Method::JointFree), &b.s);
         let g = sq_errors(&run(&obs, Method::JointFree), &b.s);
+        for k in 0..8 {
+            let h = sq_errors(&run(&honest_poses(&d, &obs, 100 * seed + k), Method::JointFree), &b.s);
+            honest = (honest.0 + h.0 / (8 * seeds) as f64, honest.1 + h.1 / (8 * seeds) as f64);
+        }
         per_draw.push(((g.0 / f.0).sqrt(), (g.1 / f.1).sqrt()));
         floor = (floor.0 + f.0 / seeds as f64, floor.1 + f.1 / seeds as f64);
         got = (got.0 + g.0 / seeds as f64, got.1 + g.1 / seeds as f64);
     }
     let r = |x: f64| x.sqrt() * 1e3;
     let (ra, rb) = (r(got.0) / r(floor.0), r(got.1) / r(floor.1));
+    // The mean pose error over the 512 images against its own covariance
+    // (χ² of 6 degrees of freedom where vision is unbiased).
+    let mean = err_sum / n;
+    let bias_chi2 = (mean.transpose() * (cov_sum / (n * n)).try_inverse().expect("invertible") * mean)[0];
     println!(
-        "realistic images, stops 10 µm, {seeds} data sets: vision χ² per pose {chi:.2}; joint-free A {:.4} mm vs floor {:.4} ({ra:.2}x), B {:.4} mm vs floor {:.4} ({rb:.2}x); per draw A/B: {:?}",
+        "realistic images, stops 10 µm, {seeds} data sets: vision χ² per pose {chi:.2}, mean error χ² {bias_chi2:.1} (6 dof); joint-free A {:.4} mm vs floor {:.4} ({ra:.2}x; honest poses {:.2}x), B {:.4} mm vs floor {:.4} ({rb:.2}x; honest poses {:.2}x); per draw A/B: {:?}",
         r(got.0),
         r(floor.0),
+        r(honest.0) / r(floor.0),
         r(got.1),
         r(floor.1),
+        r(honest.1) / r(floor.1),
         per_draw.iter().map(|(a, b)| format!("{a:.2}/{b:.2}")).collect::<Vec<_>>()
     );
-    // Measured (JOINTFREE seeds 0..7 of this test): A 1.54x the floor, B
-    // 1.24x, the draws' own ratios 0.97-2.95 (A, sd 0.63) and 0.98-1.80
-    // (B, sd 0.27). #14's goal is A <= 1.1x and B <= 1.25x: A misses it
-    // (the blurred images carry less information; vision is at 0.94-1.10x
-    // its bound on them), and the README says so. The bounds are the
-    // figures plus twice the standard error of an 8-draw mean.
+    // Measured (seeds 0..7): A 1.41x the floor, B 1.22x; the draws' own
+    // ratios 0.88-2.32 (A, sd 0.44) and 0.97-1.80 (B, sd 0.29); honest poses
+    // 1.34x and 1.24x; mean error χ² 6.5. Before the frame's brightness
+    // model (`vision/src/centroid/illumination.rs`) the same draws gave A
+    // 1.54x, B 1.24x, mean error χ² 44.8: vignetting biased every pose
+    // along the pose. #14's goal (A <= 1.1x, B <= 1.25x the true-pose
+    // floor) is out of reach on these images: poses exactly as precise as
+    // vision's, and unbiased, give A 1.34x (vision is within 0.94-1.10x of
+    // the image bound on blurred frames). The limits on A and B are the
+    // figures plus twice the standard error of an 8-draw mean (0.155,
+    // 0.103); the bias limit is χ²(6) at p = 0.001, which the old
+    // vision's 44.8 fails.
     assert!((4.0..9.0).contains(&chi), "vision covariance off: mean χ² {chi}");
-    assert!(ra <= 2.0, "A: {ra:.3}x the floor (measured 1.54x)");
-    assert!(rb <= 1.45, "B: {rb:.3}x the floor (measured 1.24x)");
+    assert!(bias_chi2 < 22.5, "vision biased on these images: mean error χ² {bias_chi2:.1} (limit 22.5, p = 0.001 unbiased)");
+    assert!(ra <= 1.72, "A: {ra:.3}x the floor (limit 1.72x; measured 1.41x)");
+    assert!(rb <= 1.43, "B: {rb:.3}x the floor (limit 1.43x; measured 1.22x)");
 }
