@@ -242,6 +242,29 @@ fn realistic_limit_images_calibrate_near_the_information_floor() {
     // vision's 44.8 fails.
     assert!((4.0..9.0).contains(&chi), "vision covariance off: mean χ² {chi}");
     assert!(bias_chi2 < 22.5, "vision biased on these images: mean error χ² {bias_chi2:.1} (limit 22.5, p = 0.001 unbiased)");
-    assert!(ra <= 1.72, "A: {ra:.3}x the floor (limit 1.72x; measured 1.41x)");
-    assert!(rb <= 1.43, "B: {rb:.3}x the floor (limit 1.43x; measured 1.22x)");
+    let why = "the 8-draw figure plus twice the standard error of an 8-draw mean";
+    jointfree_figures::figure!("accuracy.calib.realistic.a_floor", ra)
+        .what(format!("the same on the `realistic` camera (blur 0.7 px, read and shot noise, vignetting 0.2, 8 bits), A_i / its floor, {seeds} draws"))
+        .unit("x")
+        .at_most(1.72, why)
+        .goal_at_most(1.1)
+        .note(format!(
+            "unbiased poses as precise as vision's give {:.2}x; per draw A/B {}",
+            r(honest.0) / r(floor.0),
+            per_draw.iter().map(|(a, b)| format!("{a:.2}/{b:.2}")).collect::<Vec<_>>().join(" ")
+        ))
+        .check();
+    jointfree_figures::figure!("accuracy.calib.realistic.b_floor", rb)
+        .what(format!("the same, B_i / its floor, {seeds} draws"))
+        .unit("x")
+        .at_most(1.43, why)
+        .goal_at_most(1.25)
+        .note(format!("unbiased poses as precise as vision's give {:.2}x", r(honest.1) / r(floor.1)))
+        .check();
+    jointfree_figures::figure!("accuracy.calib.realistic.bias_chi2", bias_chi2)
+        .what("the same: mean pose error over the 512 images against its covariance (χ², 6 dof without a bias)")
+        .digits(1)
+        .at_most(22.5, "χ²(6) at p = 0.001")
+        .note("44.8 before the frame's brightness model")
+        .check();
 }

@@ -134,7 +134,12 @@ fn vignetted_renders_are_posed_without_a_bias_that_follows_the_pose() {
         }
     }
     eprintln!("[gpu] realistic: per-pose mean error χ² {chi2:.2} over 16 poses x 8 draws (6 without a bias)");
-    assert!(chi2 < 9.5, "a bias that follows the pose: χ² {chi2:.2} (limit 9.5)");
+    jointfree_figures::figure!("accuracy.vision.vignetted.bias_chi2", chi2)
+        .what("vignetted renders (`realistic` camera), 16 poses across the field x 8 draws: each pose's mean error against its covariance / 8, mean χ² (6 without a bias)")
+        .digits(2)
+        .at_most(9.5, "6 + 4 x its sd 0.87, the measured mean + 3 sd")
+        .note("9.87-13.88 before the frame's brightness model")
+        .check();
 }
 
 #[test]

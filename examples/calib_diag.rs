@@ -1,9 +1,10 @@
 //! Measurements behind the `realistic` calibration figure (#14 point 6):
 //! which image effect costs the ratio to the floor, whether vision's poses
 //! are biased or their covariance dishonest, and what honest poses of the
-//! same covariance would give. Ignored (they print; nothing is asserted);
-//! run one with `cargo test --release -p jointfree --test calib_diag NAME
-//! -- --ignored --nocapture`. Environment: DIAG_ONLY=a,b (variants of
+//! same covariance would give. Measurements, not tests (they print;
+//! nothing is asserted): `cargo run --release --example calib_diag NAME`,
+//! NAME one of split_by_image_effect, centroid_bias, pose_bias,
+//! detect_time. Environment: DIAG_ONLY=a,b (variants of
 //! `split_by_image_effect`), DIAG_SEEDS (data sets, 8), DIAG_REPS (draws a
 //! pose, 12), DIAG_VIG (vignetting of `pose_bias`'s one variant),
 //! DIAG_TRACK (pose the draws by tracking).
@@ -42,8 +43,6 @@ fn perturb(p: &Isometry3<f64>, e: &Vector6<f64>) -> Isometry3<f64> {
 /// draws of vision's own covariance (`syn`), from vision's errors less
 /// their mean (`debias`), and the calibration's own σ over the floor's
 /// error (`pred`); the pose χ² and the mean error's χ² (`bias z`).
-#[test]
-#[ignore = "measurement: prints the split by image effect"]
 fn split_by_image_effect() {
     let base = Scenario::default_scenario().image;
     let real = Scenario::realistic_scenario().image;
@@ -150,8 +149,6 @@ fn split_by_image_effect() {
 
 /// Noise-free (16-bit) renders of one set of limit poses: centroid and pose
 /// errors against the truth, per effect.
-#[test]
-#[ignore = "measurement: prints noise-free centroid errors"]
 fn centroid_bias() {
     let base = ImageSpec { read_noise: 0.0, full_well: 0.0, bit_depth: 16, ..Scenario::default_scenario().image };
     let variants: Vec<(&str, ImageSpec)> = vec![
@@ -201,8 +198,6 @@ fn centroid_bias() {
 /// Per-pose systematic error: each limit pose rendered with DIAG_REPS
 /// noise draws; the χ² of each pose's mean error against its covariance /
 /// reps (6 where vision has no bias at that pose).
-#[test]
-#[ignore = "measurement: prints the per-pose bias"]
 fn pose_bias() {
     let real = Scenario::realistic_scenario().image;
     let reps: u64 = std::env::var("DIAG_REPS").ok().and_then(|s| s.parse().ok()).unwrap_or(12);
@@ -276,8 +271,6 @@ fn pose_bias() {
 }
 
 /// Detection time on the realistic limit images, with and without vignetting.
-#[test]
-#[ignore = "measurement: prints detection time"]
 fn detect_time() {
     let real = Scenario::realistic_scenario().image;
     for (name, image) in [("realistic", real.clone()), ("real-novig", ImageSpec { vignetting: 0.0, ..real.clone() })] {
@@ -297,5 +290,19 @@ fn detect_time() {
             best = best.min(t0.elapsed().as_secs_f64() / frames.len() as f64);
         }
         println!("{name}: locate_pattern {:.2} ms a frame (best of 3 over 64 frames)", best * 1e3);
+    }
+}
+
+fn main() {
+    let which = std::env::args().nth(1).unwrap_or_default();
+    match which.as_str() {
+        "split_by_image_effect" => split_by_image_effect(),
+        "centroid_bias" => centroid_bias(),
+        "pose_bias" => pose_bias(),
+        "detect_time" => detect_time(),
+        other => {
+            eprintln!("calib_diag: unknown measurement `{other}`: split_by_image_effect, centroid_bias, pose_bias or detect_time");
+            std::process::exit(2);
+        }
     }
 }
