@@ -8,6 +8,10 @@
 //! `split_by_image_effect`), DIAG_SEEDS (data sets, 8), DIAG_REPS (draws a
 //! pose, 12), DIAG_VIG (vignetting of `pose_bias`'s one variant),
 //! DIAG_TRACK (pose the draws by tracking).
+// A measurement script on our own renders: a failure is the answer, so
+// it unwraps rather than handling each error.
+#![allow(clippy::unwrap_used)]
+
 use jointfree_calib::synth::{limit_observations, SynthSpec};
 use jointfree_calib::{calibrate, CalibParams, CalibrationEstimate, Observation};
 use jointfree_render::{PatternLook, Renderer};
@@ -120,7 +124,7 @@ fn split_by_image_effect() {
             per.push(format!(
                 "s{seed}: chi {chi:.2} biasz {zb:.1} vis {:.2}/{:.2} syn {:.2}/{:.2} debias {:.2}/{:.2} pred {:.2}/{:.2} | mean err um/urad {:.2} {:.2} {:.2} {:.1} {:.1} {:.1}",
                 (ev.0 / ef.0).sqrt(), (ev.1 / ef.1).sqrt(), (es.0 / ef.0).sqrt(), (es.1 / ef.1).sqrt(), (ed.0 / ef.0).sqrt(), (ed.1 / ef.1).sqrt(),
-                ((pv.0 / ef.0)).sqrt(), ((pv.1 / ef.1)).sqrt(),
+                (pv.0 / ef.0).sqrt(), (pv.1 / ef.1).sqrt(),
                 m[0] * 1e6, m[1] * 1e6, m[2] * 1e6, m[3] * 1e6, m[4] * 1e6, m[5] * 1e6
             ));
         }
@@ -220,7 +224,7 @@ fn pose_bias() {
             let mut es = Vec::new();
             let mut cbar = Matrix6::zeros();
             let track = std::env::var("DIAG_TRACK").is_ok();
-            let mut tracker = jointfree_vision::Tracker::new(cam.clone(), pat.clone(), vp.clone());
+            let mut tracker = jointfree_vision::Tracker::new(cam, pat.clone(), vp.clone());
             if track {
                 let frame = renderer.render_pattern(&look, truth, &s.image, 9_000_000 + k as u64).unwrap();
                 tracker.update(&frame.image).unwrap();

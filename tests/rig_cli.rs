@@ -20,6 +20,8 @@ fn jointfree() -> Command {
 
 /// Starts `rig-sim --listen 127.0.0.1:0 --once --json ARGS` and reads the
 /// address it bound from its stderr.
+// The child goes back to the caller, which waits on it (`finish`).
+#[allow(clippy::zombie_processes)]
 fn rig_sim(args: &[&str]) -> (Child, String, BufReader<ChildStderr>) {
     let mut child = jointfree()
         .args(["rig-sim", "--listen", "127.0.0.1:0", "--once", "--json"])
@@ -32,8 +34,13 @@ fn rig_sim(args: &[&str]) -> (Child, String, BufReader<ChildStderr>) {
     let mut line = String::new();
     loop {
         line.clear();
-        let n = err.read_line(&mut line).expect("stderr readable");
-        assert!(n > 0, "rig-sim ended before listening");
+        let n = err.read_line(&mut line).unwrap_or(0);
+        if n == 0 {
+            // Reap it before failing, so no zombie outlives the test.
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("rig-sim ended before listening");
+        }
         if let Some(addr) = line.trim().strip_prefix("rig-sim: listening on ") {
             return (child, addr.to_string(), err);
         }

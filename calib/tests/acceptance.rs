@@ -118,11 +118,14 @@ fn joint_free_reaches_its_information_floor() {
         // 1.24-1.38 at 0.004 and 2.40-2.75 / 1.44-1.77 at 0.01 px (vision's
         // noise on the 9-dot pattern, where it dominates the 10 µm stops);
         // the limits are each level's mean + 4 sd.
-        let (la, lb) = match px {
-            p if p == 0.001 => (1.22, 1.18),
-            p if p == 0.002 => (1.33, 1.33),
-            p if p == 0.004 => (1.67, 1.53),
-            _ => (3.16, 2.13),
+        let (la, lb) = if px == 0.001 {
+            (1.22, 1.18)
+        } else if px == 0.002 {
+            (1.33, 1.33)
+        } else if px == 0.004 {
+            (1.67, 1.53)
+        } else {
+            (3.16, 2.13)
         };
         let why = "mean + 4 sd of 5 sets of 12 data sets";
         let mut fa = jointfree_figures::figure!(format!("accuracy.calib.floor_vs_pnp.{px}px.a"), ra)

@@ -257,9 +257,9 @@ mod tests {
         let (gs, home) = sample_robot();
         let pose = home * exp_twist(&Vector6::new(0.01, -0.02, 0.03, 0.1, 0.05, -0.1));
         let q = gs.leg_lengths(&pose);
-        for i in 0..LEGS {
+        for (i, qi) in q.iter().enumerate() {
             let direct = (pose.transform_point(&gs.b[i].into()).coords - gs.a[i]).norm();
-            assert_relative_eq!(q[i], direct, epsilon = 1e-14);
+            assert_relative_eq!(*qi, direct, epsilon = 1e-14);
         }
     }
 

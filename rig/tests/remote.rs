@@ -31,7 +31,10 @@ fn run_on(s: &Scenario, rig: &mut (impl CameraSource + LegActuators)) -> ServoRu
 
 /// A simulated rig (no renderer) served on a free loopback port, in a thread
 /// that gives back the summary and the rig.
-fn serve(s: &Scenario, options: ServeOptions) -> (String, thread::JoinHandle<(Result<ServeSummary, RigError>, SimulatedRig)>) {
+/// What the serving thread gives back: the summary and the rig.
+type Served = thread::JoinHandle<(Result<ServeSummary, RigError>, SimulatedRig)>;
+
+fn serve(s: &Scenario, options: ServeOptions) -> (String, Served) {
     let (_, start) = s.servo_poses();
     let mut rig = SimulatedRig::new(s, ActuatorModel::ideal(), start, None).expect("rig");
     let server = RigServer::bind("127.0.0.1:0").expect("bind");

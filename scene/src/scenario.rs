@@ -620,8 +620,8 @@ mod tests {
                 let sol = p.result.as_ref().unwrap_or_else(|e| panic!("configuration {} unreachable: {e}", p.index));
                 assert!(p.condition < 30.0, "configuration {} condition {}", p.index, p.condition);
                 let q = model.leg_lengths(&sol.fixed_from_mobile);
-                for i in 0..LEGS {
-                    assert!((q[i] - p.q[i]).abs() < 1e-10);
+                for (got, want) in q.iter().zip(p.q.iter()) {
+                    assert!((got - want).abs() < 1e-10);
                 }
             }
         }

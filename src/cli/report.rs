@@ -183,7 +183,10 @@ fn measured(row: &Row) -> String {
     if let Some(d) = r.draws {
         let _ = write!(s, ", {d} draws");
     }
-    if !row.all_within_bounds() {
+    let outside = row.records.iter().filter(|r| !r.within_bounds()).count();
+    if outside > 0 && row.records.len() > 1 {
+        let _ = write!(s, " **{outside} of {} runs outside the asserted bound: the test fails at those seeds**", row.records.len());
+    } else if outside > 0 {
         s.push_str(" **outside its asserted bound: the test failed**");
     }
     if !r.note.is_empty() {
@@ -273,7 +276,9 @@ fn speed_table(by_key: &BTreeMap<String, Row>) -> String {
 /// occlusion test's pattern, occlusion and prediction), its value a count.
 fn grid_table(by_key: &BTreeMap<String, Row>, table: &str, heads: [&str; 2]) -> String {
     let mut columns: Vec<String> = Vec::new();
-    let mut cells: Vec<((String, String), BTreeMap<String, (&String, &Row)>)> = Vec::new();
+    // (row labels) -> column -> (key, figures)
+    type Cells<'a> = Vec<((String, String), BTreeMap<String, (&'a String, &'a Row)>)>;
+    let mut cells: Cells = Vec::new();
     let mut extra = Vec::new();
     for (key, row) in rows(by_key, table) {
         let parts: Vec<&str> = row.last().what.splitn(3, '|').collect();

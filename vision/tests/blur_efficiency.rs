@@ -65,14 +65,14 @@ fn blurred_renders_are_posed_within_1_2x_of_the_image_bound_with_an_honest_covar
             s.image.blur_sigma = b;
             let (ratio, chi2, own, n) = measure(&s, 12);
             eprintln!("[gpu] {} blur {b}: pose error / image bound {ratio:.3}, chi2/dof {chi2:.2}, error / own covariance {own:.3} ({n} frames)", s.name);
-            assert!(ratio <= 1.2, "{} blur {b}: {ratio:.3} x the image bound", s.name);
-            assert!((0.76..=1.21).contains(&own), "{} blur {b}: error / own covariance {own:.3}", s.name);
-            ratios.push(ratio);
+            ratios.push((format!("{} blur {b}", s.name), ratio));
             owns.push(own);
         }
     }
+    // Recorded before the asserts: a failing draw still shows in the report.
     // The worst of the 8 cases is what each case's assert holds.
-    let (lo, hi, mean) = spread(&ratios);
+    let values: Vec<f64> = ratios.iter().map(|(_, r)| *r).collect();
+    let (lo, hi, mean) = spread(&values);
     jointfree_figures::figure!("accuracy.vision.blurred.bound", hi)
         .what("blurred renders (σ 0.5, 0.7, 1, 1.5 px; 9 dots and 7x7): pose error / image-formation bound, worst of 8 cases")
         .unit("x")
@@ -82,13 +82,20 @@ fn blurred_renders_are_posed_within_1_2x_of_the_image_bound_with_an_honest_covar
         .note(format!("mean {mean:.3}"))
         .record();
     let (lo, hi, mean) = spread(&owns);
-    jointfree_figures::figure!("accuracy.vision.blurred.own_covariance", mean)
-        .what("the same: pose error / the estimator's own covariance, mean of 8 cases")
+    // The case farthest from 1 is what each case's assert holds.
+    let worst = if 1.0 - lo > hi - 1.0 { lo } else { hi };
+    jointfree_figures::figure!("accuracy.vision.blurred.own_covariance", worst)
+        .what("the same: pose error / the estimator's own covariance, the case farthest from 1")
+        .note(format!("mean {mean:.3}"))
         .unit("x")
         .spread(lo, hi)
         .at_least(0.76, "each case within mean ± 4 sd over 4 draws (0.76-1.21)")
         .at_most(1.21, "each case within mean ± 4 sd over 4 draws (0.76-1.21)")
         .record();
+    for ((case, ratio), own) in ratios.iter().zip(&owns) {
+        assert!(*ratio <= 1.2, "{case}: {ratio:.3} x the image bound");
+        assert!((0.76..=1.21).contains(own), "{case}: error / own covariance {own:.3}");
+    }
 }
 
 /// (smallest, largest, mean)
@@ -324,7 +331,11 @@ const RATIO_FOREIGN_B: f64 = 1.980;
 /// samples and once with the exact pixel area (16 x 16). Exact, vision
 /// reaches the bound of the formation; with the 6 x 6 samples it is as far
 /// from it as on foreign-b itself: the gap is in the images. (The two
-/// asserts are each other's mutation: 1.12x against 2.03x.)
+/// asserts are each other's mutation: 1.12x against 2.03x.) Over 8 noise
+/// draws (`JOINTFREE_SEED=0..7`, 40 frames each) the exact-area ratio is
+/// 1.02-1.23, mean 1.14 (sd 0.08): the goal holds on average, and the
+/// assert, at the goal, fails at 3 of the 8 seeds (2, 3 and 6); the
+/// README's table shows it. The 6 x 6 ratio is 1.92-2.12.
 #[test]
 fn foreign_b_redrawn_with_the_exact_pixel_area_is_posed_at_the_bound() {
     use jointfree_vision::bound::{ImageFormation, Psf};

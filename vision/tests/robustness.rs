@@ -213,7 +213,7 @@ fn exercise(kinds: &[&str]) {
                 t.posed += 1;
                 t.worst = t.worst.max(m);
                 let bound = if name == "heavy blur" { HEAVY_BLUR_BOUND } else { 5.0 };
-                if !(m <= bound) {
+                if m.is_nan() || m > bound {
                     let e = error_vector(&est.camera_from_pattern, truth);
                     failures.push(format!(
                         "{name} case {}: pose {:.1}σ from the truth (error {:.3} mm, {:.3} mrad; {} dots identified, rms {:.3} px)",
