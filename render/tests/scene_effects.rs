@@ -8,6 +8,9 @@ use jointfree_scene::scenario::ImageSpec;
 use jointfree_scene::{Camera, Scenario};
 use nalgebra::Point3;
 
+/// Mutation: the occlusion truth testing the dot centres only, not their
+/// rim (robot/occlusion.rs) marks dot 0 visible while a leg covers part of
+/// it (pixel 9020 against 55705 without the robot): fails.
 #[test]
 fn legs_hide_dots_and_the_truth_says_so() {
     let cam = camera();
@@ -58,6 +61,8 @@ fn legs_hide_dots_and_the_truth_says_so() {
     }
 }
 
+/// Mutation: the scene cleared to the plate's grey instead of the
+/// background's (renderer/mod.rs) fails the background pixel (bound 1e-3).
 #[test]
 fn the_default_scene_renders_with_its_plate_and_all_dots() {
     let s = Scenario::default_scenario();
@@ -88,6 +93,8 @@ fn flat_stats(img: &jointfree_scene::GrayImage, x0: u32, y0: u32, n: u32) -> (f6
     (mean, var.sqrt())
 }
 
+/// Mutation: the shot-noise variance taken as v²/FW instead of v/FW
+/// (sensor.wgsl) gives σ 784.8 for 854.5 (bound 3 %): fails.
 #[test]
 fn noise_has_the_specified_sigma_and_is_seeded_by_frame() {
     let cam = camera();
@@ -164,6 +171,10 @@ fn square_correlations(img: &jointfree_scene::GrayImage, mean: f64) -> (f64, f64
     (corr(0), corr(1))
 }
 
+/// Mutations: the read noise added as σ instead of σ² to the paired
+/// variance (sensor.wgsl) gives mean 0.84257 (bound 1e-4 of 0.85): fails;
+/// the well clipped after the read noise instead of before gives 11.53 %
+/// saturated against the model's 9.36 % (bound 1 %): fails.
 #[test]
 fn shot_and_read_noise_add_in_variance_are_gaussian_and_clip_at_the_well() {
     let cam = camera();
@@ -230,6 +241,9 @@ fn cpu_blur(img: &jointfree_scene::GrayImage, sigma: f64) -> Vec<f64> {
         .collect()
 }
 
+/// Mutations: the vertical pass reading one row low (`y + r + 1` in
+/// effects.wgsl `strip_row`) is 7810 levels off at (86, 91) (bound 1): fails;
+/// the left edge not clamped (`min` for `clamp`) is 18592 levels off at (0, 0): fails.
 #[test]
 fn blur_matches_a_cpu_convolution_on_every_row_of_an_odd_sized_image() {
     // 203 x 101: neither a whole number of packed words per row nor of the
@@ -261,6 +275,10 @@ fn blur_matches_a_cpu_convolution_on_every_row_of_an_odd_sized_image() {
     }
 }
 
+/// Mutations: the falloff linear in r instead of r² (sensor.wgsl) gives
+/// 0.98004 near the centre for 0.99867: fails; the vignette centred half a
+/// pixel off (no `− 0.5`) is 3.16e-5 off there, which passed the former 1e-4
+/// bound and fails the half-level one (9.98e-6; measured 4.3e-6).
 #[test]
 fn vignetting_exposure_and_saturation() {
     let cam = camera();
@@ -275,8 +293,12 @@ fn vignetting_exposure_and_saturation() {
     let centre = f.image.get(696, 510) as f64 / 65535.0 / l.plate_level;
     let r_corner2 = 641.8f64.powi(2) + 513.7f64.powi(2);
     let expected = 1.0 - 0.3 * ((696.0f64 - 641.3).powi(2) + 0.2f64.powi(2)) / r_corner2;
-    eprintln!("vignetting: corner {corner:.4} (expected 0.7), near the centre {centre:.5} (expected {expected:.5})");
-    assert!((corner - 0.7).abs() < 2e-3 && (centre - expected).abs() < 1e-4, "{corner} {centre}");
+    eprintln!("vignetting: corner {corner:.4} (expected 0.7), near the centre {centre:.7} (expected {expected:.7}, off by {:.2e})", (centre - expected).abs());
+    // The centre pixel to within its 16-bit rounding (half a level of the
+    // plate's grey): 1e-4 here let the vignette's centre slip by half a
+    // pixel (3.2e-5 off; measured 4.3e-6).
+    let half_level = 0.5 / 65535.0 / l.plate_level + 1e-6;
+    assert!((corner - 0.7).abs() < 2e-3 && (centre - expected).abs() < half_level, "{corner} {centre}");
     let e = ImageSpec { exposure: 1.5, bit_depth: 8, ..ImageSpec::default() };
     let f = r.render_pattern(&l, &p, &e, 0).expect("render");
     assert_eq!(f.image.get(5, 5), 255, "0.85 x 1.5 saturates");
@@ -285,6 +307,8 @@ fn vignetting_exposure_and_saturation() {
     assert_eq!(f.image.get(d.x.round() as u32, d.y.round() as u32), (0.10f64 * 1.5 * 255.0).round() as u16);
 }
 
+/// Mutation: the vertical pass reading one row low (effects.wgsl
+/// `strip_row`) moves dot 0's centroid by 0.041 px (bound 0.005): fails.
 #[test]
 fn blur_keeps_centroid_and_dot_mass() {
     let cam = camera();
