@@ -69,6 +69,12 @@ fn run(obs: &[Observation], method: Method) -> CalibrationEstimate {
     calibrate(obs, &CalibParams { method, ..CalibParams::default() }).expect("calibrates")
 }
 
+/// Mutations: vision's pose covariance left in (tvec, rvec) form, not
+/// carried through the left Jacobian (vision pose.rs), gives a mean χ² of
+/// 61.6 (bounds 4-9): fails; the joint refinement without its cross-leg
+/// covariance (calib coupled.rs) gives A 4.09x the floor at 2 µm (limit
+/// 3.2x): fails since the 2 µm ratios were bounded; it passed the 10 µm
+/// limits (1.25x, 1.26x) and the 0.05 mm goal alone.
 #[test]
 fn rendered_limit_images_calibrate_at_the_information_floor() {
     let mut b = Bench::new();
@@ -123,6 +129,13 @@ fn rendered_limit_images_calibrate_at_the_information_floor() {
             assert!(rb <= 1.3, "B: {rb:.3}x the floor (limit 1.3x)");
         } else {
             assert!(r(got.0) < 0.05 && r(got.1) < 0.05, "A {:.4} mm, B {:.4} mm RMS (limit 0.05 mm)", r(got.0), r(got.1));
+            // The 0.05 mm goal alone passed with the joint refinement's
+            // cross-leg covariance dropped (A 4.09x, B 2.83x the floor). The
+            // 4 draws (printed): A 1.75-3.25x (sd 0.63), B 1.03-2.01x (sd
+            // 0.45), so a 4-draw mean spreads by 0.31 and 0.23: the limits
+            // are the figures (2.47x, 1.32x) plus 2.4 of those.
+            assert!(ra <= 3.2, "A: {ra:.3}x the floor at 2 µm (limit 3.2x)");
+            assert!(rb <= 1.85, "B: {rb:.3}x the floor at 2 µm (limit 1.85x)");
             assert!(worst_gap < 1e-4, "joint-free and joints differ by {worst_gap:e} m (limit 0.1 mm)");
         }
     }
@@ -130,7 +143,9 @@ fn rendered_limit_images_calibrate_at_the_information_floor() {
 
 /// The `realistic` scenario's camera (#14): blur 0.7 px, read and shot
 /// noise, vignetting, 8 bits; the 64 limit images at 10 µm stops over 8 image-noise draws,
-/// joint-free against its floor, each draw's ratio printed.
+/// joint-free against its floor, each draw's ratio printed. Mutation: the
+/// joint refinement without its cross-leg covariance (calib coupled.rs)
+/// gives A 2.02x the floor (limit 2.0x): fails.
 #[test]
 fn realistic_limit_images_calibrate_near_the_information_floor() {
     let mut b = Bench::with_image(Scenario::realistic_scenario().image);
