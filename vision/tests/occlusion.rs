@@ -304,6 +304,11 @@ const MIN_POSED: [(&str, &str, usize); 16] = [
 /// 35 posed to 0; since the area and outline rules, seeds 0 and 3 give the
 /// same table with it off: negative evidence settles none of these cases
 /// on its own any more (it is kept for what these occluders do not make).
+/// Mutation: a rival identification counted only when it beats the best by
+/// the contention margin (`s − margin >= best`, identify.rs) gives 78 wrong
+/// poses (23 of default's 70 hidden-marker cases): fails. (The whole-shape
+/// test in identify.rs or the area test in tracker.rs `complete`, dropped
+/// alone, leave the table as it is: each covers the other.)
 #[test]
 fn occluded_images_give_the_true_pose_or_none() {
     let base = seed_base();

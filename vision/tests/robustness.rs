@@ -142,6 +142,12 @@ struct Tally {
     must_pose: bool,
 }
 
+/// Mutations: the pose covariance without its residual scale (`scale =
+/// 1`, pose.rs) puts the saturated cases at up to 20.5σ (bound 5σ): fails; a
+/// rival identification counted only when it beats the best by the margin
+/// (`s − margin >= best`, identify.rs) poses three 2-6-dots-hidden cases
+/// 2.4-4.2 rad off: fails. (Dropping the reprojection-RMS gate in pose.rs, or
+/// the whole-shape test in identify.rs, changes nothing here: later gates hold.)
 #[test]
 fn damaged_images_give_a_pose_within_5_sigma_or_an_error() {
     exercise(&["undamaged", "one dot hidden", "marker hidden", "2-6 dots hidden", "spurious blobs", "highlight", "low contrast", "saturation", "partly out of frame"]);
@@ -164,7 +170,11 @@ const HEAVY_BLUR_BOUND: f64 = 8.0;
 /// spread beyond what the centroid model measures and vision refuses
 /// ("image too blurred"). Before both, a 5 px blur gave a pose 5.7σ off.
 /// The damage contract's 5σ does not hold here (see [`HEAVY_BLUR_BOUND`]):
-/// the bound is 8σ.
+/// the bound is 8σ. Mutation: the "too blurred" refusal dropped
+/// (tracker.rs `detect_and_pose`) answers the 5 px blur "only 0 dots found":
+/// fails. (The noise correlation area left out of the centroid covariance
+/// gives a worst 5.85σ, under the bound: the pose's residual scale makes up
+/// for it.)
 #[test]
 fn heavy_blur_gives_a_pose_within_8_sigma_or_an_error() {
     exercise(&["undamaged", "heavy blur"]);
