@@ -62,7 +62,9 @@ fn rendered_centroids_after_bias_correction_hold_their_measured_accuracy() {
 /// The goal is 1.2x the Cramér-Rao bound, and the test holds it. Over 8
 /// noise draws the ratio is 1.02-1.16 (mean 1.07) on the default pattern
 /// and 1.07-1.22 (mean 1.15) on the dense one, where 2 of the 8 draws
-/// (seeds 3 and 4) miss the goal: the README says so.
+/// (seeds 3 and 4) miss the goal: the README says so. Mutation: the bias
+/// subtracted from the model instead of added (`project − bias` in pose.rs
+/// `gauss_newton`) gives 116.0x the bound (limit 1.2x): fails.
 #[test]
 fn rendered_pose_is_within_1_2x_of_the_bound_and_the_bias_correction_helps() {
     for s in [Scenario::default_scenario(), Scenario::dense_scenario()] {
@@ -99,7 +101,9 @@ fn without(pattern: &Pattern, hidden: &[usize]) -> Pattern {
 /// Over 8 noise draws the ratio to the bound of the visible dots is
 /// 1.09-1.57 (mean 1.21, sd 0.15) with 3 of 9 dots hidden and 0.98-1.27
 /// (mean 1.11, sd 0.10) with 15 of 49: six frames a draw make it spread;
-/// the bounds are each mean plus 4 sd.
+/// the bounds are each mean plus 4 sd. Mutation: the bias subtracted from
+/// the model instead of added (pose.rs `gauss_newton`) gives 78.5x the
+/// bound with 3 of 9 hidden (limit 1.8x): fails.
 #[test]
 fn rendered_with_30_percent_hidden_holds_its_measured_ratio_to_the_bound() {
     for (s, limit) in [(Scenario::default_scenario(), 1.8), (Scenario::dense_scenario(), 1.5)] {
