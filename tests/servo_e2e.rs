@@ -29,6 +29,10 @@ fn pose(v: &Value) -> nalgebra::Isometry3<f64> {
     pose_from_vectors([t[0], t[1], t[2]].into(), [r[0], r[1], r[2]].into())
 }
 
+/// Mutation: vision's centroids half a pixel off in x (`cx + mx + 0.5`,
+/// centroid.rs) measures the start at 0.09398 m for the true 0.09420 (bound
+/// 1e-4 m): fails. (Dropping the perspective-bias correction passes: final
+/// 0.0112 mm, the goal pose faces the camera.)
 #[test]
 fn servo_from_rendered_pixels_reaches_the_table_1_goal() {
     // λ = 8, ideal actuators, the CAD model: from 94.2 mm / 0.312 rad.
@@ -54,6 +58,11 @@ fn servo_from_rendered_pixels_reaches_the_table_1_goal() {
     assert_eq!(v["gain"], "8");
 }
 
+/// Mutation: the goal image read but the scenario's goal servoed to
+/// (src/cli/servo.rs) ends 22.9 mm, 58.3 mrad from the shown pose (bound
+/// 0.1 mm, 0.5 mrad): fails. (Vision biases cancel here by design: the goal
+/// image posed without the bias correction still passes, 0.0132 mm; so does
+/// a half-pixel centroid shift.)
 #[test]
 fn teach_by_showing_servos_to_the_pose_seen_in_a_goal_image() {
     // The goal image: the pattern rendered at a pose 2 cm and 0.05 rad
@@ -80,6 +89,8 @@ fn teach_by_showing_servos_to_the_pose_seen_in_a_goal_image() {
     assert!(dt < 0.1e-3 && dr < 0.5e-3, "{dt} m, {dr} rad from the shown pose");
 }
 
+/// Mutation: vision's centroids half a pixel off in x (centroid.rs) ends
+/// 0.0560 mm from the goal (bound 0.05 mm): fails.
 #[test]
 fn eye_in_hand_servo_from_rendered_pixels() {
     // The same law with the camera on the platform looking down at a pattern
