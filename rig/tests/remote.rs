@@ -43,6 +43,10 @@ fn serve(s: &Scenario, options: ServeOptions) -> (String, thread::JoinHandle<(Re
     (addr, h)
 }
 
+/// Mutations: the leg velocities decoded through f32 (protocol.rs) part
+/// the two trajectories at frame 2 (by 5e-12 m; the test wants them equal):
+/// fails; every f64 on the wire through f32 is refused by the decoder
+/// (quaternion norm 1.00000002): fails.
 #[test]
 fn the_remote_loop_follows_the_in_process_loop_frame_for_frame() {
     let s = Scenario::default_scenario();
@@ -77,7 +81,10 @@ fn the_remote_loop_follows_the_in_process_loop_frame_for_frame() {
 }
 
 /// A controller that connects and commands a constant velocity for a few
-/// frames, then goes silent with the connection open.
+/// frames, then goes silent with the connection open. Mutation: the
+/// watchdog stop not latched (counted and timed again on every silent
+/// frame, server.rs) reports 10 stops (1 expected) and a stop 1563 ms after
+/// the last command: fails.
 #[test]
 fn the_watchdog_stops_the_legs_when_commands_stop() {
     let s = Scenario::default_scenario();
