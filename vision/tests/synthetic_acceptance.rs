@@ -110,6 +110,10 @@ fn stats(dense: bool) -> &'static PoseStats {
     }
 }
 
+/// Mutation: the fit's covariance left in the perturbation's coordinates,
+/// not mapped to (tvec, rvec) (no `g Σ gᵀ` in pose.rs), gives error /
+/// reported covariance 155.8 (bounds 0.7-1.4): fails. (Leaving out the
+/// left-Jacobian step to (δt, δθ) does not: this compares in (tvec, rvec).)
 #[test]
 fn pose_error_is_within_1_2x_of_the_cramer_rao_bound() {
     for dense in [false, true] {
@@ -124,6 +128,8 @@ fn pose_error_is_within_1_2x_of_the_cramer_rao_bound() {
     }
 }
 
+/// Mutation: the bias correction off by default (pose.rs `PoseParams`)
+/// gives 70.99x the bound with and without it (the test wants 1.5x apart): fails.
 #[test]
 fn bias_correction_measurably_improves_the_pose() {
     for dense in [false, true] {
@@ -150,7 +156,8 @@ fn hidden_set(n: usize, count: usize, include: Option<usize>, exclude: Option<us
 /// the visible dots is 0.88-1.12 (mean 1.02, sd 0.09) with 3 of 9 hidden
 /// and 0.90-1.19 (mean 1.05, sd 0.13) with 15 of 49: eight frames a draw
 /// make it spread; the bounds are each mean + 4 sd (1.4 / 1.6; the goal
-/// was 2).
+/// was 2). Mutation: the bias subtracted from the model instead of added
+/// (pose.rs `gauss_newton`) gives 86.7x the bound (limit 1.4): fails.
 #[test]
 fn thirty_percent_hidden_holds_its_measured_ratio_to_the_bound() {
     for (s, limit) in [(Scenario::default_scenario(), 1.4), (Scenario::dense_scenario(), 1.6)] {
@@ -217,6 +224,9 @@ fn too_few_dots_or_out_of_view_is_an_error_never_a_pose() {
     assert!(matches!(locate_pattern(&small, &cam, &pat, &params), Err(VisionError::ImageSize { .. })));
 }
 
+/// Mutation: a rival identification counted only when it beats the best
+/// by the contention margin (identify.rs) poses hidden [8, 0, 1, 5, 6]
+/// 120 000σ off: fails.
 #[test]
 fn random_occlusions_give_the_right_pose_or_an_error() {
     let s = Scenario::default_scenario();
@@ -245,6 +255,8 @@ fn random_occlusions_give_the_right_pose_or_an_error() {
     assert!(ok >= 6);
 }
 
+/// Mutation: the tracked dots taken at their predicted positions
+/// (tracker.rs `track`) loses tracking at frame 2 (Detection for Tracking): fails.
 #[test]
 fn tracker_follows_a_path_and_recovers_from_a_jump() {
     let s = Scenario::dense_scenario();
@@ -273,6 +285,9 @@ fn tracker_follows_a_path_and_recovers_from_a_jump() {
 
 /// The centroid estimators measured against each other and the bound, on
 /// the same images: the default (edge model) is the most accurate.
+/// Mutation: the edge-model fit kept only when it moved the centroid by
+/// more than 0.5 px instead of less (centroid.rs) gives 1.067 against the edge
+/// band's 1.060 (the default must be best): fails, under the 1.2 bound.
 #[test]
 fn centroid_methods_compared_the_default_is_best() {
     let s = Scenario::default_scenario();
@@ -304,6 +319,8 @@ fn centroid_methods_compared_the_default_is_best() {
     assert!(ratios[0] < ratios[1] && ratios[1] < ratios[2] && ratios[2] < ratios[3], "{ratios:?}");
 }
 
+/// Mutation: the clipped-pixel test at 255 instead of the image's
+/// `max_value` (centroid.rs `coverage`) finds no dot in the 16-bit image: fails.
 #[test]
 fn sixteen_bit_images_and_bright_dots_on_a_plate_are_posed() {
     let s = Scenario::dense_scenario();
