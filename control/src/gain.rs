@@ -95,6 +95,7 @@ impl FromStr for Gain {
 mod tests {
     use super::*;
 
+    /// Mutation: `exp(−‖s‖/rate)` for `exp(−rate ‖s‖)` fails λ(1) = 0.8.
     #[test]
     fn paper_gain_runs_from_8_to_0_8() {
         let g = Gain::paper_adaptive();

@@ -112,6 +112,8 @@ mod tests {
     proptest! {
         /// ds/dt = L(s) τ, checked by central differences of s along the
         /// motion fixed_from_mobile · exp(τ h) with the goal held fixed.
+        /// Mutation: the `[t]×` block of L negated fails against the finite
+        /// differences (bound 1e-7).
         #[test]
         fn interaction_matrix_matches_finite_differences(
             current in pose(), goal in pose(), tau in twist()
@@ -128,6 +130,8 @@ mod tests {
             prop_assert!(err <= 1e-7 * (1.0 + an.norm()), "FD {fd} vs L τ {an}: {err:e}");
         }
 
+        /// Mutation: the closed form's `(θ − sin θ)/θ³` as `/θ²` fails L L⁻¹ = I
+        /// (bound 1e-12).
         #[test]
         fn closed_form_inverse_is_the_inverse(current in pose(), goal in pose()) {
             let s = servo_error(&current, &goal);
@@ -135,6 +139,8 @@ mod tests {
             prop_assert!((prod - Matrix6::identity()).norm() < 1e-12, "{prod}");
         }
 
+        /// Mutation: the `−[t]× W⁻¹` block of L⁻¹ dropped fails `v = λ(t + t × θu)`
+        /// (bound 1e-12).
         #[test]
         fn twist_has_the_closed_form(current in pose(), goal in pose(), lambda in 0.1f64..10.0) {
             let s = servo_error(&current, &goal);
@@ -151,6 +157,10 @@ mod tests {
         }
     }
 
+    /// Mutations: the series `c` = 1/6 for 1/12 (W) gives W W⁻¹ − I = 1.2e-11,
+    /// the series `b` = 1/3 for 1/6 (W⁻¹) 2.4e-11 (bound 1e-14): fail. Both
+    /// passed the continuity checks alone, which the series-inverse check was
+    /// added for.
     #[test]
     fn series_and_closed_forms_agree_at_the_switch() {
         let u = Vector3::new(0.3, -0.5, 0.8).normalize();
@@ -161,8 +171,17 @@ mod tests {
         let above = rotation_interaction_inverse(&(u * (SMALL_ANGLE * 1.001)));
         assert_relative_eq!(below, above, epsilon = 1e-8);
         assert_eq!(interaction_matrix(&Vector6::zeros()), -Matrix6::identity());
+        // The [w]x² coefficients weigh θ² = 1e-10 here, under the 1e-8 above:
+        // a wrong series constant (c = 1/6 for 1/12) passed it. Below the
+        // switch the two series must still be each other's inverse, where
+        // such an error shows at 1e-11.
+        let w = u * (SMALL_ANGLE * 0.999);
+        let off = (rotation_interaction(&w) * rotation_interaction_inverse(&w) - Matrix3::identity()).norm();
+        assert!(off < 1e-14, "series W W⁻¹ − I = {off:e}");
     }
 
+    /// Mutation: the error of goal_from_mobile instead of mobile_from_goal
+    /// (`servo_error`) fails the relative pose (1e-14).
     #[test]
     fn error_is_zero_at_the_goal_and_is_the_relative_pose() {
         let goal = pose_from_vectors(Vector3::new(0.1, 0.2, 0.9), Vector3::new(3.0, 0.1, 0.0));
