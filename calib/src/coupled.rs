@@ -392,6 +392,8 @@ mod tests {
         (d.observations, params, legs, rows)
     }
 
+    /// Mutation: the limit length's derivative +1 for −1 in
+    /// `normal_equations` fails JᵀWJ against the dense product (1e-10).
     #[test]
     fn normal_equations_match_the_whitened_jacobian_and_finite_differences() {
         for method in [Method::JointFree, Method::Joints] {
@@ -442,6 +444,8 @@ mod tests {
         }
     }
 
+    /// Mutation: Marquardt's step up the gradient (`solve(g)` for
+    /// `solve(−g)`) stops at its start, away from the crate's minimum (1e-9 m): fails.
     #[test]
     fn marquardt_and_the_crate_reach_the_same_minimum() {
         for method in [Method::JointFree, Method::Joints] {

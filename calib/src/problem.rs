@@ -269,6 +269,8 @@ mod tests {
             .collect()
     }
 
+    /// Mutation: ∂|d|/∂B with `R u` for `Rᵀu` (`leg_eval`) fails the finite
+    /// differences (1e-7).
     #[test]
     fn analytic_jacobian_matches_finite_differences() {
         for method in [Method::JointFree, Method::Joints, Method::InverseModel] {
@@ -301,6 +303,8 @@ mod tests {
         }
     }
 
+    /// Mutation: the tail's derivative `1/r̃` for `k/r̃` fails the numerical
+    /// derivative (1e-6).
     #[test]
     fn huber_sqrt_gives_the_huber_cost() {
         let k = 1.5;
