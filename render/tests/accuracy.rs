@@ -59,6 +59,9 @@ fn centroids_and_areas_match_the_projected_discs_up_to_45_degrees() {
     assert!(bias > 0.1, "perspective bias {bias}");
 }
 
+/// Mutation: the dot's level step always darkening (`−|dot − plate|`,
+/// dot_instances.rs) gives centroid 0.081 px, area 110 % off (limits 0.002
+/// px, 0.1 %): fails.
 #[test]
 fn bright_dots_on_a_dark_plate_are_as_exact() {
     let cam = camera();
@@ -171,6 +174,9 @@ fn image_conic(cam: &Camera, dot: &Dot, pose: &nalgebra::Isometry3<f64>) -> [f64
     [c[(0, 0)] / s, c[(0, 1)] / s, 1.0, c[(0, 2)] / s, c[(1, 2)] / s, c[(2, 2)] / s]
 }
 
+/// Mutation: the edge pixels' sub-cells sampled at their corners instead
+/// of their centres (pattern.wgsl `coverage`) is 23.4 % of a pixel off
+/// (limit 0.2 %): fails.
 #[test]
 fn edge_pixel_coverage_matches_the_exact_area() {
     let cam = camera();
@@ -204,6 +210,9 @@ fn edge_pixel_coverage_matches_the_exact_area() {
     assert!(worst <= 0.002, "coverage error {worst}");
 }
 
+/// Mutation: the edge frame without the fragment's `− 0.5` (pattern.wgsl
+/// `edge_frame`) renders the dot at (599.5, 499.5) for (600, 500) (bound
+/// 1e-4 px): fails.
 #[test]
 fn no_half_pixel_shift() {
     // A fronto-parallel dot on the optical axis of a camera whose principal
@@ -232,6 +241,8 @@ fn no_half_pixel_shift() {
     }
 }
 
+/// Mutation: the dots' blending by `Max` instead of `Add`
+/// (renderer/setup.rs) loses the pair: area 100 % off, centroid NaN: fails.
 #[test]
 fn dots_closer_than_their_footprints_are_still_exact() {
     // Footprints that share pixels take the blended path: the coverages of
