@@ -125,6 +125,9 @@ fn centroids_match_the_truth(name: &str, frame: &RenderedFrame, plate: f64, dot:
     worst
 }
 
+/// Mutation: the edge pixels' sub-cells sampled at their corners
+/// (pattern.wgsl `coverage`) differs from the golden image by up to 36
+/// levels, 0.392 on average (limits 1, 0.01): fails.
 #[test]
 fn golden_pattern_tilted() {
     let cam = small_camera([0.0; 5]);
@@ -133,6 +136,9 @@ fn golden_pattern_tilted() {
     centroids_match_the_truth("pattern_tilted", &f, 0.8, 0.15, 4.0, CENTROID_TOL);
 }
 
+/// Mutation: the tangential coefficients p1 and p2 swapped in the
+/// shader's `distort` (pattern.wgsl) differs by up to 17 levels, 0.105 on
+/// average (limits 1, 0.01): fails.
 #[test]
 fn golden_pattern_distorted() {
     let cam = small_camera([-0.3, 0.1, 0.002, -0.001, 0.0]);
@@ -141,6 +147,8 @@ fn golden_pattern_distorted() {
     centroids_match_the_truth("pattern_distorted", &f, 0.8, 0.15, 4.0, CENTROID_TOL);
 }
 
+/// Mutation: the vignetting linear in r instead of r² (sensor.wgsl)
+/// differs by up to 11 levels, 2.82 on average (limits 2, 0.05): fails.
 #[test]
 fn golden_scene_blur_noise() {
     let s = Scenario::default_scenario();
