@@ -269,6 +269,8 @@ mod tests {
     }
 
     proptest! {
+        /// Mutation: the Newton step of `undistort` added instead of subtracted
+        /// fails the round trip (1e-14).
         #[test]
         fn undistort_inverts_distort(x in -0.45f64..0.45, y in -0.35f64..0.35) {
             let c = lens();
@@ -278,6 +280,7 @@ mod tests {
         }
     }
 
+    /// Mutation: pixels half a pixel off (`+ 0.5` in `normalized_to_pixel`) fails.
     #[test]
     fn principal_point_projects_to_cx_cy() {
         let c = lens();
@@ -286,6 +289,9 @@ mod tests {
         assert!(c.project(&Point3::new(0.0, 0.0, -1.0)).is_none());
     }
 
+    /// Mutation: the tangential term `6 p2 x` as `2 p2 x` in
+    /// `distortion_jacobian` is 6.7e-5 of the column off: fails the 1e-7 bound,
+    /// passed the former 1e-4.
     #[test]
     fn projection_jacobian_matches_finite_differences() {
         let c = lens();
@@ -299,7 +305,12 @@ mod tests {
             a[k] += h;
             b[k] -= h;
             let fd = (c.project(&a).expect("a") - c.project(&b).expect("b")) / (2.0 * h);
-            assert!((fd - j.column(k)).norm() < 1e-4 * j.column(k).norm().max(1.0), "column {k}: {fd} vs {}", j.column(k));
+            // Central differences at h = 1e-7 of pixels near 1000 carry
+            // about 1e-6 px/m of rounding against columns of 2000: 1e-4 of
+            // the column (as this was) let the tangential terms' 6 p2 x be
+            // 2 p2 x (6.7e-5 off).
+            let rel = (fd - j.column(k)).norm() / j.column(k).norm().max(1.0);
+            assert!(rel < 1e-7, "column {k}: {fd} vs {}, relative {rel:e}", j.column(k));
         }
         // The same guard as project: a point has a pixel exactly when it has a Jacobian.
         for z in [0.0, -1e-12, 1e-12, 1e-6] {

@@ -560,6 +560,9 @@ mod tests {
         assert!(e.contains("backlash"), "{e}");
     }
 
+    /// Mutation: the nominal model's B carried by platform_from_mobile
+    /// instead of its inverse (`nominal_model`) changes the sensor-frame leg
+    /// lengths (bound 1e-13): fails.
     #[test]
     fn sensor_frames_compose() {
         let s = Scenario::default_scenario();
@@ -578,6 +581,9 @@ mod tests {
         }
     }
 
+    /// Mutation: the initial error composed in the fixed frame
+    /// (`m_from_m*⁻¹ · goal` for `goal · m_from_m*⁻¹`, `servo_poses`) misses
+    /// Table 1's 94.2 mm: fails.
     #[test]
     fn default_servo_task_is_table_1_and_reachable_with_margin() {
         let s = Scenario::default_scenario();
@@ -627,6 +633,8 @@ mod tests {
         }
     }
 
+    /// Mutation: the true model left in the CAD frames (no `in_frames` in
+    /// `true_model`) puts its points metres from the nominal ones: fails.
     #[test]
     fn manufacturing_errors_are_about_a_millimetre() {
         let s = Scenario::default_scenario();
