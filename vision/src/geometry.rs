@@ -229,6 +229,10 @@ mod tests {
         Camera { width: 1280, height: 1024, fx: 2200.0, fy: 2190.0, cx: 641.3, cy: 509.8, distortion: [-0.1, 0.05, 0.001, -0.0005, 0.0] }
     }
 
+    /// Mutations: the boundary tangent's sign flipped (`ey cos + ex sin`) puts
+    /// the centroid at (−900, −4556) for (974, 624): fails; 8 boundary samples
+    /// for 16 are 6.1e-7 px off the 16384-gon (bound 1e-8): fails (12 pass: the
+    /// trapezoid rule converges that fast).
     #[test]
     fn disc_centroid_converges_and_differs_from_centre_under_tilt() {
         let c = cam();
@@ -255,6 +259,8 @@ mod tests {
         assert!((d0.moments[(0, 0)] - r_px * r_px / 4.0).abs() < 1e-3 * r_px * r_px);
     }
 
+    /// Mutation: `q.y h₂₀` for `q.x h₂₀` in `homography_jacobian` fails the
+    /// finite differences (1e-5).
     #[test]
     fn homography_recovers_a_projective_map() {
         let h = Matrix3::new(900.0, 30.0, 600.0, -20.0, 880.0, 500.0, 0.3, -0.2, 1.0);
