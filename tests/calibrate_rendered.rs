@@ -72,6 +72,12 @@ fn run(obs: &[Observation], method: Method) -> CalibrationEstimate {
     calibrate(obs, &CalibParams { method, ..CalibParams::default() }).expect("calibrates")
 }
 
+/// Mutations: vision's pose covariance left in (tvec, rvec) form, not
+/// carried through the left Jacobian (vision pose.rs), gives a mean χ² of
+/// 61.6 (bounds 4-9): fails; the joint refinement without its cross-leg
+/// covariance (calib coupled.rs) gives A 4.09x the floor at 2 µm (limit
+/// 3.2x): fails since the 2 µm ratios were bounded; it passed the 10 µm
+/// limits (1.25x, 1.26x) and the 0.05 mm goal alone.
 #[test]
 fn rendered_limit_images_calibrate_at_the_information_floor() {
     let mut b = Bench::new();
@@ -138,6 +144,11 @@ fn rendered_limit_images_calibrate_at_the_information_floor() {
                 .note(format!("B_i {:.4} mm RMS, floor {:.4}", r(got.1), r(floor.1)))
                 .check();
         } else {
+            // The 0.05 mm goal alone passed with the joint refinement's
+            // cross-leg covariance dropped (A 4.09x, B 2.83x the floor). The
+            // 4 draws (printed): A 1.75-3.25x (sd 0.63), B 1.03-2.01x (sd
+            // 0.45), so a 4-draw mean spreads by 0.31 and 0.23: the floor
+            // limits are the figures (2.47x, 1.32x) plus 2.4 of those.
             let why = "the stops' goal (0.05 mm)";
             jointfree_figures::figure!("accuracy.calib.rendered.2um.a", r(got.0))
                 .what(format!("the same with 2 µm stops, A_i RMS, {seeds} draws"))
@@ -150,6 +161,17 @@ fn rendered_limit_images_calibrate_at_the_information_floor() {
                 .unit("mm RMS")
                 .digits(4)
                 .at_most(0.05, why)
+                .check();
+            let why = "the 4-draw figure plus 2.4 standard errors of a 4-draw mean";
+            jointfree_figures::figure!("accuracy.calib.rendered.2um.a_floor", ra)
+                .what(format!("the same with 2 µm stops, A_i / its floor, {seeds} draws"))
+                .unit("x")
+                .at_most(3.2, why)
+                .check();
+            jointfree_figures::figure!("accuracy.calib.rendered.2um.b_floor", rb)
+                .what(format!("the same with 2 µm stops, B_i / its floor, {seeds} draws"))
+                .unit("x")
+                .at_most(1.85, why)
                 .check();
             jointfree_figures::figure!("accuracy.calib.rendered.2um.gap", worst_gap * 1e3)
                 .what("the same with 2 µm stops: joint-free vs joint readings, largest difference")
@@ -186,7 +208,10 @@ fn honest_poses(d: &SynthData, obs: &[Observation], seed: u64) -> Vec<Observatio
 /// image-noise draws, joint-free against its floor (the true poses: no pose
 /// noise at all), each draw's ratio printed, beside the same calibration
 /// from honest poses (the truth moved by draws of vision's own covariance,
-/// 8 per data set): the floor for poses this precise.
+/// 8 per data set): the floor for poses this precise. Mutation: the joint
+/// refinement without its cross-leg covariance (calib coupled.rs) gave A
+/// 2.02x the floor with the vision before the frame's brightness model,
+/// against the limit of then, 2.0x: it failed (not rerun since).
 #[test]
 fn realistic_limit_images_calibrate_near_the_information_floor() {
     let mut b = Bench::with_image(Scenario::realistic_scenario().image);
