@@ -205,7 +205,9 @@ struct Fit {
 fn weights(dots: &[IdentifiedDot], min_sigma: f64) -> Vec<Matrix2<f64>> {
     dots.iter()
         .map(|d| {
-            let c = d.covariance + Matrix2::identity() * (min_sigma * min_sigma);
+            // The cost sees only the symmetric part: a weight that is not
+            // symmetric gives Gauss-Newton steps that are not the cost's.
+            let c = (d.covariance + d.covariance.transpose()) * 0.5 + Matrix2::identity() * (min_sigma * min_sigma);
             c.try_inverse().unwrap_or_else(|| Matrix2::identity() / (min_sigma * min_sigma))
         })
         .collect()

@@ -555,14 +555,35 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         // the centre comes from the fit that holds the PSF it found. Its
         // covariance still carries the PSF's uncertainty (below, from the
         // free fit's information).
-        let cov = jtj.pseudo_inverse(1e-12 * jtj.norm()).ok()?;
+        let cov = inverse_information(&jtj)?;
         let fit = blur_fit(image, ell, levels, sigma_guess, Some(psf_of(&theta)))?;
         return Some(BlurFit { covariance: cov.fixed_view::<2, 2>(0, 0).into_owned(), ..fit });
     }
     // The centre block of the inverse information of all six parameters
     // (σ and w may be nearly confounded: that does not touch the centre,
     // which is orthogonal to them on a symmetric dot).
-    Some(result(&theta, &jtj.pseudo_inverse(1e-12 * jtj.norm()).ok()?))
+    Some(result(&theta, &inverse_information(&jtj)?))
+}
+
+/// The inverse of a fit's information JᵀWJ (symmetric, positive
+/// semi-definite): by Cholesky, or where σ and w are confounded (singular)
+/// the pseudo-inverse from its symmetric eigen-decomposition, below 1e-12
+/// of the largest eigenvalue left out. Not nalgebra's SVD pseudo-inverse:
+/// it fails on some of these well-conditioned matrices (nalgebra #1172:
+/// U Σ Vᵀ off the matrix by 3e-3 at condition 9e3), and gave a centre
+/// covariance 4 % off and not symmetric, which stalled the pose's
+/// Gauss-Newton (its weight no longer the cost's).
+fn inverse_information(jtj: &Matrix6<f64>) -> Option<Matrix6<f64>> {
+    if let Some(ch) = jtj.cholesky() {
+        return Some(ch.inverse());
+    }
+    let e = jtj.symmetric_eigen();
+    let top = e.eigenvalues.amax();
+    if !(top > 0.0 && top.is_finite()) {
+        return None;
+    }
+    let inv = e.eigenvalues.map(|l| if l > 1e-12 * top { 1.0 / l } else { 0.0 });
+    Some(&e.eigenvectors * Matrix6::from_diagonal(&inv) * e.eigenvectors.transpose())
 }
 
 /// Φ(z) and φ(z) from one exponential (Abramowitz & Stegun 7.1.26: |error
