@@ -26,7 +26,7 @@ mod ring;
 use jointfree_scene::{GrayImage, Polarity};
 use nalgebra::{Matrix2, Point2};
 
-use edge::{blur_fit, edge_extent, edge_fit, EXTENT_BINS, EXTENT_STEP};
+use edge::{blur_fit, clipped_edge_fit, edge_extent, edge_fit, EXTENT_BINS, EXTENT_STEP};
 pub use edge::FittedPsf;
 pub use illumination::{Illumination, PlateFit};
 #[cfg(any(test, feature = "test-fixtures"))]
@@ -264,6 +264,8 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
     // Until the edge profile is measured, a wide band keeps the first passes stable.
     let mut extra = params.edge_extra_px.unwrap_or(2.0);
     let mut refit_ring = false;
+    // The last pass's edge band held clipped pixels (its plate clipped all round).
+    let mut band_clipped_any = false;
     for it in 0..params.max_iterations.max(2) {
         let (a_ax, b_ax) = Ellipse { center: ell.center, moments: ell.moments }.semi_axes();
         if !(b_ax >= 0.7) || !a_ax.is_finite() || a_ax > 2000.0 {
@@ -313,12 +315,14 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
         if !(m.n > 1.0) {
             return Err(DotRefusal::Empty);
         }
-        // Clipped edge pixels are censored: harmless where the clipping is
-        // the same all round (a uniformly saturated plate), a bias where it
-        // varies across the dot (a highlight). Then there is no honest centroid.
+        // Clipped edge pixels are censored: where the clipping is the same
+        // all round (a uniformly saturated plate) the censored edge fit
+        // below models them; where it varies across the dot (a highlight)
+        // no centroid is honest.
         if band_clipped > 0 && (levels.ring_clipped < 0.95 || levels.fg_grad != (0.0, 0.0) || levels.bg[1] != 0.0 || levels.bg[2] != 0.0) {
             return Err(DotRefusal::Clipped);
         }
+        band_clipped_any = band_clipped > 0;
         let mx = m.sx / m.n;
         let my = m.sy / m.n;
         let sxx = m.sxx / m.n - mx * mx + 1.0 / 12.0;
@@ -375,7 +379,15 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
     }
     // (The first pass always measures the dot or refuses it.)
     let mut r = result.ok_or(DotRefusal::NonFinite)?;
-    if params.method == CentroidMethod::EdgeModel && extra < 0.25 {
+    if params.method == CentroidMethod::EdgeModel && extra < 0.25 && band_clipped_any {
+        // Clipped all round (checked above): the censored fit.
+        if let Some((c, cov)) = clipped_edge_fit(image, &Ellipse { center: r.centroid, moments: r.moments }, &levels) {
+            if (c - r.centroid).norm() < 0.5 {
+                r.centroid = c;
+                r.covariance = cov;
+            }
+        }
+    } else if params.method == CentroidMethod::EdgeModel && extra < 0.25 {
         if let Some((c, cov)) = edge_fit(image, &Ellipse { center: r.centroid, moments: r.moments }, &levels, levels.sigma2 * levels.corr_area) {
             if (c - r.centroid).norm() < 0.5 {
                 r.centroid = c;

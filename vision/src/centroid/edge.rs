@@ -119,6 +119,108 @@ pub(super) fn edge_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma2
 }
 
 
+/// [`edge_fit`] for a dot on a plate clipped at full scale (or 0) all round:
+/// there the plate's true level P lies beyond the clip and a clipped pixel
+/// carries only an inequality. Taking the clip for the plate (as
+/// [`edge_fit`] would) models the edge with the wrong contrast and the
+/// clipped pixels as measurements of it: the centres came out 3-15 σ off
+/// their covariance. Here P is fitted with the centre and the edge's
+/// offset (the coverage moments' size is the clipped one), and a pixel
+/// enters the likelihood only where the model puts it 3 σ short of the
+/// clip: chosen by the model, not by its noise, so the choice does not
+/// bias. Its noise is the dot's (the clipped ring shows none).
+pub(super) fn clipped_edge_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels) -> Option<(Point2<f64>, Matrix2<f64>)> {
+    let inv = ell.moments.try_inverse()?;
+    let (_, b_ax) = ell.semi_axes();
+    let (w, h) = (image.width as i64, image.height as i64);
+    let c0 = ell.center;
+    const MARGIN: f64 = 0.6;
+    let reach = 1.3 + 2.0 * MARGIN;
+    let s_in = 1.0 - reach / b_ax;
+    let s_out = 1.0 + reach / b_ax;
+    let hy = 2.0 * s_out * ell.moments[(1, 1)].sqrt() + 1.0;
+    let (y0, y1) = (ifloor(c0.y - hy).max(0), iceil(c0.y + hy).min(h - 1));
+    let clip = levels.plate(c0.x, c0.y);
+    // (At least the quantisation's 1/12: a dot clipped too shows no noise.)
+    let sig2 = levels.var_dot.max(1.0 / 12.0) * levels.corr_area;
+    // (dx, dy, dot level, grey level)
+    let mut px: Vec<[f64; 4]> = Vec::with_capacity(1024);
+    for y in y0..=y1 {
+        let dy = y as f64 - c0.y;
+        let Some((xo0, xo1)) = span(&inv, c0.x, dy, s_out) else { continue };
+        let inner = if s_in > 0.0 { span(&inv, c0.x, dy, s_in) } else { None };
+        let (xa, xb) = (iceil(xo0).max(0), ifloor(xo1).min(w - 1));
+        let (ia, ib) = inner.map(|(i0, i1)| (ifloor(i0) + 1, iceil(i1) - 1)).unwrap_or((1, 0));
+        let segs = if ib >= ia { [(xa, ia - 1), (ib + 1, xb)] } else { [(xa, xb), (1, 0)] };
+        for x in segs.into_iter().flat_map(|(a, b)| a..=b) {
+            px.push([x as f64 - c0.x, dy, levels.dot(x as f64, y as f64), image.data[(y * w + x) as usize] as f64]);
+        }
+    }
+    let dot0 = levels.dot(c0.x, c0.y);
+    let side = (clip - dot0).signum();
+    // θ = (cx, cy, edge offset outwards, P - clip).
+    let eval = |t: &nalgebra::Vector4<f64>| -> (f64, nalgebra::Matrix4<f64>, nalgebra::Vector4<f64>, usize) {
+        let (mut cost, mut a, mut g, mut n) = (0.0, nalgebra::Matrix4::zeros(), nalgebra::Vector4::zeros(), 0);
+        let p = clip + t[3];
+        for &[dx0, dy0, dot, v] in &px {
+            let (dx, dy) = (dx0 - t[0], dy0 - t[1]);
+            let gx = inv[(0, 0)] * dx + inv[(0, 1)] * dy;
+            let gy = inv[(1, 0)] * dx + inv[(1, 1)] * dy;
+            let gn = (gx * gx + gy * gy).sqrt();
+            if gn <= 0.0 {
+                continue;
+            }
+            let d = (dx * gx + dy * gy - 4.0) * (0.5 / gn) - t[2];
+            let (nx, ny) = (gx / gn, gy / gn);
+            let (f, df) = pixel_coverage(d, nx.abs(), ny.abs());
+            let k = dot - p;
+            let mu = p + k * f;
+            if !(side * (clip - mu) > 3.0 * sig2.sqrt()) {
+                continue;
+            }
+            let r = v - mu;
+            let j = nalgebra::Vector4::new(k * df * nx, k * df * ny, k * df, 1.0 - f);
+            a += j * j.transpose();
+            g += j * r;
+            cost += r * r;
+            n += 1;
+        }
+        (cost, a, g, n)
+    };
+    // P from the start's geometry (the model is linear in it), then all four.
+    let mut t = nalgebra::Vector4::new(0.0, 0.0, 0.0, side * (clip - dot0).abs() * 0.5);
+    let (mut cost, mut a, mut g, mut n) = eval(&t);
+    let mut lambda = 1e-3;
+    for _ in 0..40 {
+        let mut m = a;
+        for i in 0..4 {
+            m[(i, i)] *= 1.0 + lambda;
+        }
+        let Some(ch) = m.cholesky() else { break };
+        let cand = t + ch.solve(&g);
+        let (c2, a2, g2, n2) = eval(&cand);
+        // Costs over different pixel sets compare per pixel.
+        if n2 >= 8 && c2 / n2 as f64 <= cost / n.max(1) as f64 {
+            let small = (cand - t).fixed_rows::<2>(0).norm() < 1e-5;
+            (t, cost, a, g, n) = (cand, c2, a2, g2, n2);
+            lambda = (lambda * 0.3).max(1e-9);
+            if small {
+                break;
+            }
+        } else {
+            lambda *= 10.0;
+            if lambda > 1e6 {
+                break;
+            }
+        }
+    }
+    if n < 8 || t[0].hypot(t[1]) > MARGIN || !(side * t[3] > 0.0) {
+        return None;
+    }
+    let cov = a.cholesky()?.inverse() * sig2;
+    Some((Point2::new(c0.x + t[0], c0.y + t[1]), cov.fixed_view::<2, 2>(0, 0).into_owned()))
+}
+
 /// How far beyond the pixels a sharp edge would cross the dot's edge still
 /// shows, px: the first 0.5 px step, inside and outside together, whose mean
 /// coverage deficit is below 1 %.
