@@ -685,7 +685,7 @@ fn inverse_information(jtj: &Matrix6<f64>) -> Option<Matrix6<f64>> {
         return None;
     }
     let inv = e.eigenvalues.map(|l| if l > 1e-12 * top { 1.0 / l } else { 0.0 });
-    Some(&e.eigenvectors * Matrix6::from_diagonal(&inv) * e.eigenvectors.transpose())
+    Some(e.eigenvectors * Matrix6::from_diagonal(&inv) * e.eigenvectors.transpose())
 }
 
 /// Φ(z) and φ(z) from one exponential (Abramowitz & Stegun 7.1.26: |error
