@@ -323,6 +323,9 @@ mod tests {
         Isometry3::new(nalgebra::Vector3::new(0.04, -0.03, 0.8), nalgebra::Vector3::new(2.9, 0.2, -0.1))
     }
 
+    /// Mutation: the `Left` lever taken as `R p` (the pattern frame's, not the
+    /// camera's `pc`) puts column 3 at (−4.9, 18.2) px/rad against the finite
+    /// difference's (1.1, −2000.3): fails the 1e-4 relative bound.
     #[test]
     fn pose_jacobian_matches_finite_differences_in_both_perturbations() {
         use nalgebra::{Translation3, UnitQuaternion, Vector3, Vector6};

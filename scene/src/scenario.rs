@@ -616,6 +616,9 @@ mod tests {
         }
     }
 
+    /// Mutation: `home_pose` left in the CAD frames (no `fixed_from_mobile`)
+    /// starts the continuation off the model: configuration 0 does not
+    /// converge (residual 6.2e-2 m), fails.
     #[test]
     fn default_limit_poses_are_reachable_and_well_conditioned() {
         let s = Scenario::default_scenario();
