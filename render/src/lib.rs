@@ -114,12 +114,18 @@ pub(crate) mod shaders {
 
     #[cfg(test)]
     mod tests {
+        /// Mutation: `MESH` embedding pattern.wgsl (a copied `include_str!`) fails;
+        /// it passed while only PATTERN and EFFECTS were compared.
         #[test]
         fn the_embedded_shaders_are_the_files() {
             let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
             let read = |n: &str| std::fs::read_to_string(dir.join(n)).expect("readable");
             assert_eq!(super::PATTERN, read("pattern.wgsl"));
+            assert_eq!(super::MESH, read("mesh.wgsl"));
             assert_eq!(super::EFFECTS, read("effects.wgsl"));
+            assert_eq!(super::SENSOR, read("sensor.wgsl"));
+            #[cfg(feature = "bench")]
+            assert_eq!(super::BASELINE, read("baseline.wgsl"));
         }
     }
 }

@@ -126,6 +126,8 @@ pub(crate) fn plate_value(plate: f64, image: &ImageSpec, max_value: u16) -> u32 
 mod tests {
     use super::*;
 
+    /// Mutation: `MAX_NORMAL` for a whole 16-bit step, u = 2^−16 (4.71), is
+    /// below the largest radius 4.8546: fails.
     #[test]
     fn max_normal_bounds_the_largest_box_muller_radius() {
         // sensor.wgsl's smallest u1 is half a step of 16 bits.
@@ -133,6 +135,8 @@ mod tests {
         assert!(largest <= MAX_NORMAL && MAX_NORMAL - largest < 0.01, "largest radius {largest}");
     }
 
+    /// Mutation: the exposure dropped from the brightest pixel (`bright = peak`
+    /// in `SensorKey::of`) pairs the normals at exposure 1.2: fails.
     #[test]
     fn normals_pair_only_where_the_well_cannot_fill_before_the_read_out() {
         let both = ImageSpec { read_noise: 2.0, full_well: 20000.0, ..ImageSpec::default() };

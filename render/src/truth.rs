@@ -132,6 +132,8 @@ mod tests {
         Camera { width: 1280, height: 1024, fx: 2200.0, fy: 2190.0, cx: 641.3, cy: 509.8, distortion }
     }
 
+    /// Mutation: `sy += ` for `sy -= ` in `disc_moments` (the y moment's sign)
+    /// puts the centroid 0.20 px off the ellipse's in y: fails the 1e-9 bound.
     #[test]
     fn boundary_integral_matches_the_analytic_ellipse() {
         let cam = camera([0.0; 5]);
@@ -151,6 +153,8 @@ mod tests {
         }
     }
 
+    /// Mutation: the ellipse's centre without its minus sign (`m2⁻¹ · (c02, c12)`
+    /// in `ellipse_of_disc`) lands at −(cx, cy), 1.6e3 px off: fails 1e-12.
     #[test]
     fn fronto_parallel_disc_is_a_circle() {
         let cam = Camera { fy: 2200.0, ..camera([0.0; 5]) };
@@ -162,6 +166,9 @@ mod tests {
         assert!((c - Point2::new(cam.cx, cam.cy)).norm() < 1e-12);
     }
 
+    /// Mutation: the rim's tangent left in the pattern frame (no `rot *` on
+    /// `dx_dt` in `disc_moments`) gives area 2292.9 px² against the polygon's
+    /// 1951.7: fails the 1e-6 relative bound.
     #[test]
     fn boundary_integral_has_converged_with_distortion() {
         let cam = camera([-0.25, 0.12, 0.001, -0.0005, -0.02]);
@@ -187,6 +194,8 @@ mod tests {
         assert!((c - pc).norm() < 1e-6, "centroid {c} vs polygon {pc}");
     }
 
+    /// Mutation: the printed face dropped from `visible` (`in_image` alone in
+    /// `dot_truth`) marks the back view's dots visible: fails.
     #[test]
     fn truth_marks_the_back_face_and_the_border() {
         let cam = camera([0.0; 5]);

@@ -375,6 +375,9 @@ mod tests {
 
     /// Leaving out what the platform hides changes no pixel, at poses where
     /// it leaves out the base and legs and at poses where it cannot.
+    /// Mutation: `Occluder::hides` with `any` for `all` (a leg culled once one
+    /// of its vertices is behind the platform) changes 133274 pixels at pose
+    /// 1: fails.
     #[test]
     fn culling_hidden_parts_changes_no_pixel() {
         let s = jointfree_scene::Scenario::default_scenario();

@@ -111,6 +111,8 @@ pub fn occluded_dots(pattern: &Pattern, robot: &RobotLook, camera_from_pattern: 
 mod tests {
     use super::*;
 
+    /// Mutation: `s0 = (c / a)` for `(−c / a)` in the t < 0 branch of
+    /// `segment_distance` gives 2.022 for the parallel pair's 1.044: fails 1e-12.
     #[test]
     fn segment_distance_of_crossing_and_parallel_segments() {
         let z = Vector3::zeros();
@@ -120,6 +122,8 @@ mod tests {
         assert!((d - (1.0f64 + 0.09).sqrt()).abs() < 1e-12, "{d}");
     }
 
+    /// Mutation: the ray's radial offset not projected off the slab's axis
+    /// (`u = x` in `ray_hits_slab`) misses the disc on its axis: fails.
     #[test]
     fn slab_test_sees_through_the_hole_and_hits_the_disc() {
         let s = Slab { centre: Vector3::new(0.0, 0.0, 0.5), axis: Vector3::z(), radius: 0.1, lo: -0.01, hi: 0.01 };
