@@ -254,6 +254,8 @@ mod tests {
 
     /// Sharp, white noise: the edge integral is the older bound (edge
     /// normals binned by pixel), which the sharp tests already use.
+    /// Mutation: the edge Jacobian's mean without its ½ (`(jp + jq)` in
+    /// `dot_information`) quarters the bound, 0.75 from the old: fails 0.01.
     #[test]
     fn sharp_bound_is_the_binned_edge_bound() {
         let pose = pose_from_vectors(Vector3::new(0.03, -0.02, 0.8), Vector3::new(0.4, -0.2, 0.3));
@@ -270,6 +272,8 @@ mod tests {
     /// σ_eff² = σ² + 1/12 is, per unit edge length, contrast² / (σ² 2√π σ_eff)
     /// along the normal; summed round a circle of radius r, each axis gets
     /// half: I = π r c² / (2√π σ_eff σ²). Blur costs information.
+    /// Mutation: σ² for σ in the Gaussian footprint (`(u ± 0.5) / (s s)`) gives
+    /// 5.25e-6 px² at σ 0.7 against the integral's 6.94e-6: fails 3 %.
     #[test]
     fn blurred_bound_matches_the_straight_edge_integral_and_grows_with_blur() {
         let cam0 = Camera { distortion: [0.0; 5], ..cam() };

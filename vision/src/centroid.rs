@@ -529,6 +529,8 @@ mod tests {
         img
     }
 
+    /// Mutation: pixel centres half a pixel off (`x + 0.5 − cx` in `coverage`)
+    /// puts the edge-band centroid 0.041 px off at (31.3, 30.7): fails 2e-3.
     #[test]
     fn noiseless_disc_centroid_is_exact_for_every_method() {
         for (x0, y0) in [(31.3, 30.7), (32.05, 31.91), (30.5, 32.5)] {
@@ -544,11 +546,21 @@ mod tests {
         }
     }
 
+    /// Mutation: the least contrast not scaled to full scale (`min_contrast`
+    /// alone in `refine_dot`) measures the 0.02 dot: fails. (The flat plate
+    /// alone, `is_err`, passed it.)
     #[test]
     fn flat_plate_is_not_a_dot() {
         let img = disc_image(-100.0, -100.0, 5.0, 0.5, 0.5);
         let init = Ellipse { center: Point2::new(32.0, 32.0), moments: Matrix2::identity() * 16.0 };
-        assert!(refine_dot(&img, &init, Polarity::Dark, 1.0, &CentroidParams::default()).is_err());
+        assert_eq!(refine_dot(&img, &init, Polarity::Dark, 1.0, &CentroidParams::default()).map(|d| d.centroid), Err(DotRefusal::LowContrast));
+        // A dot of half the least contrast (0.02 of full scale) is refused
+        // too; one of twice it is measured.
+        let init = Ellipse { center: Point2::new(32.4, 31.7), moments: Matrix2::identity() * (9.0f64 * 9.0 / 4.0) };
+        let faint = disc_image(32.3, 31.8, 9.3, 0.5, 0.48);
+        assert_eq!(refine_dot(&faint, &init, Polarity::Dark, 2.0, &CentroidParams::default()).map(|d| d.centroid), Err(DotRefusal::LowContrast));
+        let seen = disc_image(32.3, 31.8, 9.3, 0.5, 0.42);
+        assert!(refine_dot(&seen, &init, Polarity::Dark, 2.0, &CentroidParams::default()).is_ok());
     }
 }
 

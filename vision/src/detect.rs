@@ -473,6 +473,8 @@ mod tests {
         Ellipse { center: Point2::new(x0.round() + 0.4, y0.round() - 0.3), moments: Matrix2::identity() * (r * r / 4.0) }
     }
 
+    /// Mutation: the spread edge not refused (no `MAX_EDGE_SPREAD_PX` check in
+    /// `refine_candidate`) measures the σ 5 px dot: fails.
     #[test]
     fn a_refused_dot_says_why() {
         let params = DotParams::default();
@@ -498,6 +500,8 @@ mod tests {
         assert_eq!(r.to_string(), "1 cut by the image border, 2 too blurred");
     }
 
+    /// Mutation: runs joined 4-connected (`r.x1 >= x0 && r.x0 <= x1` in
+    /// `components`) splits the diagonal chain into 4: 5 components, fails.
     #[test]
     fn components_count_shapes_and_moments() {
         let (w, h) = (20, 10);

@@ -276,6 +276,10 @@ fn foreign_b_was_drawn_with_6x6_samples_a_pixel_and_a_blur_on_the_pixel_grid() {
 /// foreign-b against the bound of its image formation with the exact
 /// pixel area (σ 0.6 px on the grid, the noise and levels measured on its
 /// plate and dots): what the 6 x 6 sampling error above costs.
+/// Mutation: the edge Jacobian's mean without its ½ (`(jp + jq)` in
+/// bound.rs's `dot_information`) puts the ratio at 3.959 against 2.0196:
+/// fails. (Pixel centres half a pixel off in centroid.rs's `coverage`, the
+/// edge-band moments', passed it.)
 #[test]
 fn foreign_b_against_the_bound_of_its_image_formation() {
     use jointfree_vision::bound::{ImageFormation, Psf};

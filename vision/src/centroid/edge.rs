@@ -611,6 +611,8 @@ mod tests {
 
     /// Against a direct sum: the pixel split into 400 x 400 cells, each
     /// covered by the Gaussian-blurred half-plane (Φ of its distance).
+    /// Mutation: d/dσ of `blurred_coverage_fast`'s one-uniform branch with its
+    /// sign swapped (`(pm − pp) / a`) gives +0.184 for −0.184: fails 2e-5.
     #[test]
     fn blurred_coverage_is_the_pixel_integral_of_the_blurred_edge_and_its_derivatives_are_exact() {
         let direct = |t: f64, nx: f64, ny: f64, s: f64| {
