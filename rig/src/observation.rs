@@ -43,6 +43,9 @@ mod tests {
     use jointfree_kinematics::se3::pose_from_vectors;
     use jointfree_kinematics::Vector3;
 
+    /// Mutation: eye-in-hand passing the camera's covariance on unchanged
+    /// (`EyeInHand => *c` in `from_camera`) gives variance 0 as 1e-10 against the
+    /// sampled 1.63e-8: fails 5 %.
     #[test]
     fn eye_in_hand_inverts_the_pose_and_carries_the_covariance_through_the_inverse() {
         let cp = pose_from_vectors(Vector3::new(0.02, -0.01, 0.9), Vector3::new(3.0, 0.1, -0.2));

@@ -136,6 +136,8 @@ fn the_loop_runs_from_an_opencv_mjpg_video_as_from_its_pngs_within_the_jpeg_erro
     }
 }
 
+/// Mutation: `FolderSource` numbering its frames from 1 (the index taken
+/// after `self.next += 1`) names b.png frame 2: fails.
 #[test]
 fn camera_sources_name_the_source_and_what_is_wrong() {
     let tmp = tempfile::tempdir().expect("temp dir");
