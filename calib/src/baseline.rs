@@ -170,6 +170,8 @@ mod tests {
     use crate::calibrate;
     use jointfree_scene::Scenario;
 
+    /// Mutation: ∂|d|²/∂A with the wrong sign (`2 d` for `−2 d` in
+    /// `PairsProblem::eval`) leaves leg 0 1.14σ from ours on A: fails 0.5σ.
     #[test]
     fn literal_eq30_over_pairs_finds_the_same_parameters() {
         // Eq. 30 over all 2 x 496 pairs is least squares on squared lengths with

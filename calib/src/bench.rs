@@ -84,6 +84,9 @@ mod tests {
     // The benchmark itself, in release a few seconds: not in a plain
     // `cargo test` (run it with `cargo test -p jointfree-calib --features
     // bench -- --ignored`).
+    /// Mutation: `bench_data` reaching from the home pose in the CAD frames
+    /// (`s.robot.home.isometry()` for `s.home_pose()`) times no data (the empty
+    /// default): `run` refuses, too few observations, fails.
     #[test]
     #[ignore = "runs the benchmark"]
     fn figures_come_out_finite() {

@@ -164,6 +164,9 @@ mod tests {
     use super::*;
     use jointfree_scene::{Dot, Scenario};
 
+    /// Mutation: a plain `try_inverse` for `invert_information` in
+    /// `pnp_covariance` gives the collinear limit images covariances with
+    /// negative rotation variances (−6.1e13) instead of refusing them: fails.
     #[test]
     fn a_pattern_that_does_not_fix_the_pose_is_refused() {
         let s = Scenario::default_scenario();
