@@ -253,6 +253,7 @@ fn accuracy_table(by_key: &BTreeMap<String, Row>) -> String {
 /// Lower is better for times and errors, higher for rates.
 fn against_baseline(unit: &str, v: f64, b: f64) -> String {
     match unit {
+        "fps" | "Hz" if v / b >= 10.0 => format!("{:.0}x the baseline's rate", v / b),
         "fps" | "Hz" => format!("{:.2}x the baseline's rate", v / b),
         _ => format!("{:.1}x lower", b / v),
     }
@@ -349,9 +350,14 @@ fn print_moves(name: &str, old: &BTreeMap<String, Option<f64>>, by_key: &BTreeMa
     for (k, v) in &new {
         match (old.get(*k), v) {
             (None, _) => lines.push(format!("  new   {k}: {}", v.map(|x| format!("{x:.4}")).unwrap_or_else(|| "n/a".into()))),
+            (Some(Some(o)), Some(n)) if *o == 0.0 || *n == 0.0 => {
+                if o != n {
+                    lines.push(format!("  moved {k}: {o:.4} -> {n:.4}"));
+                }
+            }
             (Some(Some(o)), Some(n)) => {
-                let rel = if *o != 0.0 { (n / o - 1.0) * 100.0 } else { f64::NAN };
-                if rel.abs() >= 0.05 || !rel.is_finite() {
+                let rel = (n / o - 1.0) * 100.0;
+                if rel.abs() >= 0.05 {
                     lines.push(format!("  moved {k}: {o:.4} -> {n:.4} ({rel:+.1} %)"));
                 }
             }
