@@ -186,7 +186,9 @@ fn the_cad_model_poses_limit_images_that_vision_alone_refuses() {
     let mut files: Vec<&str> = rejected.iter().map(|r| r.0.as_str()).collect();
     files.sort();
     assert_eq!(files, hidden, "{rejected:?}");
-    assert!(rejected.iter().all(|r| r.1.contains("ambiguous")), "{rejected:?}");
+    // The README quotes this refusal word for word.
+    let why = "no pose: identification is ambiguous: 2 matches of the pattern fit the 14 dots equally well (is the marker hidden?)";
+    assert!(rejected.iter().all(|r| r.1 == why), "{rejected:?}");
     assert_eq!(plain["images_posed_with_model"], 0);
 
     // With the model: each posed, and right (a match off by a dot spacing

@@ -374,3 +374,53 @@ fn exercise(kinds: &[&str]) {
     assert!(posed * 2 > cases, "only {posed} of {cases} posed");
     assert!(kinds.iter().all(|k| tallies.iter().any(|t| t.name == *k)), "a damage kind was never exercised");
 }
+
+/// The refusals the README quotes, word for word, on images made to give
+/// each: the pattern with all but one dot painted over; the plate with 17
+/// dot-sized discs at random places (a few fit part of the grid, too few
+/// for a pose); and 17 in a row (nothing fits). The whole text is
+/// compared, so any change to a quoted message fails it.
+#[test]
+fn refusals_say_why_in_the_words_the_readme_quotes() {
+    let s = Scenario::default_scenario();
+    let (cam, pat) = (s.camera_model(), s.pattern());
+    let look = PatternLook::from_scenario(&s);
+    let mut r = Renderer::new(&cam).unwrap_or_else(|e| panic!("no GPU adapter (lavapipe in CI) for the robustness test: {e}"));
+    let f = r.render_pattern(&look, &s.camera_from_pattern(&s.home_pose()), &s.image, 900).expect("renders");
+    let (plate, dot) = (s.pattern.plate_level * 255.0, s.pattern.dot_level * 255.0);
+    let mut img = f.image.clone();
+    for id in 1..f.truth.dots.len() {
+        hide(&mut img, &f, id, plate);
+    }
+    let e = locate_pattern(&img, &cam, &pat, &VisionParams::default()).expect_err("one dot left");
+    assert_eq!(e.to_string(), "only 1 dots found, a pose needs 4");
+
+    // 17 discs of a plain dot's size, at least 4 radii apart, on clean plate.
+    let rdot = (f.truth.dots[1].area_px / std::f64::consts::PI).sqrt();
+    let mut img = f.image.clone();
+    for d in 0..f.truth.dots.len() {
+        hide(&mut img, &f, d, plate);
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(17);
+    let mut placed: Vec<(f64, f64)> = Vec::new();
+    while placed.len() < 17 {
+        let c = (rng.random_range(100.0..cam.width as f64 - 100.0), rng.random_range(100.0..cam.height as f64 - 100.0));
+        if placed.iter().all(|p| (p.0 - c.0).hypot(p.1 - c.1) > 4.0 * rdot) {
+            disc(&mut img, c.0, c.1, rdot, dot);
+            placed.push(c);
+        }
+    }
+    let e = locate_pattern(&img, &cam, &pat, &VisionParams::default()).expect_err("random blobs");
+    assert_eq!(e.to_string(), "only 2 dots identified, a pose needs 4 (17 dots found)");
+
+    // 17 discs in a row: no two rows of three, nothing like the grid.
+    let mut img = f.image.clone();
+    for d in 0..f.truth.dots.len() {
+        hide(&mut img, &f, d, plate);
+    }
+    for k in 0..17 {
+        disc(&mut img, 150.0 + k as f64 * (cam.width as f64 - 300.0) / 16.0, cam.height as f64 / 2.0, rdot, dot);
+    }
+    let e = locate_pattern(&img, &cam, &pat, &VisionParams::default()).expect_err("a row of blobs");
+    assert_eq!(e.to_string(), "pattern not found: 17 dots found, no arrangement of them matches the pattern");
+}
