@@ -150,10 +150,11 @@ fn damaged_folder() -> (tempfile::TempDir, Vec<(&'static str, &'static str)>) {
         d,
         vec![
             ("images/limits_03.png", "image file not found"),
-            ("images/limits_05.png", "cannot load image"),
-            ("images/limits_07.png", "cannot load image"),
-            ("images/limits_11.png", "cannot load image"),
-            ("images/limits_13.png", "cannot load image"),
+            // The decoder's own reasons, as the README quotes them.
+            ("images/limits_05.png", "images/limits_05.png: cannot decode image: unexpected end of file"),
+            ("images/limits_07.png", "images/limits_07.png: cannot decode image: Format error decoding Png: Invalid PNG signature."),
+            ("images/limits_11.png", "images/limits_11.png: cannot decode image: unexpected end of file"),
+            ("images/limits_13.png", "CRC error"),
             ("images/limits_17.png", "512x384 but the camera is 1024x768"),
         ],
     )
