@@ -269,7 +269,7 @@ fn realistic_limit_images_calibrate_near_the_information_floor() {
     assert!(bias_chi2 < 22.5, "vision biased on these images: mean error χ² {bias_chi2:.1} (limit 22.5, p = 0.001 unbiased)");
     let why = "the 8-draw figure plus twice the standard error of an 8-draw mean";
     jointfree_figures::figure!("accuracy.calib.realistic.a_floor", ra)
-        .what(format!("the same on the `realistic` camera (blur 0.7 px, read and shot noise, vignetting 0.2, 8 bits), A_i / its floor, {seeds} draws"))
+        .what(format!("joint-free calibration from rendered images on the `realistic` camera (blur 0.7 px, read and shot noise, vignetting 0.2, 8 bits; 10 µm stops), A_i / its information floor, {seeds} draws"))
         .unit("x")
         .at_most(1.72, why)
         .goal_at_most(1.1)
