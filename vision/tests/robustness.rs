@@ -237,6 +237,8 @@ fn exercise(kinds: &[&str]) {
                 }
             }
             Err(e) => {
+                // Printed: whether each refusal is right can be read off.
+                eprintln!("{name} case {}: refused: {e}", t.cases);
                 if must_pose {
                     failures.push(format!("{name} case {}: mild damage gave no pose: {e}", t.cases));
                 }
