@@ -33,7 +33,12 @@
 //!   a Gaussian on the pixel area and a 3-tap kernel on the pixel grid,
 //!   both fitted; measured against the grey-weighted and binary centroids
 //!   and against [`bound`], the Cramér-Rao bound of the image formation
-//!   itself, in the tests). Each
+//!   itself, in the tests). Under vignetting or uneven light the plate's
+//!   brightness is one quadratic field fitted to every dot's ring at once
+//!   ([`Illumination`], used where it varies significantly), from which
+//!   each dot takes its plate slope; a dot on a plate clipped all round
+//!   gets a censored edge fit (the plate's true level fitted, clipped
+//!   pixels out of the likelihood). Each
 //!   centroid's covariance carries the noise's correlation area measured
 //!   on the ring; a dot whose edge is still spread at
 //!   [`MAX_EDGE_SPREAD_PX`] is refused (an image out of focus). Every
