@@ -35,6 +35,30 @@ fn pred(c: &CalibrationEstimate) -> (f64, f64) {
 fn run(obs: &[Observation]) -> CalibrationEstimate {
     calibrate(obs, &CalibParams::default()).expect("calibrates")
 }
+/// The default rig seen through `image`, with a renderer and vision.
+struct Rig {
+    s: Scenario,
+    renderer: Renderer,
+    look: PatternLook,
+    cam: jointfree_scene::Camera,
+    pat: jointfree_scene::Pattern,
+    vp: jointfree_vision::VisionParams,
+}
+
+impl Rig {
+    fn new(image: ImageSpec) -> Self {
+        let s = Scenario { image, ..Scenario::default_scenario() };
+        let renderer = Renderer::new(&s.camera_model()).unwrap();
+        let (look, cam, pat) = (PatternLook::from_scenario(&s), s.camera_model(), s.pattern());
+        Self { s, renderer, look, cam, pat, vp: jointfree_vision::VisionParams::default() }
+    }
+}
+
+/// The 64 limit poses at 10 µm stops, data set `seed`.
+fn limits(s: &Scenario, seed: u64) -> jointfree_calib::synth::SynthData {
+    limit_observations(&s.true_model(), &s.true_limits(), &s.home_pose(), &SynthSpec { limit_repeatability: 1e-5, seed, ..SynthSpec::default() }).unwrap()
+}
+
 fn perturb(p: &Isometry3<f64>, e: &Vector6<f64>) -> Isometry3<f64> {
     Isometry3::from_parts(
         Translation3::from(p.translation.vector + e.fixed_rows::<3>(0)),
@@ -66,18 +90,14 @@ fn split_by_image_effect() {
         if only.as_deref().is_some_and(|o| !o.split(',').any(|x| x == name)) {
             continue;
         }
-        let s = Scenario { image, ..Scenario::default_scenario() };
-        let mut renderer = Renderer::new(&s.camera_model()).unwrap();
-        let look = PatternLook::from_scenario(&s);
-        let (cam, pat) = (s.camera_model(), s.pattern());
-        let vp = jointfree_vision::VisionParams::default();
+        let Rig { s, mut renderer, look, cam, pat, vp } = Rig::new(image);
         let mut acc = [(0.0f64, 0.0f64); 5];
         let mut per = Vec::new();
         let mut all_err = Vec::new();
         let mut all_cov = Vec::new();
         let mut chis = Vec::new();
         for seed in 0..seeds {
-            let d = limit_observations(&s.true_model(), &s.true_limits(), &s.home_pose(), &SynthSpec { limit_repeatability: 1e-5, seed, ..SynthSpec::default() }).unwrap();
+            let d = limits(&s, seed);
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1000 + seed);
             let mut obs = vec![];
             let mut syn = vec![];
@@ -162,12 +182,8 @@ fn centroid_bias() {
         ("blur+vig", ImageSpec { blur_sigma: 0.7, vignetting: 0.2, ..base.clone() }),
     ];
     for (name, image) in variants {
-        let s = Scenario { image, ..Scenario::default_scenario() };
-        let mut renderer = Renderer::new(&s.camera_model()).unwrap();
-        let look = PatternLook::from_scenario(&s);
-        let (cam, pat) = (s.camera_model(), s.pattern());
-        let vp = jointfree_vision::VisionParams::default();
-        let d = limit_observations(&s.true_model(), &s.true_limits(), &s.home_pose(), &SynthSpec { limit_repeatability: 1e-5, seed: 0, ..SynthSpec::default() }).unwrap();
+        let Rig { s, mut renderer, look, cam, pat, vp } = Rig::new(image);
+        let d = limits(&s, 0);
         let (mut rad, mut tan, mut sq, mut n) = (0.0, 0.0, 0.0, 0.0);
         let mut perr = Vec::new();
         let mut by_dot = vec![(0.0f64, 0.0f64); pat.dots.len()];
@@ -210,12 +226,8 @@ fn pose_bias() {
         variants = vec![("realistic", ImageSpec { vignetting: v.parse().unwrap(), ..real.clone() })];
     }
     for (name, image) in variants {
-        let s = Scenario { image, ..Scenario::default_scenario() };
-        let mut renderer = Renderer::new(&s.camera_model()).unwrap();
-        let look = PatternLook::from_scenario(&s);
-        let (cam, pat) = (s.camera_model(), s.pattern());
-        let vp = jointfree_vision::VisionParams::default();
-        let d = limit_observations(&s.true_model(), &s.true_limits(), &s.home_pose(), &SynthSpec { limit_repeatability: 1e-5, seed: 0, ..SynthSpec::default() }).unwrap();
+        let Rig { s, mut renderer, look, cam, pat, vp } = Rig::new(image);
+        let d = limits(&s, 0);
         let mut means = Vec::new();
         let mut noise_var = Vector6::zeros();
         let mut cov_sum = Matrix6::zeros();
@@ -278,12 +290,8 @@ fn pose_bias() {
 fn detect_time() {
     let real = Scenario::realistic_scenario().image;
     for (name, image) in [("realistic", real.clone()), ("real-novig", ImageSpec { vignetting: 0.0, ..real.clone() })] {
-        let s = Scenario { image, ..Scenario::default_scenario() };
-        let mut renderer = Renderer::new(&s.camera_model()).unwrap();
-        let look = PatternLook::from_scenario(&s);
-        let (cam, pat) = (s.camera_model(), s.pattern());
-        let vp = jointfree_vision::VisionParams::default();
-        let d = limit_observations(&s.true_model(), &s.true_limits(), &s.home_pose(), &SynthSpec { limit_repeatability: 1e-5, seed: 0, ..SynthSpec::default() }).unwrap();
+        let Rig { s, mut renderer, look, cam, pat, vp } = Rig::new(image);
+        let d = limits(&s, 0);
         let frames: Vec<_> = d.true_poses.iter().enumerate().map(|(k, t)| renderer.render_pattern(&look, t, &s.image, k as u64).unwrap().image).collect();
         let mut best = f64::INFINITY;
         for _ in 0..3 {

@@ -79,14 +79,17 @@ pub fn run(args: Args) -> Result<()> {
     // from the previous frame's pose as in the loop.
     let (_, start) = s.servo_poses();
     let step = jointfree_kinematics::se3::log_pose(&(start.inverse() * goal)) / 200.0;
-    let (mut images, mut truth) = (Vec::new(), Vec::new());
-    for k in 0..args.images.max(2) {
-        let pose = start * exp_twist(&(step * k as f64));
-        let cp = s.camera_from_pattern(&pose);
-        let f = renderer.render_pattern(&look, &cp, &s.image, k as u64)?;
-        images.push(f.image);
-        truth.push(cp);
-    }
+    // The path's frames and their true poses, rendered with `image`.
+    let mut path_frames = |image: &jointfree_scene::scenario::ImageSpec| -> Result<(Vec<jointfree_scene::GrayImage>, Vec<_>)> {
+        let (mut images, mut truth) = (Vec::new(), Vec::new());
+        for k in 0..args.images.max(2) {
+            let cp = s.camera_from_pattern(&(start * exp_twist(&(step * k as f64))));
+            images.push(renderer.render_pattern(&look, &cp, image, k as u64)?.image);
+            truth.push(cp);
+        }
+        Ok((images, truth))
+    };
+    let (images, truth) = path_frames(&s.image)?;
     let v = jointfree_vision::bench::bench_figures(&images, &truth, &camera, &s.pattern(), 3);
     put(&mut out, "vision_detect_ms", v.detect_ms);
     put(&mut out, "vision_track_ms", v.track_ms);
@@ -119,15 +122,8 @@ pub fn run(args: Args) -> Result<()> {
 
     // The same path blurred by σ 0.7 px (the realistic scenario's lens):
     // the blurred-edge fit's cost, against the sharp frames above.
-    let mut blurred = s.image.clone();
-    blurred.blur_sigma = 0.7;
-    let (mut bimages, mut btruth) = (Vec::new(), Vec::new());
-    for k in 0..args.images.max(2) {
-        let pose = start * exp_twist(&(step * k as f64));
-        let cp = s.camera_from_pattern(&pose);
-        bimages.push(renderer.render_pattern(&look, &cp, &blurred, k as u64)?.image);
-        btruth.push(cp);
-    }
+    let blurred = jointfree_scene::scenario::ImageSpec { blur_sigma: 0.7, ..s.image.clone() };
+    let (bimages, btruth) = path_frames(&blurred)?;
     let vb = jointfree_vision::bench::bench_figures(&bimages, &btruth, &camera, &s.pattern(), 3);
     put(&mut out, "vision_blurred_detect_ms", vb.detect_ms);
     put(&mut out, "vision_blurred_track_ms", vb.track_ms);

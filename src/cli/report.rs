@@ -324,6 +324,16 @@ fn grid_table(by_key: &BTreeMap<String, Row>, table: &str, heads: [&str; 2]) -> 
     t
 }
 
+/// The table of that name, in its layout.
+fn table(by_key: &BTreeMap<String, Row>, name: &str) -> String {
+    match name {
+        "accuracy" => accuracy_table(by_key),
+        "speed" => speed_table(by_key),
+        "occlusion" => grid_table(by_key, name, ["pattern", "occlusion"]),
+        _ => grid_table(by_key, name, ["damage", "cases"]), // robustness
+    }
+}
+
 /// The old figures of a marked block: key -> mean, from the row comments.
 fn old_values(block: &str) -> BTreeMap<String, Option<f64>> {
     let mut m = BTreeMap::new();
@@ -392,12 +402,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     // Keys of no table (the figures crate's own tests) are left out.
     by_key.retain(|k, _| TABLES.iter().any(|t| k.starts_with(&format!("{t}."))));
-    let tables = [
-        ("accuracy", accuracy_table(&by_key)),
-        ("speed", speed_table(&by_key)),
-        ("occlusion", grid_table(&by_key, "occlusion", ["pattern", "occlusion"])),
-        ("robustness", grid_table(&by_key, "robustness", ["damage", "cases"])),
-    ];
+    let tables: Vec<(&str, String)> = TABLES.iter().map(|&name| (name, table(&by_key, name))).collect();
     let failed: Vec<&String> = by_key.iter().filter(|(_, r)| !r.all_within_bounds()).map(|(k, _)| k).collect();
     if !failed.is_empty() {
         eprintln!("outside their asserted bounds (their tests failed): {}", failed.iter().map(|k| k.as_str()).collect::<Vec<_>>().join(", "));
