@@ -31,7 +31,6 @@ pub struct Figure {
     unit: String,
     digits: usize,
     spread: Option<(f64, f64)>,
-    draws: Option<usize>,
     at_most: Option<f64>,
     at_least: Option<f64>,
     bound_why: String,
@@ -65,7 +64,6 @@ impl Figure {
             unit: String::new(),
             digits: 3,
             spread: None,
-            draws: None,
             at_most: None,
             at_least: None,
             bound_why: String::new(),
@@ -94,11 +92,6 @@ impl Figure {
     /// The range over the draws or cases this one test measured.
     pub fn spread(mut self, lo: f64, hi: f64) -> Self {
         self.spread = Some((lo, hi));
-        self
-    }
-    /// How many draws or cases the value is the mean (or worst) of.
-    pub fn draws(mut self, n: usize) -> Self {
-        self.draws = Some(n);
         self
     }
     /// The test holds the value at or below `bound`; `why` says where the
@@ -133,10 +126,6 @@ impl Figure {
     pub fn note(mut self, note: impl Into<String>) -> Self {
         self.note = note.into();
         self
-    }
-    /// The value.
-    pub fn value(&self) -> f64 {
-        self.value
     }
     /// Whether the value is within the asserted bounds (true without any).
     pub fn within_bounds(&self) -> bool {
@@ -190,9 +179,6 @@ impl Figure {
         field("digits", self.digits.to_string());
         if let Some((lo, hi)) = self.spread {
             field("spread", format!("[{},{}]", number(lo), number(hi)));
-        }
-        if let Some(n) = self.draws {
-            field("draws", n.to_string());
         }
         if let Some(b) = self.at_most {
             field("at_most", number(b));

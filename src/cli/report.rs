@@ -49,7 +49,6 @@ struct Record {
     #[serde(default = "three")]
     digits: usize,
     spread: Option<[Option<f64>; 2]>,
-    draws: Option<usize>,
     at_most: Option<f64>,
     at_least: Option<f64>,
     #[serde(default)]
@@ -179,9 +178,6 @@ fn measured(row: &Row) -> String {
         let _ = write!(s, " ({}-{}{runs})", num(lo, r.digits), num(hi, r.digits));
     } else if n > 1 {
         let _ = write!(s, " ({n} runs)");
-    }
-    if let Some(d) = r.draws {
-        let _ = write!(s, ", {d} draws");
     }
     let outside = row.records.iter().filter(|r| !r.within_bounds()).count();
     if outside > 0 && row.records.len() > 1 {
