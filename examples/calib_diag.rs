@@ -1,4 +1,4 @@
-//! Measurements behind the `realistic` calibration figure (#14 point 6):
+//! Measurements behind the default scenario's calibration figure (#14 point 6):
 //! which image effect costs the ratio to the floor, whether vision's poses
 //! are biased or their covariance dishonest, and what honest poses of the
 //! same covariance would give. Measurements, not tests (they print;
@@ -72,12 +72,12 @@ fn perturb(p: &Isometry3<f64>, e: &Vector6<f64>) -> Isometry3<f64> {
 /// their mean (`debias`), and the calibration's own σ over the floor's
 /// error (`pred`); the pose χ² and the mean error's χ² (`bias z`).
 fn split_by_image_effect() {
-    let base = Scenario::default_scenario().image;
-    let real = Scenario::realistic_scenario().image;
+    let base = Scenario::sharp_scenario().image;
+    let real = Scenario::default_scenario().image;
     let only = std::env::var("DIAG_ONLY").ok();
     let variants: Vec<(&str, ImageSpec)> = vec![
-        ("default", base.clone()),
-        ("realistic", real.clone()),
+        ("sharp", base.clone()),
+        ("default", real.clone()),
         ("blur", ImageSpec { blur_sigma: real.blur_sigma, ..base.clone() }),
         ("vignet", ImageSpec { vignetting: real.vignetting, ..base.clone() }),
         ("shot", ImageSpec { full_well: real.full_well, ..base.clone() }),
@@ -174,7 +174,7 @@ fn split_by_image_effect() {
 /// Noise-free (16-bit) renders of one set of limit poses: centroid and pose
 /// errors against the truth, per effect.
 fn centroid_bias() {
-    let base = ImageSpec { read_noise: 0.0, full_well: 0.0, bit_depth: 16, ..Scenario::default_scenario().image };
+    let base = ImageSpec { read_noise: 0.0, full_well: 0.0, bit_depth: 16, ..Scenario::sharp_scenario().image };
     let variants: Vec<(&str, ImageSpec)> = vec![
         ("sharp", base.clone()),
         ("sharp+vig", ImageSpec { vignetting: 0.2, ..base.clone() }),
@@ -219,11 +219,11 @@ fn centroid_bias() {
 /// noise draws; the χ² of each pose's mean error against its covariance /
 /// reps (6 where vision has no bias at that pose).
 fn pose_bias() {
-    let real = Scenario::realistic_scenario().image;
+    let real = Scenario::default_scenario().image;
     let reps: u64 = std::env::var("DIAG_REPS").ok().and_then(|s| s.parse().ok()).unwrap_or(12);
-    let mut variants: Vec<(&str, ImageSpec)> = vec![("realistic", real.clone()), ("real-novig", ImageSpec { vignetting: 0.0, ..real.clone() })];
+    let mut variants: Vec<(&str, ImageSpec)> = vec![("default", real.clone()), ("real-novig", ImageSpec { vignetting: 0.0, ..real.clone() })];
     if let Ok(v) = std::env::var("DIAG_VIG") {
-        variants = vec![("realistic", ImageSpec { vignetting: v.parse().unwrap(), ..real.clone() })];
+        variants = vec![("default", ImageSpec { vignetting: v.parse().unwrap(), ..real.clone() })];
     }
     for (name, image) in variants {
         let Rig { s, mut renderer, look, cam, pat, vp } = Rig::new(image);
@@ -286,10 +286,10 @@ fn pose_bias() {
     }
 }
 
-/// Detection time on the realistic limit images, with and without vignetting.
+/// Detection time on the default scenario's limit images, with and without vignetting.
 fn detect_time() {
-    let real = Scenario::realistic_scenario().image;
-    for (name, image) in [("realistic", real.clone()), ("real-novig", ImageSpec { vignetting: 0.0, ..real.clone() })] {
+    let real = Scenario::default_scenario().image;
+    for (name, image) in [("default", real.clone()), ("real-novig", ImageSpec { vignetting: 0.0, ..real.clone() })] {
         let Rig { s, mut renderer, look, cam, pat, vp } = Rig::new(image);
         let d = limits(&s, 0);
         let frames: Vec<_> = d.true_poses.iter().enumerate().map(|(k, t)| renderer.render_pattern(&look, t, &s.image, k as u64).unwrap().image).collect();

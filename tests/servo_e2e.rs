@@ -119,10 +119,13 @@ fn eye_in_hand_servo_from_rendered_pixels() {
 /// all the way: `jointfree dataset`, `jointfree calibrate` (eq. 30, no joint
 /// readings), then `jointfree servo --calib` with ideal actuators at each
 /// gain. Everything is seeded, so the figures are the README's to within
-/// 2 % for floating point: λ = 3: 0.01624 mm / 0.05666 mrad; λ = 8:
-/// 0.01060 / 0.03711; adaptive: 0.01058 / 0.04139. The paper's goal is
-/// 1.7 mm / 8 mrad at λ = 3. Mutation: servoing with the CAD model instead
-/// (no --calib) ends at 0.01117 mm at λ = 8 and fails its bound.
+/// 2 % for floating point ([`TABLE1`]; on the sharp images of the default
+/// scenario before #14: λ = 3: 0.01624 mm / 0.05666 mrad; λ = 8: 0.01060 /
+/// 0.03711; adaptive: 0.01058 / 0.04139). The paper's goal is 1.7 mm /
+/// 8 mrad at λ = 3. Mutation: servoing with the CAD model instead (no
+/// --calib) ends at 0.0642 mrad at λ = 3 (bound 0.0623) and 0.108 mrad
+/// with the adaptive gain (bound 0.0471): fails (λ = 8 ends within its
+/// bound: the final error is mostly vision's noise at the goal).
 #[test]
 fn table_1_with_the_joint_free_calibration_from_rendered_images() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -135,28 +138,35 @@ fn table_1_with_the_joint_free_calibration_from_rendered_images() {
     let calib = dir.path().join("calib.toml");
     run(&["dataset", "--out", ds.to_str().expect("path")]);
     run(&["calibrate", ds.to_str().expect("path"), "--out", calib.to_str().expect("path")]);
-    for (gain, t, r) in [("3", 0.01624e-3, 0.05666e-3), ("8", 0.01060e-3, 0.03711e-3), ("adaptive", 0.01058e-3, 0.04139e-3)] {
+    let mut figures = Vec::new();
+    for (gain, t, r) in TABLE1 {
         let v: Value = serde_json::from_slice(&run(&["servo", "--calib", calib.to_str().expect("path"), "--gain", gain, "--ideal", "--json"])).expect("JSON");
         assert_eq!(v["stopped_because"], "converged", "λ = {gain}: {v:#}");
         assert!(v["model"].as_str().is_some_and(|m| m.starts_with("calibrated (joint-free")), "{}", v["model"]);
         let (tf, rf) = (num(&v, &["final_true", "translation_error"]), num(&v, &["final_true", "rotation_error"]));
         println!("joint-free calibration, λ = {gain}: final true {:.5} mm, {:.5} mrad", tf * 1e3, rf * 1e3);
         let why = "seeded end to end: the figure plus 2 %";
-        jointfree_figures::figure!(format!("accuracy.servo.table1.{gain}.translation"), tf * 1e3)
-            .what(format!("Table 1 from rendered pixels with the joint-free calibration, ideal actuators, λ = {gain}: true final error"))
-            .unit("mm")
-            .digits(4)
-            .at_most(1.02 * t * 1e3, why)
-            .goal_at_most(0.05)
-            .note(format!("paper: {} mm", match gain { "3" => "1.7", "8" => "0.6", _ => "0.7" }))
-            .check();
-        jointfree_figures::figure!(format!("accuracy.servo.table1.{gain}.rotation"), rf * 1e3)
-            .what(format!("the same, λ = {gain}: true final rotation error"))
-            .unit("mrad")
-            .digits(4)
-            .at_most(1.02 * r * 1e3, why)
-            .goal_at_most(0.2)
-            .note(format!("paper: {} mrad", match gain { "3" => "8", "8" => "3", _ => "4" }))
-            .check();
+        figures.push(
+            jointfree_figures::figure!(format!("accuracy.servo.table1.{gain}.translation"), tf * 1e3)
+                .what(format!("Table 1 from rendered pixels (default scenario) with the joint-free calibration, ideal actuators, λ = {gain}: true final error"))
+                .unit("mm")
+                .digits(4)
+                .at_most(1.02 * t * 1e3, why)
+                .goal_at_most(0.05)
+                .note(format!("paper: {} mm", match gain { "3" => "1.7", "8" => "0.6", _ => "0.7" })),
+        );
+        figures.push(
+            jointfree_figures::figure!(format!("accuracy.servo.table1.{gain}.rotation"), rf * 1e3)
+                .what(format!("the same, λ = {gain}: true final rotation error"))
+                .unit("mrad")
+                .digits(4)
+                .at_most(1.02 * r * 1e3, why)
+                .goal_at_most(0.2)
+                .note(format!("paper: {} mrad", match gain { "3" => "8", "8" => "3", _ => "4" })),
+        );
     }
+    jointfree_figures::check_all(figures);
 }
+
+/// Table 1's seeded figures (gain, final translation m, rotation rad).
+const TABLE1: [(&str, f64, f64); 3] = [("3", 0.00383e-3, 0.06109e-3), ("8", 0.01238e-3, 0.08231e-3), ("adaptive", 0.01040e-3, 0.04618e-3)];

@@ -137,17 +137,25 @@ impl Figure {
     #[track_caller]
     pub fn check(self) {
         self.record();
-        assert!(
-            self.within_bounds(),
-            "{} ({}): {} {} is outside its bound{}{} ({})",
-            self.key,
-            self.what,
-            self.value,
-            self.unit,
-            self.at_most.map(|b| format!(" <= {b}")).unwrap_or_default(),
-            self.at_least.map(|b| format!(" >= {b}")).unwrap_or_default(),
-            self.bound_why
-        );
+        if let Some(why) = self.violation() {
+            panic!("{why}");
+        }
+    }
+
+    /// Why the figure is outside its bound, or `None` within it.
+    pub fn violation(&self) -> Option<String> {
+        (!self.within_bounds()).then(|| {
+            format!(
+                "{} ({}): {} {} is outside its bound{}{} ({})",
+                self.key,
+                self.what,
+                self.value,
+                self.unit,
+                self.at_most.map(|b| format!(" <= {b}")).unwrap_or_default(),
+                self.at_least.map(|b| format!(" >= {b}")).unwrap_or_default(),
+                self.bound_why
+            )
+        })
     }
 
     /// Appends the figure to `$JOINTFREE_FIGURES` if it is set; a failure to
@@ -229,6 +237,19 @@ fn string(v: &str) -> String {
     s
 }
 
+/// Records every figure, then asserts each against its bound: one case
+/// outside its bound does not keep the others out of the report. Panics
+/// with every violation when any is outside.
+#[track_caller]
+pub fn check_all(figures: impl IntoIterator<Item = Figure>) {
+    let figures: Vec<Figure> = figures.into_iter().collect();
+    for f in &figures {
+        f.record();
+    }
+    let violations: Vec<String> = figures.iter().filter_map(Figure::violation).collect();
+    assert!(violations.is_empty(), "{}", violations.join("\n"));
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -250,5 +271,29 @@ mod tests {
     #[should_panic(expected = "outside its bound <= 1")]
     fn check_fails_outside_the_bound() {
         figure!("test.k", 1.5).at_most(1.0, "goal").check();
+    }
+
+    /// Every figure is recorded before any is asserted, and the panic names
+    /// each one outside its bound, not only the first.
+    #[test]
+    fn check_all_records_every_figure_then_names_every_violation() {
+        let path = std::env::temp_dir().join(format!("jointfree-figures-{}.jsonl", std::process::id()));
+        let _ = std::fs::remove_file(&path);
+        // This process's own variable, restored after; the lines are
+        // counted by key, since another test here may record meanwhile.
+        let before = std::env::var_os("JOINTFREE_FIGURES");
+        std::env::set_var("JOINTFREE_FIGURES", &path);
+        let figs = vec![figure!("test.a", 1.5).at_most(1.0, "goal"), figure!("test.b", 0.5).at_most(1.0, "goal"), figure!("test.c", 3.0).at_most(2.0, "goal")];
+        let r = std::panic::catch_unwind(|| super::check_all(figs));
+        match before {
+            Some(v) => std::env::set_var("JOINTFREE_FIGURES", v),
+            None => std::env::remove_var("JOINTFREE_FIGURES"),
+        }
+        let text = std::fs::read_to_string(&path).expect("figures written");
+        let _ = std::fs::remove_file(&path);
+        let ours = text.lines().filter(|l| ["\"test.a\"", "\"test.b\"", "\"test.c\""].iter().any(|k| l.contains(k))).count();
+        assert_eq!(ours, 3, "{text}");
+        let msg = r.expect_err("two are outside").downcast::<String>().expect("a formatted message");
+        assert!(msg.contains("test.a") && msg.contains("test.c") && !msg.contains("test.b"), "{msg}");
     }
 }

@@ -106,14 +106,17 @@ fn record_and_servo(s: &Scenario, renderer: &mut Renderer, seed: u64, n: usize) 
 }
 
 /// OpenCV's default MJPG writer (FFmpeg's encoder at its default quality)
-/// leaves a JPEG error as large as the scenario's read noise, concentrated
-/// on the dots' edges, so it costs more pose accuracy than white noise of
-/// the same RMS would (√2): over 3 noise draws of 30 frames the video's
-/// pose error against the truth is 2.19-2.32x the PNGs' (2.11x on a
-/// fourth draw; the README's figure). The bound, 2.6x, is the largest
+/// leaves a JPEG error about as large as the scenario's sensor noise,
+/// concentrated on the dots' edges, so it costs more pose accuracy than
+/// white noise of the same RMS would (about √2). On the default scenario's
+/// realistic camera, over 3 noise draws of 30 frames, the JPEG error is
+/// 2.46 grey levels RMS and the video's pose error against the truth
+/// 1.66-1.80x the PNGs' (8.0-8.8 µm → 14.4-15.0 µm; on the sharp images
+/// before #14, 2.11-2.32x over 4 draws). The bound, 2.1x, is the largest
 /// draw plus twice the spread of the ratios; the commands from the two
-/// differ by under 1 % (0.38-0.56 % measured). Mutation: scaling the video's pixels by 0.95 on read
-/// (a wrong 8-bit conversion) fails the pixel-error bound.
+/// differ by under 1 % (0.30-0.48 % measured). Mutation: scaling the
+/// video's pixels by 0.95 on read (a wrong 8-bit conversion) fails the
+/// pixel-error bound.
 #[test]
 fn the_loop_runs_from_an_opencv_mjpg_video_as_from_its_pngs_within_the_jpeg_error() {
     let s = Scenario::default_scenario();
@@ -130,7 +133,7 @@ fn the_loop_runs_from_an_opencv_mjpg_video_as_from_its_pngs_within_the_jpeg_erro
             d.command_difference * 100.0
         );
         assert!(d.jpeg_rms > 0.0 && d.jpeg_rms < 1.5 * sigma, "JPEG pixel error {} levels", d.jpeg_rms);
-        assert!(d.video_error <= 2.6 * d.png_error, "the video's poses are {:.2}x worse than the PNGs'", d.video_error / d.png_error);
+        assert!(d.video_error <= 2.1 * d.png_error, "the video's poses are {:.2}x worse than the PNGs'", d.video_error / d.png_error);
         assert!(d.png_error < 20e-6, "PNG pose error {} m", d.png_error);
         assert!(d.command_difference < 0.01, "commands differ by {:.3} %", d.command_difference * 100.0);
     }

@@ -10,12 +10,15 @@ use serde::{Deserialize, Serialize};
 
 use crate::{Camera, Pattern, Polarity, SceneError};
 
-/// The built-in default scenario, embedded in the binary.
+/// The built-in default scenario, embedded in the binary: the desktop rig
+/// through a realistic camera (blur σ 0.7 px, shot and read noise,
+/// vignetting, 8 bits).
 pub const DEFAULT_SCENARIO: &str = include_str!("../scenarios/default.toml");
-/// The same rig with a dense 7x7 pattern.
+/// The same rig and camera with a dense 7x7 pattern.
 pub const DENSE_SCENARIO: &str = include_str!("../scenarios/dense.toml");
-/// The default rig through a realistic camera: blur, shot noise, vignetting.
-pub const REALISTIC_SCENARIO: &str = include_str!("../scenarios/realistic.toml");
+/// The default rig through an ideal lens: no blur, read noise only, no
+/// vignetting (the renderer's own model, and the default before #14).
+pub const SHARP_SCENARIO: &str = include_str!("../scenarios/sharp.toml");
 
 /// Where the sensor sits (section 2, Figs. 2-4).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -283,32 +286,34 @@ pub struct Scenario {
 }
 
 impl Scenario {
-    /// The built-in desktop hexapod with the paper's 9-dot pattern.
+    /// The built-in desktop hexapod with the paper's 9-dot pattern, seen
+    /// through a realistic camera (blur σ 0.7 px, shot and read noise,
+    /// vignetting, 8 bits).
     pub fn default_scenario() -> Self {
         // The embedded file is tested; a failure here is a build defect.
         Self::from_toml_str(DEFAULT_SCENARIO, Path::new("<built-in default>"))
             .unwrap_or_else(|e| panic!("built-in scenario is invalid: {e}"))
     }
 
-    /// The built-in scenario with a dense 7x7 pattern.
+    /// The built-in scenario with a dense 7x7 pattern, same camera.
     pub fn dense_scenario() -> Self {
         Self::from_toml_str(DENSE_SCENARIO, Path::new("<built-in dense>"))
             .unwrap_or_else(|e| panic!("built-in scenario is invalid: {e}"))
     }
 
-    /// The built-in default rig seen through a realistic camera (blur σ
-    /// 0.7 px, shot and read noise, vignetting, 8 bits).
-    pub fn realistic_scenario() -> Self {
-        Self::from_toml_str(REALISTIC_SCENARIO, Path::new("<built-in realistic>"))
+    /// The built-in default rig through an ideal lens (no blur, read noise
+    /// only, no vignetting, 8 bits).
+    pub fn sharp_scenario() -> Self {
+        Self::from_toml_str(SHARP_SCENARIO, Path::new("<built-in sharp>"))
             .unwrap_or_else(|e| panic!("built-in scenario is invalid: {e}"))
     }
 
-    /// A built-in scenario by name (`default`, `dense`, `realistic`).
+    /// A built-in scenario by name (`default`, `dense`, `sharp`).
     pub fn builtin(name: &str) -> Option<Self> {
         match name {
             "default" => Some(Self::default_scenario()),
             "dense" => Some(Self::dense_scenario()),
-            "realistic" => Some(Self::realistic_scenario()),
+            "sharp" => Some(Self::sharp_scenario()),
             _ => None,
         }
     }
@@ -533,10 +538,13 @@ mod tests {
         assert_eq!(d.pattern().dots.len(), 9);
         assert_eq!((d.camera.width, d.camera.height), (1280, 1024));
         assert_eq!(Scenario::dense_scenario().pattern().dots.len(), 49);
-        // The realistic one is the default rig through another camera.
-        let r = Scenario::realistic_scenario();
+        // The default is seen through a realistic camera; the sharp one is
+        // the same rig through an ideal lens, the dense one the same camera.
+        assert!(d.image.blur_sigma == 0.7 && d.image.full_well > 0.0 && d.image.vignetting > 0.0 && d.image.bit_depth == 8, "{:?}", d.image);
+        let r = Scenario::sharp_scenario();
         assert_eq!((r.robot.clone(), r.pattern(), r.camera_model()), (d.robot.clone(), d.pattern(), d.camera_model()));
-        assert!(r.image.blur_sigma == 0.7 && r.image.full_well > 0.0 && r.image.vignetting > 0.0, "{:?}", r.image);
+        assert!(r.image.blur_sigma == 0.0 && r.image.full_well == 0.0 && r.image.vignetting == 0.0, "{:?}", r.image);
+        assert_eq!(Scenario::dense_scenario().image, d.image);
         // Serialising and parsing again gives the same scenario.
         let again = Scenario::from_toml_str(&d.to_toml_string(), Path::new("x")).expect("round trip");
         assert_eq!(again, d);

@@ -10,7 +10,7 @@ use serde_json::{json, Map, Value};
 /// Arguments of `jointfree bench`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Scenario TOML file, or a built-in name (`default`, `dense`).
+    /// Scenario TOML file, or a built-in name (`default`, `dense`, `sharp`).
     #[arg(long)]
     scenario: Option<std::path::PathBuf>,
     /// Frames per render figure.
@@ -120,27 +120,28 @@ pub fn run(args: Args) -> Result<()> {
         .baseline(base, v.baseline_translation_rms_m * 1e6)
         .record();
 
-    // The same path blurred by σ 0.7 px (the realistic scenario's lens):
-    // the blurred-edge fit's cost, against the sharp frames above.
-    let blurred = jointfree_scene::scenario::ImageSpec { blur_sigma: 0.7, ..s.image.clone() };
-    let (bimages, btruth) = path_frames(&blurred)?;
-    let vb = jointfree_vision::bench::bench_figures(&bimages, &btruth, &camera, &s.pattern(), 3);
-    put(&mut out, "vision_blurred_detect_ms", vb.detect_ms);
-    put(&mut out, "vision_blurred_track_ms", vb.track_ms);
-    put(&mut out, "baseline_vision_blurred_ms", vb.baseline_ms);
-    put(&mut out, "vision_blurred_translation_rms_m", vb.detect_translation_rms_m);
-    rows.push(("vision", "blurred σ 0.7 px: detection mode".into(), vb.detect_ms, "ms"));
-    rows.push(("vision", "blurred σ 0.7 px: tracking mode".into(), vb.track_ms, "ms"));
-    rows.push(("vision", "blurred σ 0.7 px: baseline".into(), vb.baseline_ms, "ms"));
-    speed("vision.blurred_detect", "vision: the same frames blurred by σ 0.7 px, detection mode", vb.detect_ms, "ms")
-        .baseline(base, vb.baseline_ms)
+    // The same path through an ideal lens (no blur, vignetting or shot
+    // noise: the `sharp` scenario's camera), against the scenario's frames
+    // above: what the blurred-edge fit and the brightness field cost.
+    let sharp = jointfree_scene::scenario::ImageSpec { blur_sigma: 0.0, vignetting: 0.0, full_well: 0.0, ..s.image.clone() };
+    let (simages, struth) = path_frames(&sharp)?;
+    let vs = jointfree_vision::bench::bench_figures(&simages, &struth, &camera, &s.pattern(), 3);
+    put(&mut out, "vision_sharp_detect_ms", vs.detect_ms);
+    put(&mut out, "vision_sharp_track_ms", vs.track_ms);
+    put(&mut out, "baseline_vision_sharp_ms", vs.baseline_ms);
+    put(&mut out, "vision_sharp_translation_rms_m", vs.detect_translation_rms_m);
+    rows.push(("vision", "ideal lens: detection mode".into(), vs.detect_ms, "ms"));
+    rows.push(("vision", "ideal lens: tracking mode".into(), vs.track_ms, "ms"));
+    rows.push(("vision", "ideal lens: baseline".into(), vs.baseline_ms, "ms"));
+    speed("vision.sharp_detect", "vision: the same path through an ideal lens (no blur, vignetting or shot noise), detection mode", vs.detect_ms, "ms")
+        .baseline(base, vs.baseline_ms)
         .goal_at_most(1.0)
-        .note(format!("{:.1}x the sharp frames' detection", vb.detect_ms / v.detect_ms))
+        .note(format!("{:.2}x the scenario's frames' detection", vs.detect_ms / v.detect_ms))
         .record();
-    speed("vision.blurred_track", "vision: the same blurred frames, tracking mode", vb.track_ms, "ms")
-        .baseline(base, vb.baseline_ms)
+    speed("vision.sharp_track", "vision: the same ideal-lens frames, tracking mode", vs.track_ms, "ms")
+        .baseline(base, vs.baseline_ms)
         .goal_at_most(0.2)
-        .note(format!("{:.1}x the sharp frames' tracking; pose error {:.2} µm RMS", vb.track_ms / v.track_ms, vb.detect_translation_rms_m * 1e6))
+        .note(format!("{:.2}x the scenario's frames' tracking; pose error {:.2} µm RMS", vs.track_ms / v.track_ms, vs.detect_translation_rms_m * 1e6))
         .record();
 
     tracing::info!("calibration benchmark");

@@ -21,7 +21,7 @@ pub struct Args {
     /// Folder to write (created if missing; existing files are replaced).
     #[arg(long)]
     out: PathBuf,
-    /// Scenario TOML file, or a built-in name (`default`, `dense`).
+    /// Scenario TOML file, or a built-in name (`default`, `dense`, `sharp`).
     #[arg(long)]
     scenario: Option<PathBuf>,
     /// Images at free poses (default: the scenario's `free_images`).

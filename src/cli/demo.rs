@@ -28,7 +28,7 @@ pub struct Args {
     /// overlays, MCAP logs).
     #[arg(long, default_value = "jointfree-demo")]
     out: PathBuf,
-    /// Scenario TOML file, or a built-in name (`default`, `dense`).
+    /// Scenario TOML file, or a built-in name (`default`, `dense`, `sharp`).
     #[arg(long)]
     scenario: Option<PathBuf>,
     /// Only the ideal-actuator servo runs (faster).

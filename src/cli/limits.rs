@@ -7,7 +7,7 @@ use serde_json::json;
 /// Arguments of `jointfree limits`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Scenario TOML file, or a built-in name (`default`, `dense`).
+    /// Scenario TOML file, or a built-in name (`default`, `dense`, `sharp`).
     #[arg(long)]
     scenario: Option<PathBuf>,
     /// Use the robot's true geometry (ground truth) instead of its CAD model.

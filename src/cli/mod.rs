@@ -18,7 +18,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use jointfree_scene::Scenario;
 
-/// A scenario from a file, or a built-in one by name (`default`, `dense`).
+/// A scenario from a file, or a built-in one by name (`default`, `dense`, `sharp`).
 pub fn load_scenario(spec: Option<&Path>) -> Result<Scenario> {
     match spec {
         None => Ok(Scenario::default_scenario()),

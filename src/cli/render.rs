@@ -24,7 +24,7 @@ pub struct Args {
     /// PNG file to write.
     #[arg(long)]
     out: PathBuf,
-    /// Scenario TOML file, or a built-in name (`default`, `dense`).
+    /// Scenario TOML file, or a built-in name (`default`, `dense`, `sharp`).
     #[arg(long)]
     scenario: Option<PathBuf>,
     /// Joint-limit configuration 0..=63 of the true robot.

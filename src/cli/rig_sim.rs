@@ -22,7 +22,7 @@ pub struct Args {
     /// Address to listen on, HOST:PORT (port 0: any free port, printed on stderr).
     #[arg(long)]
     pub listen: String,
-    /// Scenario file, or a built-in name (`default`, `dense`).
+    /// Scenario file, or a built-in name (`default`, `dense`, `sharp`).
     #[arg(long)]
     pub scenario: Option<std::path::PathBuf>,
     /// Serve one controller and exit when it leaves.

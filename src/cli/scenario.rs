@@ -3,9 +3,10 @@ use anyhow::{bail, Result};
 /// Arguments of `jointfree scenario`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Which built-in scenario: `default` (9-dot pattern), `dense` (7x7) or
-    /// `realistic` (the default rig through a realistic camera: blur, shot
-    /// noise, vignetting).
+    /// Which built-in scenario: `default` (9-dot pattern, seen through a
+    /// realistic camera: blur σ 0.7 px, shot and read noise, vignetting,
+    /// 8 bits), `dense` (7x7, same camera) or `sharp` (the default rig
+    /// through an ideal lens).
     #[arg(default_value = "default")]
     name: String,
 }
@@ -14,8 +15,8 @@ pub fn run(args: Args) -> Result<()> {
     let text = match args.name.as_str() {
         "default" => jointfree_scene::scenario::DEFAULT_SCENARIO,
         "dense" => jointfree_scene::scenario::DENSE_SCENARIO,
-        "realistic" => jointfree_scene::scenario::REALISTIC_SCENARIO,
-        other => bail!("unknown built-in scenario {other:?}: expected `default`, `dense` or `realistic`"),
+        "sharp" => jointfree_scene::scenario::SHARP_SCENARIO,
+        other => bail!("unknown built-in scenario {other:?}: expected `default`, `dense` or `sharp`"),
     };
     print!("{text}");
     Ok(())

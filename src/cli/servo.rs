@@ -26,7 +26,7 @@ Examples:
   jointfree servo --goal-image goal.png            teach by showing: servo to the pose seen in goal.png
   jointfree servo --sensor truth --pose-noise 1e-5,5e-5   no renderer: true pose plus noise")]
 pub struct Args {
-    /// Scenario file, or a built-in name (`default`, `dense`).
+    /// Scenario file, or a built-in name (`default`, `dense`, `sharp`).
     #[arg(long)]
     pub scenario: Option<PathBuf>,
     /// Calibration (calib.toml) whose A_i, B_i feed D_inv; without it the

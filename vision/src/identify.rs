@@ -589,7 +589,15 @@ fn identify_with(dots: &[RefinedDot], image: Option<&GrayImage>, camera: &Camera
     let (best_score, best) = (hyps[0].0, hyps[0].1.clone());
     let rivals: Vec<(i64, &Hypothesis)> = hyps.iter().skip(1).filter(|(s, h)| *s + params.contention_margin >= best_score && conflicts(h, &best)).map(|(s, h)| (*s, h)).collect();
     let runner_up = hyps.iter().skip(1).filter(|(_, h)| conflicts(h, &best)).map(|(s, _)| *s).max().unwrap_or(0).max(0) as usize;
-    if best_score < crate::MIN_DOTS as i64 {
+    // Foreign blobs among the dots (dirt, a cable's end, a reflection)
+    // weigh against a match in the ranking, where a rival must beat it; but
+    // a match of every pattern dot, in position, size and shape, is not
+    // refused for them: no match can explain more of the pattern, and the
+    // pose uses only its own dots. (Three marker-sized blobs between the
+    // rows of the 3x3 grid scored its complete match 9 - 2 x 3 = 3, and
+    // vision answered "only 3 dots identified".)
+    let complete = best.pairs.len() == pat.len() && pat.len() >= crate::MIN_DOTS;
+    if best_score < crate::MIN_DOTS as i64 && !complete {
         return Err(VisionError::TooFewIdentified { identified: best_score.max(0) as usize, needed: crate::MIN_DOTS, found });
     }
     if !rivals.is_empty() {
@@ -650,7 +658,7 @@ fn identify_with(dots: &[RefinedDot], image: Option<&GrayImage>, camera: &Camera
         }
         return Err(VisionError::Ambiguous { candidates: contenders.len(), found });
     }
-    Ok(finish(&best, best_score as usize, runner_up, hyps.len(), false))
+    Ok(finish(&best, best_score.max(0) as usize, runner_up, hyps.len(), false))
 }
 
 /// Pattern dots that `h` predicts on clear plate in the image, where no

@@ -48,12 +48,15 @@ fn measure(s: &Scenario, frames: u64) -> (f64, f64, f64, usize) {
 }
 
 /// The goal is 1.2x the bound on blurred images (σ 0.5 to 1.5 px), with
-/// the covariance honest. Over 4 noise draws (`JOINTFREE_SEED=0..3`, 36
-/// frames each) the ratio is 0.94-1.10 (mean 1.02; the largest, 1.02-1.10,
-/// at σ = 1 and 1.5) and the error over the estimator's own covariance
-/// 0.87-1.12 (mean 0.98, sd 0.056): the bounds are the goal and that
-/// mean ± 4 sd. Before the blurred-edge fit (the edge-band centroid)
-/// the same frames gave 1.22-1.46. Mutation: the continuous Gaussian
+/// the covariance honest. With read noise only, over 4 noise draws
+/// (`JOINTFREE_SEED=0..3`, 36 frames each) the ratio was 0.94-1.10 (mean
+/// 1.02; the largest, 1.02-1.10, at σ = 1 and 1.5) and the error over the
+/// estimator's own covariance 0.87-1.12 (mean 0.98, sd 0.056): the bounds
+/// are the goal and that mean ± 4 sd. With the default camera's shot noise,
+/// vignetting and 8 bits as well, over 8 draws the worst of the 8 cases is
+/// 1.07-1.18 (mean 1.11) and the case farthest from 1 in the covariance
+/// 0.87-1.11. Before the blurred-edge fit (the edge-band centroid) the
+/// same frames gave 1.22-1.46. Mutation: the continuous Gaussian
 /// alone, without the grid kernel, gives 1.37 and 1.63 at σ 0.7 and 0.5,
 /// with the covariance 1.4x too small.
 #[test]
@@ -74,7 +77,7 @@ fn blurred_renders_are_posed_within_1_2x_of_the_image_bound_with_an_honest_covar
     let values: Vec<f64> = ratios.iter().map(|(_, r)| *r).collect();
     let (lo, hi, mean) = spread(&values);
     jointfree_figures::figure!("accuracy.vision.blurred.bound", hi)
-        .what("blurred renders (σ 0.5, 0.7, 1, 1.5 px; 9 dots and 7x7): pose error / image-formation bound, worst of 8 cases")
+        .what("blurred renders (σ 0.5, 0.7, 1, 1.5 px, with the default camera's read and shot noise, vignetting and 8 bits; 9 dots and 7x7): pose error / image-formation bound, worst of 8 cases")
         .unit("x")
         .spread(lo, hi)
         .at_most(1.2, "the goal, in every case")
@@ -108,8 +111,8 @@ fn spread(v: &[f64]) -> (f64, f64, f64) {
 /// Vignetting is a brightness slope across each dot that changes with the
 /// dot's place in the image; measured dot by dot it biased the pose along
 /// the pose. Each of 16 poses across the field (the pattern up to 120 mm
-/// off the axis, as at the joint limits) is rendered with the `realistic`
-/// camera 8 times: the mean error of each pose against its covariance / 8
+/// off the axis, as at the joint limits) is rendered with the default
+/// scenario's realistic camera 8 times: the mean error of each pose against its covariance / 8
 /// is χ² of 6 degrees of freedom where vision has no bias at that pose,
 /// and their mean over the 16 poses has sd 0.87 (√(12 / 16)). Over
 /// `JOINTFREE_SEED=0..3`: 4.86-7.36 (mean 6.26, sd 1.05); with the
@@ -118,7 +121,7 @@ fn spread(v: &[f64]) -> (f64, f64, f64) {
 /// the measured mean + 3 sd.
 #[test]
 fn vignetted_renders_are_posed_without_a_bias_that_follows_the_pose() {
-    let s = Scenario::realistic_scenario();
+    let s = Scenario::default_scenario();
     let mut r = renderer(&s);
     let look = PatternLook::from_scenario(&s);
     let (cam, pat) = (s.camera_model(), s.pattern());
@@ -140,9 +143,9 @@ fn vignetted_renders_are_posed_without_a_bias_that_follows_the_pose() {
             k += 1;
         }
     }
-    eprintln!("[gpu] realistic: per-pose mean error χ² {chi2:.2} over 16 poses x 8 draws (6 without a bias)");
+    eprintln!("[gpu] default: per-pose mean error χ² {chi2:.2} over 16 poses x 8 draws (6 without a bias)");
     jointfree_figures::figure!("accuracy.vision.vignetted.bias_chi2", chi2)
-        .what("vignetted renders (`realistic` camera), 16 poses across the field x 8 draws: each pose's mean error against its covariance / 8, mean χ² (6 without a bias)")
+        .what("vignetted renders (default scenario), 16 poses across the field x 8 draws: each pose's mean error against its covariance / 8, mean χ² (6 without a bias)")
         .digits(2)
         .at_most(9.5, "6 + 4 x its sd 0.87, the measured mean + 3 sd")
         .note("9.87-13.88 before the frame's brightness model")

@@ -271,18 +271,20 @@ fn camera_and_pattern(s: &Scenario) -> (Camera, Pattern) {
 }
 
 /// The fewest images of 70 that must be posed, per pattern (with or
-/// without a predicted pose 2 mm / 5 mrad off) and occlusion: the mean
-/// minus 3 sd of the posed count over `JOINTFREE_SEED=0..7`, rounded down
-/// (mean [range] there: default bar 65.8 [63-68], +prior 69.6 [69-70]; cut
-/// frame 4.6 [1-8], +prior 7.5 [5-13]; hidden marker 43.8 [39-47], +prior
-/// 69.9 [69-70]; plate-coloured runs 65.1 [62-67], +prior 69.6 [69-70];
-/// dense bar 68.1 [66-70], +prior 69.8 [69-70]; cut frame 16.8 [14-19],
-/// +prior 46.1 [43-52]; hidden marker 58.0 [53-61], +prior 69.5 [69-70];
-/// plate-coloured runs 66.6 [65-68], +prior 67.4 [65-69]). On the default
+/// without a predicted pose 2 mm / 5 mrad off) and occlusion, on the
+/// default scenario's realistic camera: the mean minus 3 sd of the posed
+/// count over `JOINTFREE_SEED=0..7`, rounded down (mean [range] there:
+/// default bar 65.5 [63-68], +prior 69.5 [68-70]; cut frame 4.4 [1-7],
+/// +prior 7.4 [5-13]; hidden marker 43.8 [39-47], +prior 69.9 [69-70];
+/// plate-coloured runs 65.1 [62-67], +prior 69.6 [69-70]; dense bar 68.0
+/// [66-70], +prior 69.8 [69-70]; cut frame 16.5 [13-19], +prior 45.8
+/// [43-50]; hidden marker 58.0 [53-61], +prior 69.5 [69-70];
+/// plate-coloured runs 66.6 [65-68], +prior 67.4 [65-69]; on the sharp
+/// images before #14 the means were within 0.4 of these). On the default
 /// pattern a cut frame leaves too few dots in most cases (no pose is right).
 const MIN_POSED: [(&str, &str, usize); 16] = [
-    ("default", "bar", 61),
-    ("default+prior", "bar", 68),
+    ("default", "bar", 60),
+    ("default+prior", "bar", 67),
     ("default", "cut frame", 0),
     ("default+prior", "cut frame", 0),
     ("default", "hidden marker", 35),
@@ -291,8 +293,8 @@ const MIN_POSED: [(&str, &str, usize); 16] = [
     ("default+prior", "plate-coloured runs", 68),
     ("dense", "bar", 64),
     ("dense+prior", "bar", 68),
-    ("dense", "cut frame", 11),
-    ("dense+prior", "cut frame", 37),
+    ("dense", "cut frame", 10),
+    ("dense+prior", "cut frame", 39),
     ("dense", "hidden marker", 49),
     ("dense+prior", "hidden marker", 67),
     ("dense", "plate-coloured runs", 63),
@@ -344,12 +346,12 @@ fn occluded_images_give_the_true_pose_or_none() {
     for (name, kind, t) in &rows {
         println!("{name:<14} {kind:<20} {:>5} {:>6} {:>10} {:>6} {:>9.2}", t.cases, t.posed, t.ambiguous, t.wrong, t.worst_sigma);
     }
-    jointfree_figures::figure!("occlusion.wrong", failures.len() as f64)
+    // Every row recorded before any is asserted: a failing draw still
+    // shows whole in the report.
+    let mut figures = vec![jointfree_figures::figure!("occlusion.wrong", failures.len() as f64)
         .what(format!("wrong poses (a dot identified as another, or a pose 10σ or 1 mm off), of {} cases", rows.iter().map(|(_, _, t)| t.cases).sum::<usize>()))
         .digits(0)
-        .at_most(0.0, "never a wrong pose")
-        .record();
-    assert!(failures.is_empty(), "{} wrong poses:\n{}", failures.len(), failures.join("\n"));
+        .at_most(0.0, "never a wrong pose")];
     // Not a test that passes by refusing.
     for (name, kind, t) in &rows {
         let (_, _, min) = MIN_POSED.iter().find(|(n, k, _)| n == name && k == kind).expect("a bound for every row");
@@ -357,13 +359,18 @@ fn occluded_images_give_the_true_pose_or_none() {
             Some(p) => (p, "with a predicted pose 2 mm / 5 mrad off"),
             None => (name.as_str(), "no prediction"),
         };
-        jointfree_figures::figure!(format!("occlusion.{pattern}.{kind}.{}", if name.ends_with("+prior") { "prior" } else { "plain" }), t.posed as f64)
-            .what(format!("{pattern}|{kind}|{column}"))
-            .digits(1)
-            .at_least(*min as f64, "mean - 3 sd over 8 draws")
-            .note(format!("of {} ({:.0} %)", t.cases, 100.0 * t.share()))
-            .check();
+        figures.push(
+            jointfree_figures::figure!(format!("occlusion.{pattern}.{kind}.{}", if name.ends_with("+prior") { "prior" } else { "plain" }), t.posed as f64)
+                .what(format!("{pattern}|{kind}|{column}"))
+                .digits(1)
+                .at_least(*min as f64, "mean - 3 sd over 8 draws")
+                .note(format!("of {} ({:.0} %)", t.cases, 100.0 * t.share())),
+        );
     }
+    for f in &figures {
+        f.record();
+    }
+    assert!(failures.is_empty(), "{} wrong poses:\n{}", failures.len(), failures.join("\n"));
+    let violations: Vec<String> = figures.iter().filter_map(jointfree_figures::Figure::violation).collect();
+    assert!(violations.is_empty(), "{}", violations.join("\n"));
 }
-
-

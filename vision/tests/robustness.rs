@@ -161,7 +161,8 @@ fn damaged_images_give_a_pose_within_5_sigma_or_an_error() {
 /// once at 1 px. The contract's 5σ held for the default seed of the old
 /// stream only. With the blurred-edge fit, over 16 draws
 /// (`JOINTFREE_SEED=0..15`): worst 3.1-6.4σ, above 5σ in 7 of them; the
-/// bound stays.
+/// bound stays. On the default scenario's realistic camera (blur 0.7 px
+/// before the added blur, shot noise, vignetting), over 8 draws: 3.2-5.4σ.
 const HEAVY_BLUR_BOUND: f64 = 8.0;
 
 /// Blur applied after the sensor noise (1, 2.5 and 5 px): it leaves the
@@ -237,8 +238,15 @@ fn exercise(kinds: &[&str]) {
                 }
             }
             Err(e) => {
-                // Printed: whether each refusal is right can be read off.
+                // Printed: whether each refusal is right can be read off,
+                // and with `JF_DUMP_DIR` set, looked at.
                 eprintln!("{name} case {}: refused: {e}", t.cases);
+                if let Some(dir) = std::env::var_os("JF_DUMP_DIR") {
+                    let path = std::path::Path::new(&dir).join(format!("{}-{}.png", name.replace(' ', "_"), t.cases));
+                    if let Err(e) = img.save_png(&path) {
+                        eprintln!("cannot dump {}: {e}", path.display());
+                    }
+                }
                 if must_pose {
                     failures.push(format!("{name} case {}: mild damage gave no pose: {e}", t.cases));
                 }
@@ -425,4 +433,41 @@ fn refusals_say_why_in_the_words_the_readme_quotes() {
     }
     let e = locate_pattern(&img, &cam, &pat, &VisionParams::default()).expect_err("a row of blobs");
     assert_eq!(e.to_string(), "pattern not found: 17 dots found, no arrangement of them matches the pattern");
+}
+
+/// Foreign blobs among the dots of a complete pattern: three dark discs of
+/// the marker's size in a row between the grid's first two rows (as
+/// `spurious blobs` case 4 of seed 0 made by chance). Each blob inside a
+/// match's outline weighs 2 against it in the ranking; the complete 9-dot
+/// match must still be posed, from its own 9 dots, within 5σ. Mutation: the
+/// MIN_DOTS check on the penalised score alone (identify.rs, `!complete`
+/// dropped) answers "only 3 dots identified, a pose needs 4 (12 dots
+/// found)": fails.
+#[test]
+fn foreign_blobs_among_a_complete_pattern_do_not_refuse_it() {
+    let s = Scenario::default_scenario();
+    let (cam, pat) = (s.camera_model(), s.pattern());
+    let look = PatternLook::from_scenario(&s);
+    let mut r = Renderer::new(&cam).unwrap_or_else(|e| panic!("no GPU adapter (lavapipe in CI) for the robustness test: {e}"));
+    let truth = s.camera_from_pattern(&s.home_pose());
+    let f = r.render_pattern(&look, &truth, &s.image, 901).expect("renders");
+    let dot = s.pattern.dot_level * 255.0;
+    let marker = pat.dots.iter().enumerate().max_by(|a, b| a.1.r.total_cmp(&b.1.r)).map(|x| x.0).expect("a marker");
+    let r_marker = (f.truth.dots[marker].area_px / std::f64::consts::PI).sqrt();
+    // The pattern's first two rows (smallest y), paired by column.
+    let y0 = pat.dots.iter().map(|d| d.y).fold(f64::INFINITY, f64::min);
+    let y1 = pat.dots.iter().map(|d| d.y).filter(|&y| y > y0 + 1e-9).fold(f64::INFINITY, f64::min);
+    let mut img = f.image.clone();
+    let mut painted = 0;
+    for (a, da) in pat.dots.iter().enumerate().filter(|(_, d)| (d.y - y0).abs() < 1e-9) {
+        let Some((b, _)) = pat.dots.iter().enumerate().find(|(_, d)| (d.y - y1).abs() < 1e-9 && (d.x - da.x).abs() < 1e-9) else { continue };
+        let m = (f.truth.dots[a].centroid_px.coords + f.truth.dots[b].centroid_px.coords) / 2.0;
+        disc(&mut img, m.x, m.y, 0.95 * r_marker, dot);
+        painted += 1;
+    }
+    assert_eq!(painted, 3, "a 3x3 grid has three columns");
+    let est = locate_pattern(&img, &cam, &pat, &VisionParams::default()).unwrap_or_else(|e| panic!("the complete pattern with foreign blobs between its rows: {e}"));
+    assert_eq!(est.dots_identified, pat.dots.len());
+    let m = mahalanobis(&est, &truth);
+    assert!(m < 5.0, "pose {m:.2}σ from the truth");
 }
