@@ -286,10 +286,18 @@ fn pose_bias() {
     }
 }
 
-/// Detection time on the default scenario's limit images, with and without vignetting.
+/// Detection time on the default scenario's limit images, and without
+/// each of its image effects.
 fn detect_time() {
     let real = Scenario::default_scenario().image;
-    for (name, image) in [("default", real.clone()), ("real-novig", ImageSpec { vignetting: 0.0, ..real.clone() })] {
+    let variants = [
+        ("default", real.clone()),
+        ("real-novig", ImageSpec { vignetting: 0.0, ..real.clone() }),
+        ("real-noshot", ImageSpec { full_well: 0.0, ..real.clone() }),
+        ("blur-only", ImageSpec { vignetting: 0.0, full_well: 0.0, ..real.clone() }),
+        ("sharp", Scenario::sharp_scenario().image),
+    ];
+    for (name, image) in variants {
         let Rig { s, mut renderer, look, cam, pat, vp } = Rig::new(image);
         let d = limits(&s, 0);
         let frames: Vec<_> = d.true_poses.iter().enumerate().map(|(k, t)| renderer.render_pattern(&look, t, &s.image, k as u64).unwrap().image).collect();

@@ -21,7 +21,8 @@
 //! # What it takes and gives
 //! [`Scenario::from_toml_str`] / [`Scenario::load`] read a scenario and name
 //! any bad key; [`Scenario::default_scenario`] is the built-in desktop
-//! hexapod. [`Scenario::nominal_model`] and [`Scenario::true_model`] give
+//! hexapod seen through a realistic camera (blur, shot noise, vignetting,
+//! 8 bits), [`Scenario::sharp_scenario`] the same through an ideal lens. [`Scenario::nominal_model`] and [`Scenario::true_model`] give
 //! the kinematic parameters in the sensor frames. [`dataset`] reads and writes
 //! the contract's files, atomically. [`Camera`] projects (with distortion)
 //! and gives the projection's Jacobians by the point and by the pose, and

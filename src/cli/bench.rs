@@ -172,13 +172,14 @@ pub fn run(args: Args) -> Result<()> {
     rows.push(("loop", "  of which render".into(), l.render_ms, "ms"));
     rows.push(("loop", "  of which vision".into(), l.vision_ms, "ms"));
     rows.push(("loop", "  of which control".into(), l.control_us, "µs"));
-    // The same loop on images without sensor noise: what the render costs
-    // when it only draws the dots (the noise pass is a full-frame pass).
+    // The same loop on images without the image effects: what the render
+    // costs when it only draws the dots (the blur and noise pass is a
+    // full-frame pass).
     let mut clean = s.clone();
     clean.image = jointfree_scene::scenario::ImageSpec { read_noise: 0.0, full_well: 0.0, blur_sigma: 0.0, vignetting: 0.0, ..s.image.clone() };
     let nf = crate::loop_bench::bench_loop(&clean, args.loop_frames.max(10), false)?;
     put(&mut out, "loop_noise_free_hz", nf.loop_hz);
-    rows.push(("loop", "closed loop, pattern-only render without sensor noise".into(), nf.loop_hz, "Hz"));
+    rows.push(("loop", "closed loop, pattern-only render without blur, noise or vignetting".into(), nf.loop_hz, "Hz"));
     let remote = crate::loop_bench::bench_remote_loop(&s, args.loop_frames.max(10))?;
     put(&mut out, "remote_loop_hz", remote.loop_hz);
     put(&mut out, "remote_latency_p50_ms", remote.latency_p50_ms);
@@ -190,11 +191,11 @@ pub fn run(args: Args) -> Result<()> {
     put(&mut out, "loop_full_scene_hz", full.loop_hz);
     rows.push(("loop", "closed loop, full-scene render + tracking".into(), full.loop_hz, "Hz"));
     out.insert("adapter".into(), Value::String(r.adapter.clone()));
-    speed("loop.noisy", "loop: closed loop, pattern-only render + tracking, with the scenario's sensor noise", l.loop_hz, "Hz")
+    speed("loop.noisy", "loop: closed loop, pattern-only render + tracking, with the scenario's image effects (blur, read and shot noise, vignetting)", l.loop_hz, "Hz")
         .digits(0)
         .note(format!("render {:.2} ms, vision {:.2} ms, control {:.0} µs a frame", l.render_ms, l.vision_ms, l.control_us))
         .record();
-    speed("loop.noise_free", "loop: the same, images without sensor noise (the render draws only the dots)", nf.loop_hz, "Hz").digits(0).goal_at_least(300.0).record();
+    speed("loop.noise_free", "loop: the same, images without blur, noise or vignetting (the render draws only the dots)", nf.loop_hz, "Hz").digits(0).goal_at_least(300.0).record();
     speed("loop.remote", "loop: the same against a rig in another thread over the rig protocol (TCP loopback, lock-step)", remote.loop_hz, "Hz")
         .digits(0)
         .baseline("the in-process loop", l.loop_hz)
