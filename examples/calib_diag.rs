@@ -17,7 +17,7 @@ use jointfree_calib::{calibrate, CalibParams, CalibrationEstimate, Observation};
 use jointfree_render::{PatternLook, Renderer};
 use jointfree_scene::scenario::ImageSpec;
 use jointfree_scene::Scenario;
-use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Matrix6, Vector3, Vector6};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 
@@ -59,12 +59,6 @@ fn limits(s: &Scenario, seed: u64) -> jointfree_calib::synth::SynthData {
     limit_observations(&s.true_model(), &s.true_limits(), &s.home_pose(), &SynthSpec { limit_repeatability: 1e-5, seed, ..SynthSpec::default() }).unwrap()
 }
 
-fn perturb(p: &Isometry3<f64>, e: &Vector6<f64>) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::from(p.translation.vector + e.fixed_rows::<3>(0)),
-        UnitQuaternion::from_scaled_axis(Vector3::new(e[3], e[4], e[5])) * p.rotation,
-    )
-}
 
 /// Per image effect, over DIAG_SEEDS data sets: joint-free A/B over the
 /// true-pose floor from vision's poses (`vis`), from the truth moved by
@@ -109,15 +103,13 @@ fn split_by_image_effect() {
                 let est = jointfree_vision::locate_pattern(&frame.image, &cam, &pat, &vp).unwrap();
                 let sp = jointfree_rig::SensorPose::from_estimate(s.camera.configuration, &est);
                 let (cp, cov) = (sp.fixed_from_mobile, sp.covariance.unwrap());
-                let dt = cp.translation.vector - truth.translation.vector;
-                let dr = (cp.rotation * truth.rotation.inverse()).scaled_axis();
-                let e = Vector6::new(dt.x, dt.y, dt.z, dr.x, dr.y, dr.z);
+                let e = jointfree_kinematics::se3::translation_rotation_error(&cp, truth);
                 let c2 = (e.transpose() * cov.try_inverse().unwrap() * e)[0];
                 chi += c2 / 64.0;
                 chis.push(c2);
                 let l = cov.cholesky().unwrap().l();
                 let n = l * Vector6::from_fn(|_, _| StandardNormal.sample(&mut rng));
-                syn.push(Observation { fixed_from_mobile: perturb(truth, &n), covariance: Some(cov), ..o.clone() });
+                syn.push(Observation { fixed_from_mobile: jointfree_kinematics::se3::perturb_translation_rotation(truth, &n), covariance: Some(cov), ..o.clone() });
                 obs.push(Observation { fixed_from_mobile: cp, covariance: Some(cov), ..o.clone() });
                 debias_in.push((o.clone(), *truth, e, cov));
                 errs.push(e);
@@ -129,7 +121,7 @@ fn split_by_image_effect() {
             let cbar: Matrix6<f64> = obs.iter().map(|o| o.covariance.unwrap()).sum::<Matrix6<f64>>() / 64.0;
             let zb = (m.transpose() * (cbar / 64.0).try_inverse().unwrap() * m)[0];
             // vision errors with this draw's mean removed
-            let deb: Vec<Observation> = debias_in.iter().map(|(o, t, e, c)| Observation { fixed_from_mobile: perturb(t, &(e - m)), covariance: Some(*c), ..o.clone() }).collect();
+            let deb: Vec<Observation> = debias_in.iter().map(|(o, t, e, c)| Observation { fixed_from_mobile: jointfree_kinematics::se3::perturb_translation_rotation(t, &(e - m)), covariance: Some(*c), ..o.clone() }).collect();
             let f = run(&d.with_true_poses());
             let v = run(&obs);
             let sy = run(&syn);
@@ -203,9 +195,7 @@ fn centroid_bias() {
                 by_dot[dd.id].1 += rv.norm() / 64.0;
             }
             let cp = est.camera_from_pattern;
-            let dt = cp.translation.vector - truth.translation.vector;
-            let dr = (cp.rotation * truth.rotation.inverse()).scaled_axis();
-            perr.push(Vector6::new(dt.x, dt.y, dt.z, dr.x, dr.y, dr.z) * 1e6);
+            perr.push(jointfree_kinematics::se3::translation_rotation_error(&cp, truth) * 1e6);
         }
         let m: Vector6<f64> = perr.iter().sum::<Vector6<f64>>() / 64.0;
         let sdv = Vector6::from_fn(|i, _| (perr.iter().map(|e| (e[i] - m[i]).powi(2)).sum::<f64>() / 63.0).sqrt());
@@ -254,9 +244,7 @@ fn pose_bias() {
                 let sp = jointfree_rig::SensorPose::from_estimate(s.camera.configuration, &est);
                 let cp = sp.fixed_from_mobile;
                 cbar += sp.covariance.unwrap() / reps as f64;
-                let dt = cp.translation.vector - truth.translation.vector;
-                let dr = (cp.rotation * truth.rotation.inverse()).scaled_axis();
-                es.push(Vector6::new(dt.x, dt.y, dt.z, dr.x, dr.y, dr.z));
+                es.push(jointfree_kinematics::se3::translation_rotation_error(&cp, truth));
             }
             let m: Vector6<f64> = es.iter().sum::<Vector6<f64>>() / reps as f64;
             for e in &es {

@@ -54,9 +54,7 @@ impl Bench {
                 // Eye-to-hand: fixed_from_mobile = camera_from_pattern.
                 let sp = jointfree_rig::SensorPose::from_estimate(self.s.camera.configuration, &est);
                 let (cp, cov) = (sp.fixed_from_mobile, sp.covariance.expect("vision gives a covariance"));
-                let dt = cp.translation.vector - truth.translation.vector;
-                let dr = (cp.rotation * truth.rotation.inverse()).scaled_axis();
-                let e = nalgebra::Vector6::new(dt.x, dt.y, dt.z, dr.x, dr.y, dr.z);
+                let e = jointfree_kinematics::se3::translation_rotation_error(&cp, truth);
                 chi2 += (e.transpose() * cov.try_inverse().unwrap_or_default() * e)[0];
                 errors.push(e);
                 Observation { fixed_from_mobile: cp, covariance: Some(cov), ..o.clone() }
@@ -88,11 +86,7 @@ fn honest_poses(d: &SynthData, obs: &[Observation], seed: u64) -> Vec<Observatio
         .map(|(o, t)| {
             let cov = o.covariance.expect("vision gives a covariance");
             let n = cov.cholesky().expect("positive definite").l() * nalgebra::Vector6::from_fn(|_, _| rand_distr::StandardNormal.sample(&mut rng));
-            let pose = nalgebra::Isometry3::from_parts(
-                nalgebra::Translation3::from(t.translation.vector + n.fixed_rows::<3>(0)),
-                nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::new(n[3], n[4], n[5])) * t.rotation,
-            );
-            Observation { fixed_from_mobile: pose, ..o.clone() }
+            Observation { fixed_from_mobile: jointfree_kinematics::se3::perturb_translation_rotation(t, &n), ..o.clone() }
         })
         .collect()
 }

@@ -4,9 +4,9 @@
 //! the `jointfree bench` figures; the true values come with the data.
 
 use jointfree_kinematics::limits::{limit_poses, LegState};
+use jointfree_kinematics::se3::perturb_translation_rotation;
 use jointfree_kinematics::{GoughStewart, Isometry3, LegLimits, Matrix6, Vector3, LEGS};
 use jointfree_scene::PosePerturbation;
-use nalgebra::{Translation3, UnitQuaternion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -138,10 +138,7 @@ pub fn limit_observations(
                 dr += n.fixed_rows::<3>(3);
                 cov += c;
             }
-            let measured = Isometry3::from_parts(
-                Translation3::from(pose.translation.vector + dt),
-                UnitQuaternion::from_scaled_axis(dr) * pose.rotation,
-            );
+            let measured = perturb_translation_rotation(&pose, &nalgebra::Vector6::new(dt.x, dt.y, dt.z, dr.x, dr.y, dr.z));
             let joints = spec
                 .encoders
                 .map(|(_, noise)| std::array::from_fn(|i| q[i] - offsets[i] + noise * normal(&mut rng)));

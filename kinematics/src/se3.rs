@@ -56,6 +56,25 @@ pub fn pose_from_vectors(translation: Vector3<f64>, rotation: Vector3<f64>) -> I
     )
 }
 
+/// The pose moved by a fixed-frame error e = (δt, δθ): (t + δt, exp(δθ)·R),
+/// the rotation about the moving frame's origin. The (δt, δθ) of a pose
+/// covariance in every crate (calib's observations, vision's estimates);
+/// [`translation_rotation_error`] is its inverse.
+pub fn perturb_translation_rotation(pose: &Isometry3<f64>, e: &Vector6<f64>) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::from(pose.translation.vector + e.fixed_rows::<3>(0)),
+        UnitQuaternion::from_scaled_axis(Vector3::new(e[3], e[4], e[5])) * pose.rotation,
+    )
+}
+
+/// The fixed-frame error (δt, δθ) that takes `truth` to `pose`
+/// (δθ with |δθ| ≤ π): the inverse of [`perturb_translation_rotation`].
+pub fn translation_rotation_error(pose: &Isometry3<f64>, truth: &Isometry3<f64>) -> Vector6<f64> {
+    let dt = pose.translation.vector - truth.translation.vector;
+    let dr = (pose.rotation * truth.rotation.inverse()).scaled_axis();
+    Vector6::new(dt.x, dt.y, dt.z, dr.x, dr.y, dr.z)
+}
+
 /// Translation distance and rotation angle between two poses.
 pub fn pose_distance(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
     let d = a.inverse() * b;
@@ -92,6 +111,22 @@ mod tests {
     use super::*;
     use approx::assert_relative_eq;
     use proptest::prelude::*;
+
+    /// The error of a perturbed pose is the perturbation (|δθ| < π), and
+    /// the perturbation moves a point p by δt + δθ × (R p) to first order.
+    /// Mutation: the rotation applied on the right (`R · exp(δθ)`) fails.
+    #[test]
+    fn translation_rotation_error_inverts_the_perturbation() {
+        let pose = pose_from_vectors(Vector3::new(0.1, -0.2, 0.9), Vector3::new(0.3, -1.1, 2.0));
+        let e = Vector6::new(1e-3, -2e-3, 3e-3, 0.4, -0.2, 0.7);
+        assert_relative_eq!(translation_rotation_error(&perturb_translation_rotation(&pose, &e), &pose), e, epsilon = 1e-12);
+        let small = e * 1e-6;
+        let p = nalgebra::Point3::new(0.05, -0.03, 0.0);
+        let moved = perturb_translation_rotation(&pose, &small) * p - pose * p;
+        let predicted = small.fixed_rows::<3>(0) + Vector3::new(small[3], small[4], small[5]).cross(&(pose.rotation * p.coords));
+        // The second-order term is |δθ|² |p| / 2, about 2e-14 m here.
+        assert_relative_eq!(moved, predicted, epsilon = 1e-13);
+    }
 
     fn twist_strategy() -> impl Strategy<Value = Vector6<f64>> {
         prop::array::uniform6(-1.5f64..1.5).prop_map(Vector6::from)
