@@ -26,6 +26,18 @@ pub enum VisionError {
     NoConvergence { reason: String },
     #[error("invalid pattern: {key}: {reason}")]
     InvalidPattern { key: String, reason: String },
+    #[error("too few usable images: {usable} usable, a camera calibration needs at least {needed} (each with {min_dots} or more identified dots)")]
+    TooFewImages { usable: usize, needed: usize, min_dots: usize },
+    #[error("view {view} holds {dots} identified dots, a camera calibration needs {needed} per view")]
+    ViewTooFewDots { view: usize, dots: usize, needed: usize },
+    #[error("the {views} views do not determine the camera: condition number {condition:.3e} of the intrinsics' information (scaled, poses eliminated; limit {limit:.1e}), weakest direction {weakest}: {hint}")]
+    IntrinsicsDegenerate { condition: f64, limit: f64, weakest: String, hint: String, views: usize },
+    #[error("the camera fit did not converge from the starting camera ({guess}): residual RMS {rms_px:.3} px after {iterations} iterations; the guess is too far off")]
+    IntrinsicsNotConverged { iterations: usize, rms_px: f64, guess: String },
+    #[error("the camera fit keeps large residuals: RMS {rms_px:.3} px (limit {limit_px:.3} px); the starting camera is too far off, or the images are not of this pattern")]
+    IntrinsicsResidual { rms_px: f64, limit_px: f64 },
+    #[error("invalid camera: {0}")]
+    InvalidCamera(String),
     #[error("OpenCV: {0}")]
     OpenCv(String),
 }

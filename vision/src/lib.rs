@@ -56,6 +56,9 @@
 //!   the model of each projected disc's *area centroid*: the perspective
 //!   bias correction), with covariance from the Jacobian and the measured
 //!   residual.
+//! - [`estimate_intrinsics`] ([`intrinsics`]): many views' identified dots →
+//!   the camera's intrinsics and distortion with their 1σ, by a bundle
+//!   adjustment on the same disc-centroid model (`jointfree camera`).
 //! - [`locate_pattern`]: the three in a row; [`Tracker`]: the same, fed by
 //!   the previous pose (prediction windows), falling back to detection.
 //! - With the `bench` feature only: `baseline`, the plain OpenCV pipeline
@@ -77,6 +80,7 @@ pub mod bound;
 mod evidence;
 pub mod geometry;
 mod identify;
+pub mod intrinsics;
 pub mod overlay;
 mod pose;
 #[cfg(any(test, feature = "test-fixtures"))]
@@ -87,6 +91,7 @@ pub use centroid::{refine_dot, CentroidMethod, CentroidParams, DotRefusal, Ellip
 pub use detect::{detect_dots, Detection, DetectionDiagnostics, DotParams, Refusals};
 pub use error::VisionError;
 pub use geometry::{project_disc, DiscProjection};
+pub use intrinsics::{estimate_intrinsics, IntrinsicsEstimate, IntrinsicsParams, IntrinsicsView, INTRINSIC_NAMES};
 pub use identify::{identify, identify_in_image, Identification, IdentifyParams};
 pub use pose::{estimate_pose, pose_information_bound, IdentifiedDot, PoseDiagnostics, PoseEstimate, PoseParams};
 pub use tracker::{locate_pattern, locate_pattern_with_prior, PoseSource, Tracker, VisionParams};
