@@ -1,6 +1,6 @@
 //! The data-set contract of `shared/formats.md`: `dataset.toml` (what a rig
-//! knows), `truth.toml` (synthetic ground truth) and `calib.toml` (a
-//! calibration result). Readers ignore unknown keys; writers are atomic and
+//! knows), `truth.toml` (synthetic ground truth), `calib.toml` (a
+//! calibration result) and `camera.toml` (a camera calibration). Readers ignore unknown keys; writers are atomic and
 //! refuse non-finite numbers.
 
 use std::fmt::Write as _;
@@ -16,6 +16,7 @@ use crate::{write_atomic, Camera, Configuration, Pattern, SceneError};
 pub const DATASET_FORMAT: &str = "jointfree-dataset/1";
 pub const TRUTH_FORMAT: &str = "jointfree-truth/1";
 pub const CALIB_FORMAT: &str = "jointfree-calib/1";
+pub const CAMERA_FORMAT: &str = "jointfree-camera/1";
 
 /// One `[[image]]` of dataset.toml.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -85,6 +86,20 @@ fn check_format(path: &Path, found: &str, expected: &'static str) -> Result<(), 
     }
 }
 
+impl CameraIn {
+    /// The camera, checked; errors name `file` and the key under `prefix`.
+    fn camera(&self, file: &Path, prefix: &str) -> Result<Camera, SceneError> {
+        if self.distortion.len() > 5 {
+            return Err(SceneError::invalid(file, format!("{prefix}distortion"), format!("at most 5 coefficients (k1 k2 p1 p2 k3), got {}", self.distortion.len())));
+        }
+        let mut distortion = [0.0; 5];
+        distortion[..self.distortion.len()].copy_from_slice(&self.distortion);
+        let camera = Camera { width: self.width, height: self.height, fx: self.fx, fy: self.fy, cx: self.cx, cy: self.cy, distortion };
+        camera.validate().map_err(|e| e.in_file(file, prefix))?;
+        Ok(camera)
+    }
+}
+
 impl Dataset {
     /// Reads `path`, which is a dataset.toml or the folder that holds one.
     pub fn load(path: &Path) -> Result<Self, SceneError> {
@@ -98,14 +113,7 @@ impl Dataset {
     pub fn from_toml_str(text: &str, file: &Path, root: PathBuf) -> Result<Self, SceneError> {
         let raw: DatasetIn = toml::from_str(text).map_err(|e| parse_err(file, e))?;
         check_format(file, &raw.format, DATASET_FORMAT)?;
-        let c = raw.camera;
-        if c.distortion.len() > 5 {
-            return Err(SceneError::invalid(file, "camera.distortion", format!("at most 5 coefficients (k1 k2 p1 p2 k3), got {}", c.distortion.len())));
-        }
-        let mut distortion = [0.0; 5];
-        distortion[..c.distortion.len()].copy_from_slice(&c.distortion);
-        let camera = Camera { width: c.width, height: c.height, fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy, distortion };
-        camera.validate().map_err(|e| e.in_file(file, "camera."))?;
+        let camera = raw.camera.camera(file, "camera.")?;
         let pattern = parse_pattern(&raw.pattern, file)?;
         pattern.validate().map_err(|e| e.in_file(file, "pattern."))?;
         for (i, im) in raw.images.iter().enumerate() {
@@ -285,6 +293,102 @@ impl Truth {
     }
 }
 
+/// `[camera_sigma]` of camera.toml: the 1σ of each key of `[camera]` that
+/// is estimated (0 for one held fixed), same names and units.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CameraSigma {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub distortion: [f64; 5],
+}
+
+#[derive(Debug, Deserialize)]
+struct CameraFileIn {
+    format: String,
+    camera: CameraIn,
+    camera_sigma: Option<CameraSigma>,
+}
+
+/// camera.toml: a camera calibration (`jointfree camera`), read in place of
+/// dataset.toml's `[camera]`. `extra` holds the further keys a writer adds
+/// (top-level values and tables; ignored when read).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraCalibration {
+    pub camera: Camera,
+    pub sigma: Option<CameraSigma>,
+    pub extra: toml::Table,
+}
+
+impl CameraCalibration {
+    pub fn load(path: &Path) -> Result<Self, SceneError> {
+        let raw: CameraFileIn = toml::from_str(&read_text(path)?).map_err(|e| parse_err(path, e))?;
+        check_format(path, &raw.format, CAMERA_FORMAT)?;
+        let camera = raw.camera.camera(path, "camera.")?;
+        if let Some(s) = &raw.camera_sigma {
+            let all = [s.fx, s.fy, s.cx, s.cy].into_iter().chain(s.distortion);
+            if all.into_iter().any(|v| !v.is_finite() || v < 0.0) {
+                return Err(SceneError::invalid(path, "camera_sigma", "every 1-sigma must be finite and >= 0"));
+            }
+        }
+        Ok(Self { camera, sigma: raw.camera_sigma, extra: toml::Table::new() })
+    }
+
+    /// The file's text: `format`, the extra top-level values, `[camera]`,
+    /// `[camera_sigma]`, then the extra tables. Refuses non-finite numbers.
+    pub fn to_toml_string(&self) -> Result<String, SceneError> {
+        let file = Path::new("camera.toml");
+        let c = &self.camera;
+        finite(file, "camera", &[c.fx, c.fy, c.cx, c.cy])?;
+        finite(file, "camera.distortion", &c.distortion)?;
+        let mut camera = toml::Table::new();
+        camera.insert("width".into(), toml::Value::Integer(c.width.into()));
+        camera.insert("height".into(), toml::Value::Integer(c.height.into()));
+        for (k, v) in [("fx", c.fx), ("fy", c.fy), ("cx", c.cx), ("cy", c.cy)] {
+            camera.insert(k.into(), toml::Value::Float(v));
+        }
+        camera.insert("distortion".into(), toml::Value::Array(c.distortion.iter().map(|&d| toml::Value::Float(d)).collect()));
+        let mut doc = toml::Table::new();
+        doc.insert("format".into(), toml::Value::String(CAMERA_FORMAT.into()));
+        let is_table = |v: &toml::Value| v.is_table() || v.as_array().is_some_and(|a| !a.is_empty() && a.iter().all(toml::Value::is_table));
+        for (k, v) in self.extra.iter().filter(|(_, v)| !is_table(v)) {
+            doc.insert(k.clone(), v.clone());
+        }
+        doc.insert("camera".into(), toml::Value::Table(camera));
+        if let Some(s) = &self.sigma {
+            finite(file, "camera_sigma", &[s.fx, s.fy, s.cx, s.cy])?;
+            finite(file, "camera_sigma.distortion", &s.distortion)?;
+            doc.insert("camera_sigma".into(), toml::Value::try_from(s).map_err(|e| parse_err(file, e))?);
+        }
+        for (k, v) in self.extra.iter().filter(|(_, v)| is_table(v)) {
+            doc.insert(k.clone(), v.clone());
+        }
+        let text = toml::to_string(&doc).map_err(|e| parse_err(file, e))?;
+        if text.contains("nan") || text.contains("inf") {
+            // An extra value that is not finite: refused like the others.
+            let again: toml::Table = toml::from_str(&text).map_err(|e| parse_err(file, e))?;
+            if contains_non_finite(&toml::Value::Table(again)) {
+                return Err(SceneError::invalid(file, "extra", "refusing to write a non-finite number"));
+            }
+        }
+        Ok(text)
+    }
+
+    pub fn write(&self, path: &Path) -> Result<(), SceneError> {
+        write_atomic(path, self.to_toml_string()?.as_bytes())
+    }
+}
+
+fn contains_non_finite(v: &toml::Value) -> bool {
+    match v {
+        toml::Value::Float(f) => !f.is_finite(),
+        toml::Value::Array(a) => a.iter().any(contains_non_finite),
+        toml::Value::Table(t) => t.values().any(contains_non_finite),
+        _ => false,
+    }
+}
+
 /// One leg of calib.toml.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CalibLeg {
@@ -358,6 +462,40 @@ impl Calibration {
 
 #[cfg(test)]
 mod tests {
+    /// Mutation: the check of the extra values removed writes `rms_px = nan`
+    /// (toml writes NaN as `nan`): fails.
+    #[test]
+    fn camera_toml_round_trips_and_refuses_non_finite() {
+        use super::*;
+        let camera = Camera { width: 1600, height: 1200, fx: 2000.1, fy: 2001.4, cx: 799.4, cy: 601.0, distortion: [-0.08, 0.03, 0.0004, -0.0003, 0.001] };
+        let sigma = CameraSigma { fx: 0.07, fy: 0.07, cx: 0.05, cy: 0.05, distortion: [1e-3, 1e-2, 1e-5, 1e-5, 0.0] };
+        let mut extra = toml::Table::new();
+        extra.insert("rms_px".into(), toml::Value::Float(0.05));
+        let mut img = toml::Table::new();
+        img.insert("file".into(), toml::Value::String("images/a.png".into()));
+        extra.insert("image".into(), toml::Value::Array(vec![toml::Value::Table(img)]));
+        let c = CameraCalibration { camera, sigma: Some(sigma), extra };
+        let text = c.to_toml_string().expect("finite");
+        assert!(text.starts_with("format = \"jointfree-camera/1\""), "{text}");
+        let dir = std::env::temp_dir().join(format!("jf-camera-toml-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("tmp");
+        let path = dir.join("camera.toml");
+        c.write(&path).expect("writes");
+        let back = CameraCalibration::load(&path).expect("reads");
+        assert_eq!(back.camera, camera);
+        assert_eq!(back.sigma, Some(sigma));
+        let mut bad = c.clone();
+        bad.extra.insert("rms_px".into(), toml::Value::Float(f64::NAN));
+        assert!(bad.to_toml_string().is_err());
+        let mut bad = c.clone();
+        bad.camera.fx = f64::INFINITY;
+        assert!(bad.to_toml_string().is_err());
+        std::fs::write(&path, text.replace("fx = 2000.1", "fx = -3.0")).expect("write");
+        let e = CameraCalibration::load(&path).expect_err("negative fx").to_string();
+        assert!(e.contains("camera.fx"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
     use super::*;
     use crate::{Pattern, Polarity};
 
