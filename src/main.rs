@@ -37,6 +37,9 @@ enum Command {
     Detect(cli::detect::Args),
     /// Calibrates A_i and B_i from an image folder, without joint readings.
     Calibrate(cli::calibrate::Args),
+    /// Estimates the camera's intrinsics and distortion from the images of
+    /// a data-set folder, from dataset.toml's camera as a rough guess.
+    Camera(cli::camera::Args),
     /// Servos the simulated robot from pixels to leg velocities (PBVS).
     Servo(cli::servo::Args),
     /// Runs the render, vision, calibration and loop benchmarks, each beside
@@ -78,6 +81,7 @@ fn main() -> Result<()> {
         Command::Dataset(args) => cli::dataset::run(args),
         Command::Detect(args) => cli::detect::run(args),
         Command::Calibrate(args) => cli::calibrate::run(args),
+        Command::Camera(args) => cli::camera::run(args),
         Command::Servo(args) => cli::servo::run(args),
         Command::Bench(args) => cli::bench::run(args),
         Command::Demo(args) => cli::demo::run(args),

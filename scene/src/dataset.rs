@@ -349,8 +349,8 @@ impl CameraCalibration {
             camera.insert(k.into(), toml::Value::Float(v));
         }
         camera.insert("distortion".into(), toml::Value::Array(c.distortion.iter().map(|&d| toml::Value::Float(d)).collect()));
+        // `format` first (toml sorts a table's keys): written ahead of the rest.
         let mut doc = toml::Table::new();
-        doc.insert("format".into(), toml::Value::String(CAMERA_FORMAT.into()));
         let is_table = |v: &toml::Value| v.is_table() || v.as_array().is_some_and(|a| !a.is_empty() && a.iter().all(toml::Value::is_table));
         for (k, v) in self.extra.iter().filter(|(_, v)| !is_table(v)) {
             doc.insert(k.clone(), v.clone());
@@ -364,7 +364,7 @@ impl CameraCalibration {
         for (k, v) in self.extra.iter().filter(|(_, v)| is_table(v)) {
             doc.insert(k.clone(), v.clone());
         }
-        let text = toml::to_string(&doc).map_err(|e| parse_err(file, e))?;
+        let text = format!("format = {}\n{}", quoted(CAMERA_FORMAT), toml::to_string(&doc).map_err(|e| parse_err(file, e))?);
         if text.contains("nan") || text.contains("inf") {
             // An extra value that is not finite: refused like the others.
             let again: toml::Table = toml::from_str(&text).map_err(|e| parse_err(file, e))?;
@@ -471,6 +471,7 @@ mod tests {
         let sigma = CameraSigma { fx: 0.07, fy: 0.07, cx: 0.05, cy: 0.05, distortion: [1e-3, 1e-2, 1e-5, 1e-5, 0.0] };
         let mut extra = toml::Table::new();
         extra.insert("rms_px".into(), toml::Value::Float(0.05));
+        extra.insert("condition_number".into(), toml::Value::Float(2e3));
         let mut img = toml::Table::new();
         img.insert("file".into(), toml::Value::String("images/a.png".into()));
         extra.insert("image".into(), toml::Value::Array(vec![toml::Value::Table(img)]));

@@ -49,6 +49,10 @@ pub struct Args {
     /// dots that remain. The calibration itself does not use it.
     #[arg(long)]
     nominal: Option<PathBuf>,
+    /// The camera to use instead of dataset.toml's: a camera.toml written by
+    /// `jointfree camera`.
+    #[arg(long)]
+    camera: Option<PathBuf>,
 }
 
 /// An image's `fixed_from_mobile`, its covariance and reprojection RMS (px), or why not.
@@ -74,7 +78,21 @@ pub fn run(args: Args) -> Result<()> {
             if empty { "the folder is empty" } else { "no dataset.toml in this folder" }
         );
     }
-    let ds = Dataset::load(&args.dir).with_context(|| format!("loading data set {}", args.dir.display()))?;
+    let mut ds = Dataset::load(&args.dir).with_context(|| format!("loading data set {}", args.dir.display()))?;
+    if let Some(p) = &args.camera {
+        let c = jointfree_scene::dataset::CameraCalibration::load(p).with_context(|| format!("--camera: loading {}", p.display()))?;
+        if (c.camera.width, c.camera.height) != (ds.camera.width, ds.camera.height) {
+            bail!(
+                "--camera {}: its camera is {}x{}, the data set's images are {}x{}",
+                p.display(),
+                c.camera.width,
+                c.camera.height,
+                ds.camera.width,
+                ds.camera.height
+            );
+        }
+        ds.camera = c.camera;
+    }
     if ds.images.is_empty() {
         bail!("{}: the data set lists no images (no [[image]] in dataset.toml)", args.dir.display());
     }
@@ -251,6 +269,7 @@ pub fn run(args: Args) -> Result<()> {
             "solve_ms": cal.solve_seconds * 1e3,
             "vision_ms": vision_ms,
             "images_posed_with_model": posed_with_model,
+            "camera": args.camera.as_ref().map(|p| p.display().to_string()),
             "total_ms": total_ms,
             "out": args.out.display().to_string(),
         });
