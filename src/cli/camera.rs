@@ -138,7 +138,7 @@ pub fn fit_camera(ds: &Dataset, flags: &Flags) -> Result<CameraFit, CameraRefusa
             }
             if camera == &guess && v.len() * 2 < ds.images.len() {
                 why += &format!(
-                    "; through dataset.toml's camera (fx {:.1}, fy {:.1}, cx {:.1}, cy {:.1}), the starting guess, most images were refused: identification checks the dots' sizes through it, so its focal length must be within about 30 % (correct dataset.toml's [camera])",
+                    "; through dataset.toml's camera (fx {:.1}, fy {:.1}, cx {:.1}, cy {:.1}), the starting guess, most images were refused: the guess is too far off (identification checks the dots' sizes through it, so its focal length must be within about 30 %; correct dataset.toml's [camera])",
                     guess.fx, guess.fy, guess.cx, guess.cy
                 );
             }

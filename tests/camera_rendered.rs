@@ -1,0 +1,365 @@
+//! `jointfree camera` on rendered folders with a known, distorted camera
+//! (tests/data/realistic_lens.toml: the realistic image effects, blur 0.7
+//! px, shot and read noise, vignetting, 8 bits; fx 2200 fy 2201.5 cx 645.3
+//! cy 505.8 k1 -0.12 k2 0.08 p1 4e-4 p2 -3e-4 k3 0): estimated from
+//! dataset.toml's camera set 5 % off in focal length with zero distortion,
+//! against the truth and against OpenCV's calibrateCamera fed the same
+//! centroids and SimpleBlobDetector's centres; then `calibrate --camera`
+//! with it, against the true camera. And the refusals of bad input.
+//! Needs a GPU adapter (lavapipe in CI), as `jointfree dataset` does.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use jointfree_scene::dataset::{CameraCalibration, Dataset};
+use jointfree_scene::{Camera, GrayImage, Scenario};
+use opencv::core::{Mat, Point2f, Point3f, Size, TermCriteria, Vector};
+use opencv::prelude::*;
+
+const NAMES: [&str; 9] = ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"];
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_jointfree"));
+    c.env("RUST_BACKTRACE", "0");
+    c
+}
+
+fn scenario_file(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(name)
+}
+
+fn temp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("jointfree-camera-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("temp dir");
+    d
+}
+
+/// The rough guess: 5 % off in focal length, the image centre, no distortion.
+fn guess(truth: &Camera) -> Camera {
+    Camera { fx: truth.fx * 1.05, fy: truth.fx * 1.05, cx: truth.width as f64 / 2.0, cy: truth.height as f64 / 2.0, distortion: [0.0; 5], ..*truth }
+}
+
+/// Renders `scenario` with image-noise seed `seed` into `dir`, and writes
+/// `camera` into its dataset.toml. Returns the scenario's (true) camera.
+fn render(scenario: &str, seed: u64, dir: &Path, camera: impl Fn(&Camera) -> Camera) -> Camera {
+    let mut s = Scenario::load(&scenario_file(scenario)).expect("scenario");
+    s.image.seed = seed;
+    let file = dir.with_extension("scenario.toml");
+    std::fs::write(&file, s.to_toml_string()).expect("scenario file");
+    let out = bin().arg("dataset").arg("--scenario").arg(&file).arg("--out").arg(dir).output().expect("runs");
+    assert!(out.status.success(), "dataset: {}", String::from_utf8_lossy(&out.stderr));
+    let mut ds = Dataset::load(dir).expect("dataset.toml");
+    let truth = ds.camera;
+    ds.camera = camera(&truth);
+    ds.write().expect("dataset.toml");
+    truth
+}
+
+fn params(c: &Camera) -> [f64; 9] {
+    let [k1, k2, p1, p2, k3] = c.distortion;
+    [c.fx, c.fy, c.cx, c.cy, k1, k2, p1, p2, k3]
+}
+
+/// `jointfree calibrate DIR --camera FILE --truth --json`: (A_i, B_i) error RMS, m.
+fn calibrate(dir: &Path, camera: &Path) -> (f64, f64) {
+    let out = bin().arg("calibrate").arg(dir).arg("--camera").arg(camera).args(["--truth", "--json", "--out"]).arg(dir.join("calib.toml")).output().expect("runs");
+    assert!(out.status.success(), "calibrate: {}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    (v["truth"]["a_error_rms"].as_f64().expect("a"), v["truth"]["b_error_rms"].as_f64().expect("b"))
+}
+
+/// OpenCV's calibrateCamera (5 coefficients, from the same guess): the 9
+/// parameters and their reported 1σ.
+fn opencv_calibrate(views: &[Vec<(usize, nalgebra::Point2<f64>)>], ds: &Dataset, start: &Camera) -> ([f64; 9], [f64; 9]) {
+    let obj: Vector<Vector<Point3f>> = views.iter().map(|v| v.iter().map(|(id, _)| Point3f::new(ds.pattern.dots[*id].x as f32, ds.pattern.dots[*id].y as f32, 0.0)).collect()).collect();
+    let img: Vector<Vector<Point2f>> = views.iter().map(|v| v.iter().map(|(_, p)| Point2f::new(p.x as f32, p.y as f32)).collect()).collect();
+    let mut k = Mat::from_slice_2d(&[[start.fx, 0.0, start.cx], [0.0, start.fy, start.cy], [0.0, 0.0, 1.0]]).expect("K");
+    let mut dist = Mat::from_slice(&start.distortion).expect("dist").try_clone().expect("dist");
+    let (mut rv, mut tv) = (Vector::<Mat>::new(), Vector::<Mat>::new());
+    let (mut sd_in, mut sd_ex, mut per_view) = (Mat::default(), Mat::default(), Mat::default());
+    let crit = TermCriteria::new(opencv::core::TermCriteria_COUNT + opencv::core::TermCriteria_EPS, 100, f64::EPSILON).expect("criteria");
+    opencv::calib3d::calibrate_camera_extended(
+        &obj,
+        &img,
+        Size::new(start.width as i32, start.height as i32),
+        &mut k,
+        &mut dist,
+        &mut rv,
+        &mut tv,
+        &mut sd_in,
+        &mut sd_ex,
+        &mut per_view,
+        opencv::calib3d::CALIB_USE_INTRINSIC_GUESS,
+        crit,
+    )
+    .expect("calibrateCamera");
+    let at = |m: &Mat, i: usize| *m.at::<f64>(i as i32).expect("value");
+    let kk = |r: i32, c: i32| *k.at_2d::<f64>(r, c).expect("K");
+    let p = [kk(0, 0), kk(1, 1), kk(0, 2), kk(1, 2), at(&dist, 0), at(&dist, 1), at(&dist, 2), at(&dist, 3), at(&dist, 4)];
+    let s: [f64; 9] = std::array::from_fn(|i| at(&sd_in, i));
+    (p, s)
+}
+
+/// Per image, the dots vision identifies through `camera` (the centroids
+/// `jointfree camera`'s second pass fits), and SimpleBlobDetector's
+/// keypoints matched to them (nearest within 2 px).
+#[allow(clippy::type_complexity)]
+fn centroids(ds: &Dataset, camera: &Camera) -> (Vec<Vec<(usize, nalgebra::Point2<f64>)>>, Vec<Vec<(usize, nalgebra::Point2<f64>)>>) {
+    let vp = jointfree_vision::VisionParams::default();
+    let (mut ours, mut blobs) = (Vec::new(), Vec::new());
+    for entry in &ds.images {
+        let img = GrayImage::load_png(&ds.image_path(entry)).expect("image");
+        let Ok(est) = jointfree_vision::locate_pattern(&img, camera, &ds.pattern, &vp) else { continue };
+        if est.dots.len() < 6 {
+            continue;
+        }
+        let kp = jointfree_vision::baseline::baseline_dots(&img, ds.pattern.polarity).expect("blobs");
+        let matched: Vec<(usize, nalgebra::Point2<f64>)> = est
+            .dots
+            .iter()
+            .filter_map(|d| kp.iter().map(|k| k.centroid).min_by(|a, b| (a - d.centroid).norm().total_cmp(&(b - d.centroid).norm())).filter(|k| (k - d.centroid).norm() < 2.0).map(|k| (d.id, k)))
+            .collect();
+        if matched.len() >= 6 {
+            blobs.push(matched);
+        }
+        ours.push(est.dots.iter().map(|d| (d.id, d.centroid)).collect());
+    }
+    (ours, blobs)
+}
+
+/// Over `DRAWS` noise draws of the realistic lens folder: the errors of the
+/// estimate in units of its reported σ (RMS over the draws per parameter),
+/// the A_i, B_i calibrated with it against those with the true camera, and
+/// OpenCV's calibrateCamera on the same centroids and on SimpleBlobDetector
+/// centres, from the same guess.
+///
+/// Mutation: see the note at the figures (MUTATION below).
+#[test]
+fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
+    const DRAWS: u64 = 6;
+    let mut z2 = [0.0; 9];
+    let (mut ocv_z2, mut blob_z2) = ([0.0; 9], [0.0; 9]);
+    let (mut e2, mut ocv_e2, mut blob_e2) = ([0.0; 9], [0.0; 9], [0.0; 9]);
+    let (mut a_est, mut a_true, mut b_est, mut b_true) = (0.0, 0.0, 0.0, 0.0);
+    let mut per_draw = Vec::new();
+    for seed in 0..DRAWS {
+        let dir = temp(&format!("lens-{seed}"));
+        let truth = render("realistic_lens.toml", 100 + seed, &dir, guess);
+        let out_file = dir.join("camera.toml");
+        let out = bin().arg("camera").arg(&dir).arg("--json").arg("--out").arg(&out_file).output().expect("runs");
+        assert!(out.status.success(), "camera: {}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON document");
+        let c = CameraCalibration::load(&out_file).expect("camera.toml in the contract");
+        let s = c.sigma.expect("camera_sigma");
+        let sigma = [s.fx, s.fy, s.cx, s.cy, s.distortion[0], s.distortion[1], s.distortion[2], s.distortion[3], s.distortion[4]];
+        let (got, want) = (params(&c.camera), params(&truth));
+        assert_eq!(v["camera"]["fx"].as_f64(), Some(c.camera.fx), "the JSON says what camera.toml says");
+        assert_eq!(v["images_used"].as_u64(), Some(64));
+        let z: Vec<f64> = (0..9).map(|k| (got[k] - want[k]) / sigma[k]).collect();
+        for k in 0..9 {
+            z2[k] += z[k] * z[k] / DRAWS as f64;
+            e2[k] += (got[k] - want[k]).powi(2) / DRAWS as f64;
+        }
+        per_draw.push(format!("{:+.2}/{:+.2}/{:+.2}", z[0], z[2], z[4]));
+        // OpenCV from the same guess, on the same centroids and on blobs.
+        let ds = Dataset::load(&dir).expect("dataset");
+        let (ours, blobs) = centroids(&ds, &c.camera);
+        for (set, zz, ee) in [(&ours, &mut ocv_z2, &mut ocv_e2), (&blobs, &mut blob_z2, &mut blob_e2)] {
+            let (p, sd) = opencv_calibrate(set, &ds, &guess(&truth));
+            for k in 0..9 {
+                zz[k] += ((p[k] - want[k]) / sd[k]).powi(2) / DRAWS as f64;
+                ee[k] += (p[k] - want[k]).powi(2) / DRAWS as f64;
+            }
+        }
+        // Calibration with the estimated camera and with the true one.
+        let true_file = dir.join("true_camera.toml");
+        CameraCalibration { camera: truth, sigma: None, extra: toml::Table::new() }.write(&true_file).expect("true camera");
+        let (ea, eb) = calibrate(&dir, &out_file);
+        let (ta, tb) = calibrate(&dir, &true_file);
+        a_est += ea * ea / DRAWS as f64;
+        b_est += eb * eb / DRAWS as f64;
+        a_true += ta * ta / DRAWS as f64;
+        b_true += tb * tb / DRAWS as f64;
+        let _ = std::fs::remove_dir_all(&dir);
+        let _ = std::fs::remove_file(dir.with_extension("scenario.toml"));
+    }
+    let rms = |a: [f64; 9]| a.map(f64::sqrt);
+    let (z, oz, bz) = (rms(z2), rms(ocv_z2), rms(blob_z2));
+    let (e, oe, be) = (rms(e2), rms(ocv_e2), rms(blob_e2));
+    for k in 0..9 {
+        println!("{:3}: error RMS {:.3e} ({:.2}σ) | OpenCV same centroids {:.3e} ({:.2}σ) | OpenCV blobs {:.3e} ({:.2}σ)", NAMES[k], e[k], z[k], oe[k], oz[k], be[k], bz[k]);
+    }
+    let (ra, rb) = ((a_est / a_true).sqrt(), (b_est / b_true).sqrt());
+    println!("calibrated with the estimated camera: A_i {:.4} mm vs {:.4} with the true camera ({ra:.2}x), B_i {:.4} vs {:.4} ({rb:.2}x); z fx/cx/k1 per draw {per_draw:?}", a_est.sqrt() * 1e3, a_true.sqrt() * 1e3, b_est.sqrt() * 1e3, b_true.sqrt() * 1e3);
+    // Honest σ give an RMS z over 6 draws distributed as sqrt(χ²₆/6): its
+    // 99.9th percentile is 1.9; the goal is 1.5. Measured before this bound
+    // was set (6 draws): fx 1.07 fy 1.05 cx 0.63 cy 1.14 k1 1.53 k2 1.54
+    // p1 0.86 p2 0.56 k3 1.62 (the draws share the poses, so a bias of the
+    // image formation common to them does not average out).
+    let why = "the 99.9th percentile of an honest σ's RMS z over 6 draws (1.9)";
+    for k in 0..9 {
+        jointfree_figures::figure!(format!("accuracy.camera.{}_sigma_ratio", NAMES[k]), z[k])
+            .what(format!("`jointfree camera`, realistic lens, from a guess 5 % off with no distortion: {} error / its reported σ, RMS over {DRAWS} draws", NAMES[k]))
+            .unit("x")
+            .digits(2)
+            .at_most(1.9, why)
+            .goal_at_most(1.5)
+            .baseline("OpenCV calibrateCamera on the same centroids", oz[k])
+            .note(format!("error RMS {:.3e}; OpenCV same centroids {:.3e}, SimpleBlobDetector centres {:.3e} ({:.2}σ)", e[k], oe[k], be[k], bz[k]))
+            .check();
+    }
+    // Measured 0.21 px against OpenCV's 3.5 px on the same centroids.
+    jointfree_figures::figure!("accuracy.camera.fx_error_px", e[0])
+        .what(format!("`jointfree camera`, realistic lens: fx error RMS over {DRAWS} draws (true fx 2200 px)"))
+        .unit("px")
+        .digits(3)
+        .at_most(0.4, "twice the 6-draw figure (0.21 px), under a tenth of OpenCV's")
+        .baseline("OpenCV calibrateCamera on the same centroids", oe[0])
+        .note(format!("OpenCV on SimpleBlobDetector centres {:.3} px; cx {:.3} px vs OpenCV {:.3} / {:.3}", be[0], e[2], oe[2], be[2]))
+        .check();
+    jointfree_figures::figure!("accuracy.camera.calib_b_ratio", rb)
+        .what(format!("joint-free B_i error with the estimated camera / with the true camera, RMS over {DRAWS} draws"))
+        .unit("x")
+        .digits(2)
+        .at_most(1.2, "the 6-draw figure (1.04) plus the spread of a 6-draw ratio")
+        .goal_at_most(1.1)
+        .check();
+    // A_i lie in the camera frame about 1 m away: the focal length's own
+    // uncertainty (σ 0.19 px, 9e-5 of fx) moves their depth by about 0.1 mm,
+    // three times the calibration's own error: the goal is missed here.
+    jointfree_figures::figure!("accuracy.camera.calib_a_ratio", ra)
+        .what(format!("joint-free A_i error with the estimated camera / with the true camera, RMS over {DRAWS} draws"))
+        .unit("x")
+        .digits(2)
+        .at_most(6.0, "the 6-draw figure (4.4) and its spread; the goal (1.1) is missed: the camera's focal uncertainty moves A_i's depth")
+        .goal_at_most(1.1)
+        .note(format!("A_i {:.4} mm with the estimated camera, {:.4} mm with the true one", a_est.sqrt() * 1e3, a_true.sqrt() * 1e3))
+        .check();
+}
+
+fn run_camera(dir: &Path, out_file: &Path, extra: &[&str]) -> std::process::Output {
+    bin().arg("camera").arg(dir).args(extra).arg("--out").arg(out_file).output().expect("runs")
+}
+
+/// Bad input: each refusal names its cause, and nothing is written.
+/// Mutations: the degeneracy check removed from `estimate_intrinsics`, the
+/// flat folder's fit is refused as not converged, not for its tilt: fails;
+/// the images refused through a far-off guess counted as usable views
+/// (`views` keeping poses with fewer than 6 dots) makes the refusal a
+/// "view holds 4 dots" one: fails.
+#[test]
+fn bad_input_is_refused_naming_the_cause() {
+    let missing = bin().args(["camera", "/nonexistent/folder"]).output().expect("runs");
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/folder: no such folder"), "{}", String::from_utf8_lossy(&missing.stderr));
+
+    let dir = temp("bad");
+    let truth = render("realistic_lens.toml", 1, &dir, guess);
+    let out_file = dir.join("camera.toml");
+    // A guess 2x off in focal length: identification refuses every image.
+    let mut ds = Dataset::load(&dir).expect("dataset");
+    ds.camera = Camera { fx: truth.fx * 0.5, fy: truth.fy * 0.5, ..guess(&truth) };
+    ds.write().expect("write");
+    let out = run_camera(&dir, &out_file, &[]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    // (Refused as too few images posed, or as not converging on the few.)
+    assert!(!out.status.success() && err.contains("too far off") && err.contains("fx 1100.0") && err.contains("nothing written"), "{err}");
+    assert!(!out_file.exists());
+    // An unreadable image is left out, named, and the rest calibrate.
+    ds.camera = guess(&truth);
+    ds.write().expect("write");
+    std::fs::write(ds.image_path(&ds.images[3]), b"not a png").expect("corrupt");
+    let out = run_camera(&dir, &out_file, &["--json", "--fix-k3"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!(v["images_used"].as_u64(), Some(63));
+    assert_eq!(v["fixed"][0].as_str(), Some("k3"));
+    assert_eq!(v["camera_sigma"]["distortion"][4].as_f64(), Some(0.0));
+    let left = &v["images_left_out"][0];
+    assert_eq!(left["file"].as_str(), Some(ds.images[3].file.as_str()));
+    assert!(left["reason"].as_str().is_some_and(|r| r.contains("cannot load image")), "{left}");
+    let c = CameraCalibration::load(&out_file).expect("camera.toml");
+    assert!((c.camera.fx - truth.fx).abs() < 2.0, "{}", c.camera.fx);
+    // calibrate --camera: a camera of another size, or a missing file, is refused.
+    let other = dir.join("other.toml");
+    CameraCalibration { camera: Camera { width: 640, ..c.camera }, sigma: None, extra: toml::Table::new() }.write(&other).expect("write");
+    for (file, says) in [(other.clone(), "640x1024"), (dir.join("none.toml"), "none.toml")] {
+        let out = bin().arg("calibrate").arg(&dir).arg("--camera").arg(&file).arg("--out").arg(dir.join("calib.toml")).output().expect("runs");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(says), "{err}");
+        assert!(!dir.join("calib.toml").exists());
+    }
+    // Too few images: 5 listed.
+    std::fs::remove_file(&out_file).expect("rm");
+    ds.images.truncate(5);
+    ds.write().expect("write");
+    let out = run_camera(&dir, &out_file, &["--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json refusal");
+    assert!(!out.status.success());
+    assert!(v["error"].as_str().is_some_and(|e| e.contains("the data set lists 5") && e.contains("at least 8")), "{v}");
+    assert!(!out_file.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+
+    // Too little tilt: a 3 mm stroke tilts the pattern by under 0.7°.
+    let dir = temp("flat");
+    render("realistic_lens_flat.toml", 1, &dir, guess);
+    let out = run_camera(&dir, &out_file, &[]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("condition number") && err.contains("too little tilt") && err.contains("fx"), "{err}");
+    assert!(!dir.join("camera.toml").exists() && !out_file.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// foreign-b, from another renderer and another camera (fx 1150 fy 1149 cx
+/// 515.2 cy 380.7 k1 0.04 k2 -0.01, its dataset.toml's, taken as the
+/// truth): from that camera 5 % off in focal length with no distortion.
+#[test]
+fn foreign_b_camera_from_its_own_images() {
+    let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/foreign-b");
+    let dir = temp("foreign-b");
+    let mut ds = Dataset::load(&shared).expect("foreign-b");
+    let truth = ds.camera;
+    ds.root = dir.clone();
+    ds.camera = Camera { fx: truth.fx * 1.05, fy: truth.fx * 1.05, distortion: [0.0; 5], ..truth };
+    ds.write().expect("dataset.toml");
+    std::os::unix::fs::symlink(shared.join("images"), dir.join("images")).expect("images link");
+    let out_file = dir.join("camera.toml");
+    let out = run_camera(&dir, &out_file, &["--json", "--fix-k3"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let c = CameraCalibration::load(&out_file).expect("camera.toml");
+    let s = c.sigma.expect("sigma");
+    let sigma = [s.fx, s.fy, s.cx, s.cy, s.distortion[0], s.distortion[1], s.distortion[2], s.distortion[3], s.distortion[4]];
+    let (got, want) = (params(&c.camera), params(&truth));
+    let z: Vec<f64> = (0..8).map(|k| (got[k] - want[k]) / sigma[k]).collect();
+    for k in 0..9 {
+        println!("foreign-b {:3}: {:.6} ± {:.6} vs {:.6}", NAMES[k], got[k], sigma[k], want[k]);
+    }
+    let zmax = z.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    println!("foreign-b: largest |error|/σ {zmax:.2} over fx..p2 (k3 held)");
+    // One folder, one draw. Measured: fx -0.014 px (0.10σ), fy -0.018 px
+    // (0.13σ), cx -0.26 px (3.2σ), cy -0.02 px, k1 0.7σ, p2 2.8σ: the focal
+    // lengths hold; the principal point and p2 (which trade with it) do not
+    // hold their σ on this folder, whose renderer is not ours.
+    for k in [0, 1] {
+        assert!(z[k].abs() < 1.5, "foreign-b {}: {:.2}σ", NAMES[k], z[k]);
+    }
+    for k in [2, 3] {
+        assert!((got[k] - want[k]).abs() < 0.5, "foreign-b {}: {:.3} px off", NAMES[k], got[k] - want[k]);
+    }
+    jointfree_figures::figure!("accuracy.camera.foreign_b.fx_sigma_ratio", z[0].abs())
+        .what("`jointfree camera` on foreign-b (another renderer and camera), from its camera 5 % off with no distortion, k3 held: |fx error| / σ")
+        .unit("x")
+        .digits(2)
+        .at_most(1.5, "the goal itself (one folder, one draw)")
+        .note(format!("fx {:+.3} px, fy {:+.3} px ({:.2}σ), cx {:+.3} px ({:.1}σ), cy {:+.3} px ({:.1}σ)", got[0] - want[0], got[1] - want[1], z[1], got[2] - want[2], z[2], got[3] - want[3], z[3]))
+        .check();
+    jointfree_figures::figure!("accuracy.camera.foreign_b.cx_error_px", (got[2] - want[2]).abs())
+        .what("the same, |cx error| (its σ is 0.08 px: the goal of 1.5σ is missed on this folder)")
+        .unit("px")
+        .digits(3)
+        .at_most(0.5, "twice the one measurement (0.26 px)")
+        .goal_at_most(1.5 * sigma[2])
+        .check();
+    let _ = std::fs::remove_dir_all(&dir);
+}
