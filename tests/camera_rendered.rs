@@ -134,7 +134,10 @@ fn centroids(ds: &Dataset, camera: &Camera) -> (Vec<Vec<(usize, nalgebra::Point2
 /// OpenCV's calibrateCamera on the same centroids and on SimpleBlobDetector
 /// centres, from the same guess.
 ///
-/// Mutation: see the note at the figures (MUTATION below).
+/// Mutation: the disc-centroid model replaced by the projected centre in
+/// `estimate_intrinsics` (`disc.center` for `disc.centroid`, the model
+/// OpenCV's calibrateCamera has) puts fx 4.5 px off (5.1σ; OpenCV 3.5 px)
+/// and A_i 49x their error with the true camera: fails the fx bound.
 #[test]
 fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
     const DRAWS: u64 = 6;
