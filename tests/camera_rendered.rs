@@ -5,7 +5,9 @@
 //! dataset.toml's camera set 5 % off in focal length with zero distortion,
 //! against the truth and against OpenCV's calibrateCamera fed the same
 //! centroids and SimpleBlobDetector's centres; then `calibrate --camera`
-//! with it, against the true camera. And the refusals of bad input.
+//! with it, against the true camera, and `calibrate --camera estimate`
+//! (camera and robot in one problem) against both. And the refusals of bad
+//! input.
 //! Needs a GPU adapter (lavapipe in CI), as `jointfree dataset` does.
 
 use std::path::{Path, PathBuf};
@@ -145,6 +147,7 @@ fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
     let (mut ocv_z2, mut blob_z2) = ([0.0; 9], [0.0; 9]);
     let (mut e2, mut ocv_e2, mut blob_e2) = ([0.0; 9], [0.0; 9], [0.0; 9]);
     let (mut a_est, mut a_true, mut b_est, mut b_true) = (0.0, 0.0, 0.0, 0.0);
+    let (mut a_joint, mut b_joint, mut joint_fx, mut joint_z2) = (0.0, 0.0, 0.0, 0.0);
     let mut per_draw = Vec::new();
     for seed in 0..DRAWS {
         let dir = temp(&format!("lens-{seed}"));
@@ -180,6 +183,16 @@ fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
         CameraCalibration { camera: truth, sigma: None, extra: toml::Table::new() }.write(&true_file).expect("true camera");
         let (ea, eb) = calibrate(&dir, &out_file);
         let (ta, tb) = calibrate(&dir, &true_file);
+        // Camera and robot in one problem, from the same guess.
+        let out = bin().arg("calibrate").arg(&dir).args(["--camera", "estimate", "--truth", "--json", "--out"]).arg(dir.join("joint.toml")).output().expect("runs");
+        assert!(out.status.success(), "calibrate --camera estimate: {}", String::from_utf8_lossy(&out.stderr));
+        let j: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+        let (ja, jb) = (j["truth"]["a_error_rms"].as_f64().expect("a"), j["truth"]["b_error_rms"].as_f64().expect("b"));
+        a_joint += ja * ja / DRAWS as f64;
+        b_joint += jb * jb / DRAWS as f64;
+        let jfx = j["estimated_camera"]["fx"].as_f64().expect("fx") - truth.fx;
+        joint_fx += jfx * jfx / DRAWS as f64;
+        joint_z2 += (jfx / j["estimated_camera_sigma"]["fx"].as_f64().expect("σ")).powi(2) / DRAWS as f64;
         a_est += ea * ea / DRAWS as f64;
         b_est += eb * eb / DRAWS as f64;
         a_true += ta * ta / DRAWS as f64;
@@ -195,6 +208,33 @@ fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
     }
     let (ra, rb) = ((a_est / a_true).sqrt(), (b_est / b_true).sqrt());
     println!("calibrated with the estimated camera: A_i {:.4} mm vs {:.4} with the true camera ({ra:.2}x), B_i {:.4} vs {:.4} ({rb:.2}x); z fx/cx/k1 per draw {per_draw:?}", a_est.sqrt() * 1e3, a_true.sqrt() * 1e3, b_est.sqrt() * 1e3, b_true.sqrt() * 1e3);
+    let (rja, rjb) = ((a_joint / a_true).sqrt(), (b_joint / b_true).sqrt());
+    println!(
+        "camera and robot together (--camera estimate): A_i {:.4} mm ({rja:.2}x the true camera's, {:.2}x the two steps'), B_i {:.4} mm ({rjb:.2}x, {:.2}x); fx error RMS {:.3} px ({:.2}σ)",
+        a_joint.sqrt() * 1e3,
+        (a_joint / a_est).sqrt(),
+        b_joint.sqrt() * 1e3,
+        (b_joint / b_est).sqrt(),
+        joint_fx.sqrt(),
+        joint_z2.sqrt()
+    );
+    // Measured before these bounds (6 draws): A_i 0.107 mm, 3.26x the true
+    // camera's and 0.74x the two steps'; B_i 1.01x and 0.97x; fx 0.121 px
+    // (1.09σ) against the two steps' 0.208 px.
+    jointfree_figures::figure!("accuracy.camera.joint_a_vs_two_step", (a_joint / a_est).sqrt())
+        .what(format!("camera and robot calibrated together (`calibrate --camera estimate`): A_i error / that of the camera first, then the robot, RMS over {DRAWS} draws"))
+        .unit("x")
+        .digits(2)
+        .at_most(1.0, "the joint fit beats the two steps (the issue's claim, measured)")
+        .note(format!("A_i {:.4} mm, {rja:.2}x the true camera's; B_i {:.4} mm ({rjb:.2}x the true camera's, {:.2}x the two steps'); fx error {:.3} px ({:.2}σ)", a_joint.sqrt() * 1e3, b_joint.sqrt() * 1e3, (b_joint / b_est).sqrt(), joint_fx.sqrt(), joint_z2.sqrt()))
+        .check();
+    jointfree_figures::figure!("accuracy.camera.joint_fx_sigma_ratio", joint_z2.sqrt())
+        .what(format!("the same, fx error / its reported σ, RMS over {DRAWS} draws"))
+        .unit("x")
+        .digits(2)
+        .at_most(1.9, "the 99.9th percentile of an honest σ's RMS z over 6 draws (1.9)")
+        .goal_at_most(1.5)
+        .check();
     // Honest σ give an RMS z over 6 draws distributed as sqrt(χ²₆/6): its
     // 99.9th percentile is 1.9; the goal is 1.5. Measured before this bound
     // was set (6 draws): fx 1.07 fy 1.05 cx 0.63 cy 1.14 k1 1.53 k2 1.54

@@ -50,7 +50,9 @@ pub struct Args {
     #[arg(long)]
     nominal: Option<PathBuf>,
     /// The camera to use instead of dataset.toml's: a camera.toml written by
-    /// `jointfree camera`.
+    /// `jointfree camera`; or `estimate`: the camera and the robot
+    /// calibrated in one problem (joint-free, eye-to-hand), from
+    /// dataset.toml's camera as a rough guess.
     #[arg(long)]
     camera: Option<PathBuf>,
 }
@@ -79,6 +81,9 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     let mut ds = Dataset::load(&args.dir).with_context(|| format!("loading data set {}", args.dir.display()))?;
+    if args.camera.as_deref() == Some(std::path::Path::new("estimate")) {
+        return run_joint(&args, &ds);
+    }
     if let Some(p) = &args.camera {
         let c = jointfree_scene::dataset::CameraCalibration::load(p).with_context(|| format!("--camera: loading {}", p.display()))?;
         if (c.camera.width, c.camera.height) != (ds.camera.width, ds.camera.height) {
@@ -381,4 +386,54 @@ fn refusal(e: &CalibError, method: Method, listed: usize, posed: usize, rejected
         }
         other => format!("{other} ({left})"),
     }
+}
+
+/// `--camera estimate`: camera and robot in one problem (src/cli/joint.rs).
+fn run_joint(args: &Args, ds: &Dataset) -> Result<()> {
+    if args.method.parse::<Method>()? != Method::JointFree {
+        bail!("--camera estimate calibrates joint-free only (got --method {})", args.method);
+    }
+    let j = super::joint::calibrate_jointly(ds).map_err(|e| anyhow::anyhow!("{}: cannot calibrate: {e}; nothing written", args.dir.display()))?;
+    j.calibration.write(&args.out).with_context(|| format!("writing {}", args.out.display()))?;
+    let errors = |c: &jointfree_scene::dataset::Calibration, t: &Truth| {
+        let (mut sa, mut sb) = (0.0, 0.0);
+        for (l, tl) in c.legs.iter().zip(&t.legs) {
+            sa += (nalgebra::Vector3::from(l.a) - nalgebra::Vector3::from(tl.a)).norm_squared();
+            sb += (nalgebra::Vector3::from(l.b) - nalgebra::Vector3::from(tl.b)).norm_squared();
+        }
+        ((sa / 6.0).sqrt(), (sb / 6.0).sqrt())
+    };
+    let truth = if args.truth { Some(Truth::load(&ds.root).with_context(|| format!("--truth: loading {}", ds.root.join("truth.toml").display()))?) } else { None };
+    let p = jointfree_vision::intrinsics::intrinsics_of(&j.camera);
+    if args.json {
+        let named = |v: &[f64; 9]| json!({"fx": v[0], "fy": v[1], "cx": v[2], "cy": v[3], "distortion": [v[4], v[5], v[6], v[7], v[8]]});
+        let legs: Vec<_> = j.calibration.legs.iter().map(|l| json!({"a": l.a, "b": l.b, "sigma_a": l.sigma_a, "sigma_b": l.sigma_b, "q_min": l.q_min, "q_max": l.q_max, "rms_residual": l.rms_residual})).collect();
+        let mut doc = json!({
+            "method": "joint-free", "camera": "estimate", "estimated_camera": named(&p), "estimated_camera_sigma": named(&j.camera_sigma),
+            "images_used": j.images_used, "legs": legs, "residual_unit": "m", "leg_chi2_per_constraint": j.leg_chi2_per_constraint,
+            "out": args.out.display().to_string(),
+        });
+        if let Some(t) = &truth {
+            let (a, b) = errors(&j.calibration, t);
+            let (ta, tb) = errors(&j.two_step, t);
+            doc["truth"] = json!({"a_error_rms": a, "b_error_rms": b, "two_step_a_error_rms": ta, "two_step_b_error_rms": tb});
+        }
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+        return Ok(());
+    }
+    println!("camera and robot calibrated together from {} images of {}", j.images_used, ds.root.display());
+    for (k, name) in jointfree_vision::INTRINSIC_NAMES.iter().enumerate() {
+        println!("{name:4} {:12.6} ± {:.6}", p[k], j.camera_sigma[k]);
+    }
+    for (i, l) in j.calibration.legs.iter().enumerate() {
+        let mm = |v: &[f64; 3]| format!("{:9.4} {:9.4} {:9.4}", v[0] * 1e3, v[1] * 1e3, v[2] * 1e3);
+        println!("leg {}: A {} mm, B {} mm", i + 1, mm(&l.a), mm(&l.b));
+    }
+    if let Some(t) = &truth {
+        let (a, b) = errors(&j.calibration, t);
+        let (ta, tb) = errors(&j.two_step, t);
+        println!("against truth.toml: A_i error RMS {:.4} mm, B_i {:.4} mm (camera first, then the robot: {:.4}, {:.4})", a * 1e3, b * 1e3, ta * 1e3, tb * 1e3);
+    }
+    println!("wrote {}", args.out.display());
+    Ok(())
 }

@@ -76,6 +76,8 @@ pub struct CameraFit {
     /// Images left out, with why.
     pub left_out: Vec<(usize, String)>,
     pub fixed: Vec<&'static str>,
+    /// The views the estimate was fitted to, their poses the estimate's.
+    pub views: Vec<IntrinsicsView>,
 }
 
 /// A refusal: why, and the images left out on the way.
@@ -85,9 +87,12 @@ pub struct CameraRefusal {
     pub left_out: Vec<(usize, String)>,
 }
 
+/// Images left out: (index in dataset.toml, why).
+type LeftOut = Vec<(usize, String)>;
+
 /// Vision on every image through `camera`: the views with enough dots, and
 /// the images left out with why.
-fn views(ds: &Dataset, camera: &Camera, params: &VisionParams) -> (Vec<(usize, IntrinsicsView)>, Vec<(usize, String)>) {
+fn views(ds: &Dataset, camera: &Camera, params: &VisionParams) -> (Vec<(usize, IntrinsicsView)>, LeftOut) {
     let results: Vec<(usize, Result<IntrinsicsView, String>)> = ds
         .images
         .par_iter()
@@ -129,7 +134,7 @@ pub fn fit_camera(ds: &Dataset, flags: &Flags) -> Result<CameraFit, CameraRefusa
     if ds.images.len() < params.min_images {
         return Err(refuse(format!("too few images: the data set lists {}, a camera calibration needs at least {} (each with {MIN_VIEW_DOTS} or more identified dots)", ds.images.len(), params.min_images), &[]));
     }
-    let run = |camera: &Camera, vp: &VisionParams, start: &Camera| -> Result<(IntrinsicsEstimate, Vec<usize>, Vec<(usize, String)>), CameraRefusal> {
+    let run = |camera: &Camera, vp: &VisionParams, start: &Camera| -> Result<(IntrinsicsEstimate, Vec<usize>, LeftOut, Vec<IntrinsicsView>), CameraRefusal> {
         let (v, left) = views(ds, camera, vp);
         if v.len() < params.min_images {
             let mut why = format!("too few usable images: {} of {} usable, a camera calibration needs at least {} (each with {MIN_VIEW_DOTS} or more identified dots)", v.len(), ds.images.len(), params.min_images);
@@ -146,13 +151,17 @@ pub fn fit_camera(ds: &Dataset, flags: &Flags) -> Result<CameraFit, CameraRefusa
         }
         let used: Vec<usize> = v.iter().map(|(k, _)| *k).collect();
         let views: Vec<IntrinsicsView> = v.into_iter().map(|(_, v)| v).collect();
+        let mut views = views;
         let est = estimate_intrinsics(&views, &ds.pattern, start, &params).map_err(|e| refuse(e.to_string(), &left))?;
-        Ok((est, used, left))
+        for (v, p) in views.iter_mut().zip(&est.poses) {
+            v.camera_from_pattern = *p;
+        }
+        Ok((est, used, left, views))
     };
-    let (first, _, _) = run(&guess, &relaxed, &guess)?;
+    let (first, _, _, _) = run(&guess, &relaxed, &guess)?;
     // Pass 2: vision through the estimate, with the usual checks.
-    let (estimate, used, left_out) = run(&first.camera, &VisionParams::default(), &first.camera)?;
-    Ok(CameraFit { estimate, used, left_out, fixed })
+    let (estimate, used, left_out, views) = run(&first.camera, &VisionParams::default(), &first.camera)?;
+    Ok(CameraFit { estimate, used, left_out, fixed, views })
 }
 
 /// The reason most images were left out for (numbers aside), with one

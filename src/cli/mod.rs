@@ -6,6 +6,7 @@ pub mod camera;
 pub mod dataset;
 pub mod demo;
 pub mod detect;
+pub mod joint;
 pub mod limits;
 pub mod render;
 pub mod replay;

@@ -26,10 +26,15 @@
 //! little tilt: the focal length trades with the distance), and a fit that
 //! does not converge or keeps large residuals (a guess too far off).
 //!
+//! [`estimate_jointly`] is the same with further residuals per view over
+//! parameters of their own ([`ViewConstraints`]: the robot's joint-limit
+//! constraints, for `jointfree calibrate --camera estimate`), in one
+//! problem: they enter the Schur complement beside the intrinsics.
+//!
 //! # Solver and uncertainty
 //! Levenberg-Marquardt on the Gauss-Newton normal equations, the poses
 //! eliminated by the Schur complement (9 + 6 N unknowns; a 9x9 system per
-//! step). Each dot's Jacobian is the analytic one of its projected centre
+//! step, 9 + extra with constraints, Jacobi-scaled before Cholesky). Each dot's Jacobian is the analytic one of its projected centre
 //! plus central differences of the (small, smooth) perspective bias
 //! `centroid - centre`. The 1σ are the square roots of the diagonal of the
 //! inverse (Cholesky) of the intrinsics' information with the poses
@@ -39,6 +44,8 @@
 
 use jointfree_kinematics::se3::exp_twist;
 use jointfree_scene::{Camera, Pattern, PosePerturbation};
+use std::ops::{AddAssign, SubAssign};
+
 use nalgebra::{DMatrix, DVector, Isometry3, Matrix2, Matrix6, Point2, Point3, SMatrix, SVector, Vector2, Vector6};
 
 use crate::geometry::project_disc;
@@ -183,17 +190,45 @@ pub fn centroid_jacobian(camera: &Camera, pose: &Isometry3<f64>, dot: &jointfree
     Some((disc.centroid, jc, jp))
 }
 
-/// One view's share of the normal equations.
+/// Further residuals of a view that tie its pose to parameters of their
+/// own (the joint-limit constraints of the robot, for calibrating camera
+/// and robot in one problem): each view's residuals `e` (whitened: unit
+/// variance each), with de/dδ (rows x 6, the pose's left perturbation) and
+/// de/d(extra) (rows x `len()`). `None` when they cannot be formed.
+pub trait ViewConstraints {
+    /// How many extra parameters.
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    fn residuals(&self, view: usize, camera_from_pattern: &Isometry3<f64>, extra: &[f64]) -> Option<(DVector<f64>, DMatrix<f64>, DMatrix<f64>)>;
+}
+
+/// The extra parameters of [`estimate_jointly`] at the optimum.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointExtra {
+    pub values: Vec<f64>,
+    /// Their covariance (with the intrinsics and poses eliminated), scaled
+    /// like the intrinsics' by χ²/dof.
+    pub covariance: DMatrix<f64>,
+    /// χ² of the constraints' residuals alone, and their number.
+    pub chi2: f64,
+    pub count: usize,
+}
+
+/// One view's share of the normal equations, over the n = 9 + extra
+/// global parameters and the view's 6 pose parameters.
 struct Blocks {
-    hcc: Mat9,
-    hcp: Mat9x6,
+    hcc: DMatrix<f64>,
+    hcp: DMatrix<f64>,
     hpp: Matrix6<f64>,
-    gc: Vec9,
+    gc: DVector<f64>,
     gp: Vector6<f64>,
 }
 
 struct Eval {
     chi2: f64,
+    chi2_extra: f64,
     sq: Vec<(f64, usize)>,
     blocks: Vec<Blocks>,
 }
@@ -204,68 +239,108 @@ fn weight(d: &IdentifiedDot, min_sigma: f64) -> Matrix2<f64> {
     c.try_inverse().unwrap_or_else(|| Matrix2::identity() / (min_sigma * min_sigma))
 }
 
-/// χ², per-view (Σ|r|², n) and, with `jac`, the normal equations' blocks.
-fn evaluate(camera: &Camera, pattern: &Pattern, views: &[IntrinsicsView], poses: &[Isometry3<f64>], w: &[Vec<Matrix2<f64>>], jac: bool) -> Option<Eval> {
-    let mut chi2 = 0.0;
-    let mut sq = Vec::with_capacity(views.len());
-    let mut blocks = Vec::with_capacity(if jac { views.len() } else { 0 });
-    for ((v, pose), wv) in views.iter().zip(poses).zip(w) {
-        let mut b = Blocks { hcc: Mat9::zeros(), hcp: Mat9x6::zeros(), hpp: Matrix6::zeros(), gc: Vec9::zeros(), gp: Vector6::zeros() };
-        let mut s = 0.0;
-        for (d, wd) in v.dots.iter().zip(wv) {
-            let dot = &pattern.dots[d.id];
-            let (r, jc, jp) = if jac {
-                let (c, jc, jp) = centroid_jacobian(camera, pose, dot)?;
-                (d.centroid - c, jc, jp)
-            } else {
-                (d.centroid - project_disc(camera, pose, dot)?.centroid, Mat2x9::zeros(), SMatrix::<f64, 2, 6>::zeros())
-            };
-            if !(r.x.is_finite() && r.y.is_finite()) {
-                return None;
-            }
-            chi2 += (r.transpose() * wd * r)[0];
-            s += r.norm_squared();
-            if jac {
-                let jcw = jc.transpose() * wd;
-                let jpw = jp.transpose() * wd;
-                b.hcc += jcw * jc;
-                b.hcp += jcw * jp;
-                b.hpp += jpw * jp;
-                b.gc += jcw * r;
-                b.gp += jpw * r;
-            }
-        }
-        sq.push((s, v.dots.len()));
-        if jac {
-            blocks.push(b);
-        }
-    }
-    Some(Eval { chi2, sq, blocks })
+struct Problem<'a> {
+    pattern: &'a Pattern,
+    views: &'a [IntrinsicsView],
+    w: Vec<Vec<Matrix2<f64>>>,
+    constraints: Option<&'a dyn ViewConstraints>,
+    n: usize,
 }
 
-/// The reduced (poses eliminated) system over the free intrinsics, with
-/// Marquardt damping `lambda`: (S, rhs, and per view H_pp⁻¹ for the back
-/// substitution). `None` when a view's pose block is singular.
-fn reduce(blocks: &[Blocks], free: &[usize], lambda: f64) -> Option<(DMatrix<f64>, DVector<f64>, Vec<Matrix6<f64>>)> {
+impl Problem<'_> {
+    /// χ², per-view (Σ|r|², n) and, with `jac`, the normal equations' blocks.
+    fn evaluate(&self, camera: &Camera, extra: &[f64], poses: &[Isometry3<f64>], jac: bool) -> Option<Eval> {
+        let n = self.n;
+        let (mut chi2, mut chi2_extra) = (0.0, 0.0);
+        let mut sq = Vec::with_capacity(self.views.len());
+        let mut blocks = Vec::with_capacity(if jac { self.views.len() } else { 0 });
+        for (i, ((v, pose), wv)) in self.views.iter().zip(poses).zip(&self.w).enumerate() {
+            let (mut hcc, mut hcp, mut hpp, mut gc, mut gp) = (Mat9::zeros(), Mat9x6::zeros(), Matrix6::zeros(), Vec9::zeros(), Vector6::zeros());
+            let mut s = 0.0;
+            for (d, wd) in v.dots.iter().zip(wv) {
+                let dot = &self.pattern.dots[d.id];
+                let (r, jc, jp) = if jac {
+                    let (c, jc, jp) = centroid_jacobian(camera, pose, dot)?;
+                    (d.centroid - c, jc, jp)
+                } else {
+                    (d.centroid - project_disc(camera, pose, dot)?.centroid, Mat2x9::zeros(), SMatrix::<f64, 2, 6>::zeros())
+                };
+                if !(r.x.is_finite() && r.y.is_finite()) {
+                    return None;
+                }
+                chi2 += (r.transpose() * wd * r)[0];
+                s += r.norm_squared();
+                if jac {
+                    let jcw = jc.transpose() * wd;
+                    let jpw = jp.transpose() * wd;
+                    hcc += jcw * jc;
+                    hcp += jcw * jp;
+                    hpp += jpw * jp;
+                    gc += jcw * r;
+                    gp += jpw * r;
+                }
+            }
+            sq.push((s, v.dots.len()));
+            let mut b = Blocks { hcc: DMatrix::zeros(n, n), hcp: DMatrix::zeros(n, 6), hpp, gc: DVector::zeros(n), gp };
+            if jac {
+                b.hcc.view_mut((0, 0), (9, 9)).copy_from(&hcc);
+                b.hcp.view_mut((0, 0), (9, 6)).copy_from(&hcp);
+                b.gc.rows_mut(0, 9).copy_from(&gc);
+            }
+            if let Some(c) = self.constraints {
+                let (e, jp, jx) = c.residuals(i, pose, extra)?;
+                if e.iter().any(|x| !x.is_finite()) {
+                    return None;
+                }
+                chi2_extra += e.norm_squared();
+                if jac && !e.is_empty() {
+                    // Residual e = model - 0: the step solves H δ = -Jᵀe.
+                    let m = n - 9;
+                    let jxt = jx.transpose();
+                    b.hcc.view_mut((9, 9), (m, m)).add_assign(&(&jxt * &jx));
+                    b.hcp.view_mut((9, 0), (m, 6)).add_assign(&(&jxt * &jp));
+                    b.gc.rows_mut(9, m).sub_assign(&(&jxt * &e));
+                    let jpt = jp.transpose();
+                    b.hpp += nalgebra::Matrix6::from_iterator((&jpt * &jp).iter().copied());
+                    b.gp -= Vector6::from_iterator((&jpt * &e).iter().copied());
+                }
+            }
+            if jac {
+                blocks.push(b);
+            }
+        }
+        Some(Eval { chi2: chi2 + chi2_extra, chi2_extra, sq, blocks })
+    }
+}
+
+/// The reduced matrix, its right-hand side, and each view's H_pp⁻¹.
+type Reduced = (DMatrix<f64>, DVector<f64>, Vec<Matrix6<f64>>);
+
+/// The reduced (poses eliminated) system over the free global parameters,
+/// with Marquardt damping `lambda`. `None` when a view's pose block is
+/// singular.
+fn reduce(blocks: &[Blocks], free: &[usize], lambda: f64) -> Option<Reduced> {
     let m = free.len();
+    let n = blocks.first().map(|b| b.gc.len()).unwrap_or(9);
     let mut s = DMatrix::<f64>::zeros(m, m);
     let mut rhs = DVector::<f64>::zeros(m);
-    let mut hcc = Mat9::zeros();
-    let mut gc = Vec9::zeros();
+    let mut hcc = DMatrix::<f64>::zeros(n, n);
+    let mut gc = DVector::<f64>::zeros(n);
     let mut inv = Vec::with_capacity(blocks.len());
-    let mut reduced_cc = Mat9::zeros();
-    let mut reduced_g = Vec9::zeros();
+    let mut reduced_cc = DMatrix::<f64>::zeros(n, n);
+    let mut reduced_g = DVector::<f64>::zeros(n);
     for b in blocks {
-        hcc += b.hcc;
-        gc += b.gc;
+        hcc += &b.hcc;
+        gc += &b.gc;
         let mut hpp = b.hpp;
         for k in 0..6 {
             hpp[(k, k)] += lambda * b.hpp[(k, k)].max(1e-12);
         }
         let hi = hpp.cholesky()?.inverse();
-        let t = b.hcp * hi;
-        reduced_cc += t * b.hcp.transpose();
-        reduced_g += t * b.gp;
+        let hid = DMatrix::from_iterator(6, 6, hi.iter().copied());
+        let t = &b.hcp * &hid;
+        reduced_cc += &t * b.hcp.transpose();
+        reduced_g += &t * DVector::from_iterator(6, b.gp.iter().copied());
         inv.push(hi);
     }
     for (a, &i) in free.iter().enumerate() {
@@ -278,17 +353,54 @@ fn reduce(blocks: &[Blocks], free: &[usize], lambda: f64) -> Option<(DMatrix<f64
     Some((s, rhs, inv))
 }
 
+/// Jacobi scaling of `s` (to a unit diagonal): the scale factors. The
+/// global parameters' units differ by many orders (px, unitless, metres),
+/// and Cholesky is run on the scaled matrix.
+fn jacobi(s: &DMatrix<f64>) -> DVector<f64> {
+    DVector::from_iterator(s.nrows(), (0..s.nrows()).map(|k| 1.0 / s[(k, k)].max(1e-300).sqrt()))
+}
+
+/// `s⁻¹ rhs` through the scaled Cholesky factor; `None` when not positive definite.
+fn solve_scaled(s: &DMatrix<f64>, rhs: &DVector<f64>) -> Option<DVector<f64>> {
+    let d = jacobi(s);
+    let scaled = DMatrix::from_fn(s.nrows(), s.ncols(), |i, j| s[(i, j)] * d[i] * d[j]);
+    let y = scaled.cholesky()?.solve(&rhs.component_mul(&d));
+    Some(y.component_mul(&d))
+}
+
+/// `s⁻¹` through the scaled Cholesky factor.
+fn inverse_scaled(s: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let d = jacobi(s);
+    let scaled = DMatrix::from_fn(s.nrows(), s.ncols(), |i, j| s[(i, j)] * d[i] * d[j]);
+    let inv = scaled.cholesky()?.inverse();
+    Some(DMatrix::from_fn(s.nrows(), s.ncols(), |i, j| inv[(i, j)] * d[i] * d[j]))
+}
+
 /// Condition number of `s` scaled to a unit diagonal, and its weakest
 /// direction's eigenvector.
 fn scaled_condition(s: &DMatrix<f64>) -> (f64, DVector<f64>) {
     let m = s.nrows();
-    let d: Vec<f64> = (0..m).map(|k| 1.0 / s[(k, k)].max(1e-300).sqrt()).collect();
+    let d = jacobi(s);
     let scaled = DMatrix::from_fn(m, m, |i, j| s[(i, j)] * d[i] * d[j]);
     let e = scaled.symmetric_eigen();
     let (imin, lo) = e.eigenvalues.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1)).map(|(i, v)| (i, *v)).unwrap_or((0, 0.0));
     let hi = e.eigenvalues.iter().fold(0.0f64, |a, &b| a.max(b));
     let cond = if lo > 0.0 && hi.is_finite() { hi / lo } else { f64::INFINITY };
     (cond, e.eigenvectors.column(imin).into_owned())
+}
+
+/// The intrinsics' own information (extra parameters eliminated too): the
+/// block of the free intrinsics (the first `k` of `free`) after a second
+/// Schur complement. With no extra parameters, `s` itself.
+fn intrinsics_information(s: &DMatrix<f64>, k: usize) -> Option<DMatrix<f64>> {
+    let m = s.nrows();
+    if m == k {
+        return Some(s.clone());
+    }
+    let see = s.view((k, k), (m - k, m - k)).into_owned();
+    let sce = s.view((0, k), (k, m - k)).into_owned();
+    let inv = inverse_scaled(&see)?;
+    Some(s.view((0, 0), (k, k)).into_owned() - &sce * inv * sce.transpose())
 }
 
 fn weakest_names(free: &[usize], v: &DVector<f64>) -> Vec<(&'static str, f64)> {
@@ -312,6 +424,20 @@ fn degenerate(cond: f64, limit: f64, free: &[usize], v: &DVector<f64>, views: us
 /// Camera intrinsics, distortion and every view's pose, from `views` of
 /// `pattern`, starting from `initial` (module header).
 pub fn estimate_intrinsics(views: &[IntrinsicsView], pattern: &Pattern, initial: &Camera, params: &IntrinsicsParams) -> Result<IntrinsicsEstimate, VisionError> {
+    solve(views, pattern, initial, params, None, &[]).map(|(e, _)| e)
+}
+
+/// As [`estimate_intrinsics`], with each view's further residuals
+/// `constraints` over extra parameters (starting at `extra`) in the same
+/// problem: camera, poses and extra parameters estimated together.
+pub fn estimate_jointly(views: &[IntrinsicsView], pattern: &Pattern, initial: &Camera, params: &IntrinsicsParams, constraints: &dyn ViewConstraints, extra: &[f64]) -> Result<(IntrinsicsEstimate, JointExtra), VisionError> {
+    if extra.len() != constraints.len() {
+        return Err(VisionError::NoConvergence { reason: format!("{} starting values for {} extra parameters", extra.len(), constraints.len()) });
+    }
+    solve(views, pattern, initial, params, Some(constraints), extra)
+}
+
+fn solve(views: &[IntrinsicsView], pattern: &Pattern, initial: &Camera, params: &IntrinsicsParams, constraints: Option<&dyn ViewConstraints>, extra0: &[f64]) -> Result<(IntrinsicsEstimate, JointExtra), VisionError> {
     initial.validate().map_err(|e| VisionError::InvalidCamera(e.to_string()))?;
     for v in views {
         if let Some(d) = v.dots.iter().find(|d| d.id >= pattern.dots.len()) {
@@ -328,26 +454,38 @@ pub fn estimate_intrinsics(views: &[IntrinsicsView], pattern: &Pattern, initial:
     if usable < params.min_images {
         return Err(VisionError::TooFewImages { usable, needed: params.min_images, min_dots: MIN_VIEW_DOTS });
     }
-    let free: Vec<usize> = (0..9).filter(|&k| !params.fixed[k]).collect();
-    let n_obs: usize = views.iter().map(|v| 2 * v.dots.len()).sum();
+    let m_extra = extra0.len();
+    let n = 9 + m_extra;
+    let free: Vec<usize> = (0..9).filter(|&k| !params.fixed[k]).chain(9..n).collect();
+    let k_free = free.len() - m_extra;
+    let w: Vec<Vec<Matrix2<f64>>> = views.iter().map(|v| v.dots.iter().map(|d| weight(d, params.min_sigma_px)).collect()).collect();
+    let problem = Problem { pattern, views, w, constraints, n };
+
+    let mut theta: Vec<f64> = intrinsics_of(initial).iter().copied().chain(extra0.iter().copied()).collect();
+    let mut camera = *initial;
+    let mut poses: Vec<Isometry3<f64>> = views.iter().map(|v| v.camera_from_pattern).collect();
+    let no_model = || VisionError::NoConvergence { reason: "a dot of the starting poses projects behind the camera".into() };
+    let mut cur = problem.evaluate(&camera, &theta[9..], &poses, true).ok_or_else(no_model)?;
+    let n_extra_rows = match constraints {
+        Some(c) => (0..views.len()).filter_map(|i| c.residuals(i, &poses[i], &theta[9..])).map(|(e, _, _)| e.len()).sum(),
+        None => 0,
+    };
+    let n_obs: usize = views.iter().map(|v| 2 * v.dots.len()).sum::<usize>() + n_extra_rows;
     let n_unknowns = 6 * views.len() + free.len();
     if n_obs <= n_unknowns {
         return Err(VisionError::TooFewImages { usable, needed: params.min_images.max(usable + 1), min_dots: MIN_VIEW_DOTS });
     }
     let dof = n_obs - n_unknowns;
-    let w: Vec<Vec<Matrix2<f64>>> = views.iter().map(|v| v.dots.iter().map(|d| weight(d, params.min_sigma_px)).collect()).collect();
-
-    let mut theta = intrinsics_of(initial);
-    let mut camera = *initial;
-    let mut poses: Vec<Isometry3<f64>> = views.iter().map(|v| v.camera_from_pattern).collect();
-    let no_model = || VisionError::NoConvergence { reason: "a dot of the starting poses projects behind the camera".into() };
-    let mut cur = evaluate(&camera, pattern, views, &poses, &w, true).ok_or_else(no_model)?;
+    let pose_block = || VisionError::NoConvergence { reason: "a view's pose is not determined by its dots".into() };
+    let intrinsics_free: Vec<usize> = free[..k_free].to_vec();
     // A degenerate set of views is refused before any step wanders along it.
     {
-        let (s, _, _) = reduce(&cur.blocks, &free, 0.0).ok_or_else(|| VisionError::NoConvergence { reason: "a view's pose is not determined by its dots".into() })?;
-        let (cond, v) = scaled_condition(&s);
-        if !(cond <= params.max_condition) {
-            return Err(degenerate(cond, params.max_condition, &free, &v, views.len()));
+        let (s, _, _) = reduce(&cur.blocks, &free, 0.0).ok_or_else(pose_block)?;
+        let si = intrinsics_information(&s, k_free).ok_or_else(pose_block)?;
+        let (cond, v) = scaled_condition(&si);
+        // (A NaN condition is refused too.)
+        if cond.is_nan() || cond > params.max_condition {
+            return Err(degenerate(cond, params.max_condition, &intrinsics_free, &v, views.len()));
         }
     }
     let mut lambda = 1e-4;
@@ -359,24 +497,22 @@ pub fn estimate_intrinsics(views: &[IntrinsicsView], pattern: &Pattern, initial:
             lambda *= 10.0;
             continue;
         };
-        let Some(chol) = s.cholesky() else {
+        let Some(dc) = solve_scaled(&s, &rhs) else {
             lambda *= 10.0;
             continue;
         };
-        let dc = chol.solve(&rhs);
-        let mut dfull = Vec9::zeros();
+        let mut dfull = DVector::<f64>::zeros(n);
         for (a, &i) in free.iter().enumerate() {
             dfull[i] = dc[a];
         }
         // The step's gain δᵀg: what a Gauss-Newton step expects χ²/2 to drop by.
         let mut predicted = 0.0;
-        let mut cand_theta = theta;
-        for k in 0..9 {
-            cand_theta[k] += dfull[k];
-        }
+        let cand_theta: Vec<f64> = theta.iter().zip(dfull.iter()).map(|(t, d)| t + d).collect();
         let mut cand_poses = Vec::with_capacity(poses.len());
         for ((b, hi), pose) in cur.blocks.iter().zip(&inv).zip(&poses) {
-            let dp = hi * (b.gp - b.hcp.transpose() * dfull);
+            let coupling = b.hcp.transpose() * &dfull;
+            let rhs_p = b.gp - Vector6::from_iterator(coupling.iter().copied());
+            let dp = hi * rhs_p;
             predicted += dfull.dot(&b.gc) + dp.dot(&b.gp);
             cand_poses.push(exp_twist(&dp) * pose);
         }
@@ -385,8 +521,9 @@ pub fn estimate_intrinsics(views: &[IntrinsicsView], pattern: &Pattern, initial:
             converged = true;
             break;
         }
-        let cand_camera = camera_with(initial, &cand_theta);
-        let cand = if cand_camera.validate().is_ok() { evaluate(&cand_camera, pattern, views, &cand_poses, &w, true) } else { None };
+        let p9: [f64; 9] = std::array::from_fn(|k| cand_theta[k]);
+        let cand_camera = camera_with(initial, &p9);
+        let cand = if cand_camera.validate().is_ok() { problem.evaluate(&cand_camera, &cand_theta[9..], &cand_poses, true) } else { None };
         match cand {
             Some(c) if c.chi2 <= cur.chi2 => {
                 let small = cur.chi2 - c.chi2 <= 1e-12 * cur.chi2;
@@ -412,44 +549,49 @@ pub fn estimate_intrinsics(views: &[IntrinsicsView], pattern: &Pattern, initial:
     }
     let total_sq: f64 = cur.sq.iter().map(|s| s.0).sum();
     let rms_px = (total_sq / cur.sq.iter().map(|s| s.1).sum::<usize>().max(1) as f64).sqrt();
-    let (s, _, _) = reduce(&cur.blocks, &free, 0.0).ok_or_else(|| VisionError::NoConvergence { reason: "a view's pose is not determined by its dots".into() })?;
-    let (condition_number, weak) = scaled_condition(&s);
-    if !(condition_number <= params.max_condition) {
-        return Err(degenerate(condition_number, params.max_condition, &free, &weak, views.len()));
+    let (s, _, _) = reduce(&cur.blocks, &free, 0.0).ok_or_else(pose_block)?;
+    let si = intrinsics_information(&s, k_free).ok_or_else(pose_block)?;
+    let (condition_number, weak) = scaled_condition(&si);
+    if condition_number.is_nan() || condition_number > params.max_condition {
+        return Err(degenerate(condition_number, params.max_condition, &intrinsics_free, &weak, views.len()));
     }
     if !converged {
         return Err(VisionError::IntrinsicsNotConverged { iterations, rms_px, guess: format!("fx {:.1} fy {:.1} cx {:.1} cy {:.1}", initial.fx, initial.fy, initial.cx, initial.cy) });
     }
-    if !(rms_px <= params.max_rms_px) {
+    if rms_px.is_nan() || rms_px > params.max_rms_px {
         return Err(VisionError::IntrinsicsResidual { rms_px, limit_px: params.max_rms_px });
     }
-    let chol = s.clone().cholesky().ok_or_else(|| degenerate(f64::INFINITY, params.max_condition, &free, &weak, views.len()))?;
-    let inv = chol.inverse();
+    let inv = inverse_scaled(&s).ok_or_else(|| degenerate(f64::INFINITY, params.max_condition, &intrinsics_free, &weak, views.len()))?;
     let scale2 = cur.chi2 / dof as f64;
-    let mut covariance = Mat9::zeros();
+    let mut full = DMatrix::<f64>::zeros(n, n);
     for (a, &i) in free.iter().enumerate() {
         for (c, &j) in free.iter().enumerate() {
-            covariance[(i, j)] = inv[(a, c)] * scale2;
+            full[(i, j)] = inv[(a, c)] * scale2;
         }
     }
+    let covariance = Mat9::from_fn(|i, j| full[(i, j)]);
     let sigma: [f64; 9] = std::array::from_fn(|k| covariance[(k, k)].max(0.0).sqrt());
     if theta.iter().chain(sigma.iter()).any(|v| !v.is_finite()) {
         return Err(VisionError::NoConvergence { reason: "the camera fit gave non-finite values".into() });
     }
-    Ok(IntrinsicsEstimate {
-        camera,
-        sigma,
-        covariance,
-        poses,
-        image_rms_px: cur.sq.iter().map(|&(s, n)| (s / n.max(1) as f64).sqrt()).collect(),
-        rms_px,
-        chi2: cur.chi2,
-        dof,
-        sigma_scale: scale2.sqrt(),
-        condition_number,
-        weakest: weakest_names(&free, &weak),
-        iterations,
-    })
+    let extra = JointExtra { values: theta[9..].to_vec(), covariance: full.view((9, 9), (m_extra, m_extra)).into_owned(), chi2: cur.chi2_extra, count: n_extra_rows };
+    Ok((
+        IntrinsicsEstimate {
+            camera,
+            sigma,
+            covariance,
+            poses,
+            image_rms_px: cur.sq.iter().map(|&(s, n)| (s / n.max(1) as f64).sqrt()).collect(),
+            rms_px,
+            chi2: cur.chi2,
+            dof,
+            sigma_scale: scale2.sqrt(),
+            condition_number,
+            weakest: weakest_names(&intrinsics_free, &weak),
+            iterations,
+        },
+        extra,
+    ))
 }
 
 #[cfg(test)]

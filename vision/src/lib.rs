@@ -91,7 +91,7 @@ pub use centroid::{refine_dot, CentroidMethod, CentroidParams, DotRefusal, Ellip
 pub use detect::{detect_dots, Detection, DetectionDiagnostics, DotParams, Refusals};
 pub use error::VisionError;
 pub use geometry::{project_disc, DiscProjection};
-pub use intrinsics::{estimate_intrinsics, IntrinsicsEstimate, IntrinsicsParams, IntrinsicsView, INTRINSIC_NAMES};
+pub use intrinsics::{estimate_intrinsics, estimate_jointly, IntrinsicsEstimate, IntrinsicsParams, IntrinsicsView, JointExtra, ViewConstraints, INTRINSIC_NAMES};
 pub use identify::{identify, identify_in_image, Identification, IdentifyParams};
 pub use pose::{estimate_pose, pose_information_bound, IdentifiedDot, PoseDiagnostics, PoseEstimate, PoseParams};
 pub use tracker::{locate_pattern, locate_pattern_with_prior, PoseSource, Tracker, VisionParams};
