@@ -351,6 +351,12 @@ fn bad_input_is_refused_naming_the_cause() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("condition number") && err.contains("too little tilt") && err.contains("fx"), "{err}");
     assert!(!dir.join("camera.toml").exists() && !out_file.exists());
+    // The same refusal through `calibrate --camera estimate`, and no calib.toml.
+    let calib = dir.join("calib.toml");
+    let out = bin().arg("calibrate").arg(&dir).args(["--camera", "estimate", "--json", "--out"]).arg(&calib).output().expect("runs");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json refusal");
+    assert!(!out.status.success() && v["error"].as_str().is_some_and(|e| e.contains("too little tilt")), "{v}");
+    assert!(!calib.exists());
     let _ = std::fs::remove_dir_all(&dir);
 }
 

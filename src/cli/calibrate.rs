@@ -393,7 +393,15 @@ fn run_joint(args: &Args, ds: &Dataset) -> Result<()> {
     if args.method.parse::<Method>()? != Method::JointFree {
         bail!("--camera estimate calibrates joint-free only (got --method {})", args.method);
     }
-    let j = super::joint::calibrate_jointly(ds).map_err(|e| anyhow::anyhow!("{}: cannot calibrate: {e}; nothing written", args.dir.display()))?;
+    let j = match super::joint::calibrate_jointly(ds) {
+        Ok(j) => j,
+        Err(e) => {
+            if args.json {
+                println!("{}", serde_json::to_string_pretty(&json!({"method": "joint-free", "camera": "estimate", "error": e.to_string()}))?);
+            }
+            bail!("{}: cannot calibrate: {e}; nothing written", args.dir.display());
+        }
+    };
     j.calibration.write(&args.out).with_context(|| format!("writing {}", args.out.display()))?;
     let errors = |c: &jointfree_scene::dataset::Calibration, t: &Truth| {
         let (mut sa, mut sb) = (0.0, 0.0);
