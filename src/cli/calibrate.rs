@@ -49,6 +49,12 @@ pub struct Args {
     /// dots that remain. The calibration itself does not use it.
     #[arg(long)]
     nominal: Option<PathBuf>,
+    /// The camera to use instead of dataset.toml's: a camera.toml written by
+    /// `jointfree camera`; or `estimate`: the camera and the robot
+    /// calibrated in one problem (joint-free, eye-to-hand), from
+    /// dataset.toml's camera as a rough guess.
+    #[arg(long)]
+    camera: Option<PathBuf>,
 }
 
 /// An image's `fixed_from_mobile`, its covariance and reprojection RMS (px), or why not.
@@ -74,7 +80,24 @@ pub fn run(args: Args) -> Result<()> {
             if empty { "the folder is empty" } else { "no dataset.toml in this folder" }
         );
     }
-    let ds = Dataset::load(&args.dir).with_context(|| format!("loading data set {}", args.dir.display()))?;
+    let mut ds = Dataset::load(&args.dir).with_context(|| format!("loading data set {}", args.dir.display()))?;
+    if args.camera.as_deref() == Some(std::path::Path::new("estimate")) {
+        return run_joint(&args, &ds);
+    }
+    if let Some(p) = &args.camera {
+        let c = jointfree_scene::dataset::CameraCalibration::load(p).with_context(|| format!("--camera: loading {}", p.display()))?;
+        if (c.camera.width, c.camera.height) != (ds.camera.width, ds.camera.height) {
+            bail!(
+                "--camera {}: its camera is {}x{}, the data set's images are {}x{}",
+                p.display(),
+                c.camera.width,
+                c.camera.height,
+                ds.camera.width,
+                ds.camera.height
+            );
+        }
+        ds.camera = c.camera;
+    }
     if ds.images.is_empty() {
         bail!("{}: the data set lists no images (no [[image]] in dataset.toml)", args.dir.display());
     }
@@ -251,6 +274,7 @@ pub fn run(args: Args) -> Result<()> {
             "solve_ms": cal.solve_seconds * 1e3,
             "vision_ms": vision_ms,
             "images_posed_with_model": posed_with_model,
+            "camera": args.camera.as_ref().map(|p| p.display().to_string()),
             "total_ms": total_ms,
             "out": args.out.display().to_string(),
         });
@@ -362,4 +386,62 @@ fn refusal(e: &CalibError, method: Method, listed: usize, posed: usize, rejected
         }
         other => format!("{other} ({left})"),
     }
+}
+
+/// `--camera estimate`: camera and robot in one problem (src/cli/joint.rs).
+fn run_joint(args: &Args, ds: &Dataset) -> Result<()> {
+    if args.method.parse::<Method>()? != Method::JointFree {
+        bail!("--camera estimate calibrates joint-free only (got --method {})", args.method);
+    }
+    let j = match super::joint::calibrate_jointly(ds) {
+        Ok(j) => j,
+        Err(e) => {
+            if args.json {
+                println!("{}", serde_json::to_string_pretty(&json!({"method": "joint-free", "camera": "estimate", "error": e.to_string()}))?);
+            }
+            bail!("{}: cannot calibrate: {e}; nothing written", args.dir.display());
+        }
+    };
+    j.calibration.write(&args.out).with_context(|| format!("writing {}", args.out.display()))?;
+    let errors = |c: &jointfree_scene::dataset::Calibration, t: &Truth| {
+        let (mut sa, mut sb) = (0.0, 0.0);
+        for (l, tl) in c.legs.iter().zip(&t.legs) {
+            sa += (nalgebra::Vector3::from(l.a) - nalgebra::Vector3::from(tl.a)).norm_squared();
+            sb += (nalgebra::Vector3::from(l.b) - nalgebra::Vector3::from(tl.b)).norm_squared();
+        }
+        ((sa / 6.0).sqrt(), (sb / 6.0).sqrt())
+    };
+    let truth = if args.truth { Some(Truth::load(&ds.root).with_context(|| format!("--truth: loading {}", ds.root.join("truth.toml").display()))?) } else { None };
+    let p = jointfree_vision::intrinsics::intrinsics_of(&j.camera);
+    if args.json {
+        let named = |v: &[f64; 9]| json!({"fx": v[0], "fy": v[1], "cx": v[2], "cy": v[3], "distortion": [v[4], v[5], v[6], v[7], v[8]]});
+        let legs: Vec<_> = j.calibration.legs.iter().map(|l| json!({"a": l.a, "b": l.b, "sigma_a": l.sigma_a, "sigma_b": l.sigma_b, "q_min": l.q_min, "q_max": l.q_max, "rms_residual": l.rms_residual})).collect();
+        let mut doc = json!({
+            "method": "joint-free", "camera": "estimate", "estimated_camera": named(&p), "estimated_camera_sigma": named(&j.camera_sigma),
+            "images_used": j.images_used, "legs": legs, "residual_unit": "m", "leg_chi2_per_constraint": j.leg_chi2_per_constraint,
+            "out": args.out.display().to_string(),
+        });
+        if let Some(t) = &truth {
+            let (a, b) = errors(&j.calibration, t);
+            let (ta, tb) = errors(&j.two_step, t);
+            doc["truth"] = json!({"a_error_rms": a, "b_error_rms": b, "two_step_a_error_rms": ta, "two_step_b_error_rms": tb});
+        }
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+        return Ok(());
+    }
+    println!("camera and robot calibrated together from {} images of {}", j.images_used, ds.root.display());
+    for (k, name) in jointfree_vision::INTRINSIC_NAMES.iter().enumerate() {
+        println!("{name:4} {:12.6} ± {:.6}", p[k], j.camera_sigma[k]);
+    }
+    for (i, l) in j.calibration.legs.iter().enumerate() {
+        let mm = |v: &[f64; 3]| format!("{:9.4} {:9.4} {:9.4}", v[0] * 1e3, v[1] * 1e3, v[2] * 1e3);
+        println!("leg {}: A {} mm, B {} mm", i + 1, mm(&l.a), mm(&l.b));
+    }
+    if let Some(t) = &truth {
+        let (a, b) = errors(&j.calibration, t);
+        let (ta, tb) = errors(&j.two_step, t);
+        println!("against truth.toml: A_i error RMS {:.4} mm, B_i {:.4} mm (camera first, then the robot: {:.4}, {:.4})", a * 1e3, b * 1e3, ta * 1e3, tb * 1e3);
+    }
+    println!("wrote {}", args.out.display());
+    Ok(())
 }

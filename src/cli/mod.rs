@@ -2,9 +2,11 @@
 
 pub mod bench;
 pub mod calibrate;
+pub mod camera;
 pub mod dataset;
 pub mod demo;
 pub mod detect;
+pub mod joint;
 pub mod limits;
 pub mod render;
 pub mod replay;
