@@ -142,7 +142,7 @@ fn centroids(ds: &Dataset, camera: &Camera) -> (Vec<Vec<(usize, nalgebra::Point2
 /// and A_i 49x their error with the true camera: fails the fx bound.
 #[test]
 fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
-    const DRAWS: u64 = 6;
+    const DRAWS: u64 = 16;
     let mut z2 = [0.0; 9];
     let (mut ocv_z2, mut blob_z2) = ([0.0; 9], [0.0; 9]);
     let (mut e2, mut ocv_e2, mut blob_e2) = ([0.0; 9], [0.0; 9], [0.0; 9]);
@@ -220,7 +220,8 @@ fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
     );
     // Measured before these bounds (6 draws): A_i 0.107 mm, 3.26x the true
     // camera's and 0.74x the two steps'; B_i 1.01x and 0.97x; fx 0.121 px
-    // (1.09σ) against the two steps' 0.208 px.
+    // (1.09σ) against the two steps' 0.208 px. Over 16 draws: A_i 0.126 mm,
+    // 3.66x the true camera's, 0.75x the two steps'; fx 0.104 px (0.95σ).
     jointfree_figures::figure!("accuracy.camera.joint_a_vs_two_step", (a_joint / a_est).sqrt())
         .what(format!("camera and robot calibrated together (`calibrate --camera estimate`): A_i error / that of the camera first, then the robot, RMS over {DRAWS} draws"))
         .unit("x")
@@ -232,21 +233,23 @@ fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
         .what(format!("the same, fx error / its reported σ, RMS over {DRAWS} draws"))
         .unit("x")
         .digits(2)
-        .at_most(1.9, "the 99.9th percentile of an honest σ's RMS z over 6 draws (1.9)")
+        .at_most(1.57, "the 99.9th percentile of an honest σ's RMS z over 16 draws (1.57)")
         .goal_at_most(1.5)
         .check();
-    // Honest σ give an RMS z over 6 draws distributed as sqrt(χ²₆/6): its
-    // 99.9th percentile is 1.9; the goal is 1.5. Measured before this bound
-    // was set (6 draws): fx 1.07 fy 1.05 cx 0.63 cy 1.14 k1 1.53 k2 1.54
-    // p1 0.86 p2 0.56 k3 1.62 (the draws share the poses, so a bias of the
-    // image formation common to them does not average out).
-    let why = "the 99.9th percentile of an honest σ's RMS z over 6 draws (1.9)";
+    // Honest σ give an RMS z over 16 draws distributed as sqrt(χ²₁₆/16):
+    // its 99.9th percentile is 1.57; the goal is 1.5. Measured over the
+    // first 6 draws: fx 1.07 fy 1.05 cx 0.63 cy 1.14 k1 1.53 k2 1.54 p1
+    // 0.86 p2 0.56 k3 1.62, k1-k3 past the goal; over 16 draws (before this
+    // bound was set): fx 1.02 fy 1.01 cx 0.95 cy 1.28 k1 1.01 k2 1.02 p1
+    // 1.23 p2 0.86 k3 1.07: the 6-draw excess was the draws' spread (k1 k2
+    // k3 are strongly correlated: one excess, not three).
+    let why = "the 99.9th percentile of an honest σ's RMS z over 16 draws (1.57)";
     for k in 0..9 {
         jointfree_figures::figure!(format!("accuracy.camera.{}_sigma_ratio", NAMES[k]), z[k])
             .what(format!("`jointfree camera`, realistic lens, from a guess 5 % off with no distortion: {} error / its reported σ, RMS over {DRAWS} draws", NAMES[k]))
             .unit("x")
             .digits(2)
-            .at_most(1.9, why)
+            .at_most(1.57, why)
             .goal_at_most(1.5)
             .baseline("OpenCV calibrateCamera on the same centroids", oz[k])
             .note(format!("error RMS {:.3e}; OpenCV same centroids {:.3e}, SimpleBlobDetector centres {:.3e} ({:.2}σ)", e[k], oe[k], be[k], bz[k]))
@@ -257,7 +260,7 @@ fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
         .what(format!("`jointfree camera`, realistic lens: fx error RMS over {DRAWS} draws (true fx 2200 px)"))
         .unit("px")
         .digits(3)
-        .at_most(0.4, "twice the 6-draw figure (0.21 px), under a tenth of OpenCV's")
+        .at_most(0.4, "twice the 16-draw figure (0.20 px), under a tenth of OpenCV's")
         .baseline("OpenCV calibrateCamera on the same centroids", oe[0])
         .note(format!("OpenCV on SimpleBlobDetector centres {:.3} px; cx {:.3} px vs OpenCV {:.3} / {:.3}", be[0], e[2], oe[2], be[2]))
         .check();
@@ -265,7 +268,7 @@ fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
         .what(format!("joint-free B_i error with the estimated camera / with the true camera, RMS over {DRAWS} draws"))
         .unit("x")
         .digits(2)
-        .at_most(1.2, "the 6-draw figure (1.04) plus the spread of a 6-draw ratio")
+        .at_most(1.2, "the 6-draw figure (1.04) plus the spread of a 6-draw ratio (16 draws: 1.03)")
         .goal_at_most(1.1)
         .check();
     // A_i lie in the camera frame about 1 m away: the focal length's own
@@ -275,7 +278,7 @@ fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
         .what(format!("joint-free A_i error with the estimated camera / with the true camera, RMS over {DRAWS} draws"))
         .unit("x")
         .digits(2)
-        .at_most(6.0, "the 6-draw figure (4.4) and its spread; the goal (1.1) is missed: the camera's focal uncertainty moves A_i's depth")
+        .at_most(6.0, "the 6-draw figure (4.4; 16 draws 4.9) and its spread; the goal (1.1) is missed: the camera's focal uncertainty moves A_i's depth")
         .goal_at_most(1.1)
         .note(format!("A_i {:.4} mm with the estimated camera, {:.4} mm with the true one", a_est.sqrt() * 1e3, a_true.sqrt() * 1e3))
         .check();
