@@ -8,7 +8,6 @@ use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use jointfree_calib::{calibrate, CalibError, CalibParams, Method, Observation, Start};
 use jointfree_scene::dataset::{Dataset, Truth};
-use jointfree_scene::GrayImage;
 use rayon::prelude::*;
 use serde_json::json;
 
@@ -68,19 +67,7 @@ struct Posed {
 pub fn run(args: Args) -> Result<()> {
     let t0 = Instant::now();
     let method: Method = args.method.parse()?;
-    // Name what is missing before the reader's generic I/O error does.
-    if !args.dir.exists() {
-        bail!("{}: no such folder or file (expected a data-set folder holding dataset.toml, or its dataset.toml)", args.dir.display());
-    }
-    if args.dir.is_dir() && !args.dir.join("dataset.toml").exists() {
-        let empty = std::fs::read_dir(&args.dir).map(|mut d| d.next().is_none()).unwrap_or(false);
-        bail!(
-            "{}: {}; a data-set folder holds dataset.toml and images/ (see `jointfree dataset --out DIR`)",
-            args.dir.display(),
-            if empty { "the folder is empty" } else { "no dataset.toml in this folder" }
-        );
-    }
-    let mut ds = Dataset::load(&args.dir).with_context(|| format!("loading data set {}", args.dir.display()))?;
+    let mut ds = super::load_dataset(&args.dir)?;
     if args.camera.as_deref() == Some(std::path::Path::new("estimate")) {
         return run_joint(&args, &ds);
     }
@@ -97,9 +84,6 @@ pub fn run(args: Args) -> Result<()> {
             );
         }
         ds.camera = c.camera;
-    }
-    if ds.images.is_empty() {
-        bail!("{}: the data set lists no images (no [[image]] in dataset.toml)", args.dir.display());
     }
     if method != Method::JointFree && ds.images.iter().all(|i| i.joints.is_none()) {
         bail!("{}: method {method} needs joint readings (`joints` in [[image]]), and no image has them", args.dir.display());
@@ -140,7 +124,7 @@ pub fn run(args: Args) -> Result<()> {
         .enumerate()
         .map(|(index, entry)| {
             let path = ds.image_path(entry);
-            let pose = load_image(&path)
+            let pose = super::load_image(&path)
                 .and_then(|img| jointfree_vision::locate_pattern(&img, &ds.camera, &ds.pattern, &params).map_err(|e| format!("no pose: {e}")))
                 .and_then(to_posed);
             bar.inc(1);
@@ -159,7 +143,7 @@ pub fn run(args: Args) -> Result<()> {
                 let entry = &ds.images[p.index];
                 let prior = predicted_pose(model, limits, entry, &ds.images, &known)?;
                 let camera_from_pattern = ds.configuration.camera_from_pattern(&prior);
-                let img = load_image(&ds.image_path(entry)).ok()?;
+                let img = super::load_image(&ds.image_path(entry)).ok()?;
                 let est = jointfree_vision::locate_pattern_with_prior(&img, &ds.camera, &ds.pattern, &camera_from_pattern, &params).ok()?;
                 Some((p.index, to_posed(est)))
             })
@@ -354,16 +338,6 @@ fn predicted_pose(
     jointfree_kinematics::forward_kinematics(model, &q, guess, &jointfree_kinematics::FkOptions::default()).ok().map(|s| s.fixed_from_mobile)
 }
 
-/// An image from disk, or why not, in words that name the file.
-fn load_image(path: &std::path::Path) -> Result<GrayImage, String> {
-    if !path.exists() {
-        return Err(format!("image file not found: {}", path.display()));
-    }
-    GrayImage::load_png(path).map_err(|e| match e {
-        jointfree_scene::SceneError::Io { path, source } => format!("cannot read image {}: {source}", path.display()),
-        other => format!("cannot load image: {other}"),
-    })
-}
 
 /// Why what is left cannot identify the parameters, in the user's terms
 /// (legs numbered from 1, as in the report).

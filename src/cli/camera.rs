@@ -9,11 +9,11 @@
 //! that camera with the usual checks (its outlier and area tests now mean
 //! what they say) and the bundle adjustment again from it.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use jointfree_scene::dataset::{CameraCalibration, CameraSigma, Dataset};
-use jointfree_scene::{Camera, GrayImage};
+use jointfree_scene::Camera;
 use jointfree_vision::intrinsics::MIN_VIEW_DOTS;
 use jointfree_vision::{estimate_intrinsics, IntrinsicsEstimate, IntrinsicsParams, IntrinsicsView, VisionParams, INTRINSIC_NAMES};
 use rayon::prelude::*;
@@ -98,7 +98,7 @@ fn views(ds: &Dataset, camera: &Camera, params: &VisionParams) -> (Vec<(usize, I
         .par_iter()
         .enumerate()
         .map(|(k, entry)| {
-            let r = load_image(&ds.image_path(entry)).and_then(|img| {
+            let r = super::load_image(&ds.image_path(entry)).and_then(|img| {
                 let est = jointfree_vision::locate_pattern(&img, camera, &ds.pattern, params).map_err(|e| format!("no pose: {e}"))?;
                 if est.dots.len() < MIN_VIEW_DOTS {
                     return Err(format!("only {} dots identified and kept, a camera calibration needs {MIN_VIEW_DOTS} per image", est.dots.len()));
@@ -176,26 +176,6 @@ fn commonest(left: &[(usize, String)]) -> Option<(String, usize)> {
     counts.into_values().max_by_key(|(n, _)| *n).map(|(n, r)| (r, n))
 }
 
-/// dataset.toml, or a refusal that names what is missing.
-pub fn load_dataset(dir: &Path) -> Result<Dataset> {
-    if !dir.exists() {
-        bail!("{}: no such folder or file (expected a data-set folder holding dataset.toml, or its dataset.toml)", dir.display());
-    }
-    if dir.is_dir() && !dir.join("dataset.toml").exists() {
-        let empty = std::fs::read_dir(dir).map(|mut d| d.next().is_none()).unwrap_or(false);
-        bail!(
-            "{}: {}; a data-set folder holds dataset.toml and images/ (see `jointfree dataset --out DIR`)",
-            dir.display(),
-            if empty { "the folder is empty" } else { "no dataset.toml in this folder" }
-        );
-    }
-    let ds = Dataset::load(dir).with_context(|| format!("loading data set {}", dir.display()))?;
-    if ds.images.is_empty() {
-        bail!("{}: the data set lists no images (no [[image]] in dataset.toml)", dir.display());
-    }
-    Ok(ds)
-}
-
 /// The contract's camera.toml of a fit.
 pub fn contract(ds: &Dataset, fit: &CameraFit) -> CameraCalibration {
     // (`format` first: the scene crate writes it ahead of the extra keys.)
@@ -237,7 +217,7 @@ pub fn contract(ds: &Dataset, fit: &CameraFit) -> CameraCalibration {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let ds = load_dataset(&args.dir)?;
+    let ds = super::load_dataset(&args.dir)?;
     let file = |k: usize| ds.images[k].file.clone();
     let fit = match fit_camera(&ds, &args.flags) {
         Ok(f) => f,
@@ -296,13 +276,3 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// An image from disk, or why not, in words that name the file.
-fn load_image(path: &Path) -> Result<GrayImage, String> {
-    if !path.exists() {
-        return Err(format!("image file not found: {}", path.display()));
-    }
-    GrayImage::load_png(path).map_err(|e| match e {
-        jointfree_scene::SceneError::Io { path, source } => format!("cannot read image {}: {source}", path.display()),
-        other => format!("cannot load image: {other}"),
-    })
-}

@@ -17,8 +17,9 @@ pub mod servo;
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
-use jointfree_scene::Scenario;
+use anyhow::{bail, Context, Result};
+use jointfree_scene::dataset::Dataset;
+use jointfree_scene::{GrayImage, Scenario};
 
 /// A scenario from a file, or a built-in one by name (`default`, `dense`, `sharp`).
 pub fn load_scenario(spec: Option<&Path>) -> Result<Scenario> {
@@ -33,4 +34,36 @@ pub fn load_scenario(spec: Option<&Path>) -> Result<Scenario> {
             Scenario::load(p).with_context(|| format!("loading scenario {}", p.display()))
         }
     }
+}
+
+/// dataset.toml with at least one image, or a refusal that names what is
+/// missing (before the reader's generic I/O error would).
+pub fn load_dataset(dir: &Path) -> Result<Dataset> {
+    if !dir.exists() {
+        bail!("{}: no such folder or file (expected a data-set folder holding dataset.toml, or its dataset.toml)", dir.display());
+    }
+    if dir.is_dir() && !dir.join("dataset.toml").exists() {
+        let empty = std::fs::read_dir(dir).map(|mut d| d.next().is_none()).unwrap_or(false);
+        bail!(
+            "{}: {}; a data-set folder holds dataset.toml and images/ (see `jointfree dataset --out DIR`)",
+            dir.display(),
+            if empty { "the folder is empty" } else { "no dataset.toml in this folder" }
+        );
+    }
+    let ds = Dataset::load(dir).with_context(|| format!("loading data set {}", dir.display()))?;
+    if ds.images.is_empty() {
+        bail!("{}: the data set lists no images (no [[image]] in dataset.toml)", dir.display());
+    }
+    Ok(ds)
+}
+
+/// An image from disk, or why not, in words that name the file.
+pub fn load_image(path: &Path) -> Result<GrayImage, String> {
+    if !path.exists() {
+        return Err(format!("image file not found: {}", path.display()));
+    }
+    GrayImage::load_png(path).map_err(|e| match e {
+        jointfree_scene::SceneError::Io { path, source } => format!("cannot read image {}: {source}", path.display()),
+        other => format!("cannot load image: {other}"),
+    })
 }
