@@ -8,7 +8,7 @@ mod common;
 use common::*;
 use jointfree_render::{PatternLook, Renderer};
 use jointfree_scene::Scenario;
-use jointfree_vision::bound::{pose_image_bound, ImageFormation};
+use jointfree_vision::bound::pose_image_bound;
 use jointfree_vision::{locate_pattern, VisionParams};
 use nalgebra::Vector3;
 
@@ -27,13 +27,12 @@ fn measure(s: &Scenario, frames: u64) -> (f64, f64, f64, usize) {
     let mut r = renderer(s);
     let look = PatternLook::from_scenario(s);
     let (cam, pat) = (s.camera_model(), s.pattern());
-    let formation = ImageFormation::rendered(s.pattern.plate_level, s.pattern.dot_level, &s.image);
     let poses = [pose_at(s, 0.0, 0.0, 10.0, Vector3::zeros()), pose_at(s, 25.0, 30.0, -40.0, Vector3::new(0.02, 0.01, 0.0)), pose_at(s, 40.0, 110.0, 70.0, Vector3::new(-0.02, 0.02, -0.02))];
     let (mut eff, mut own) = (Efficiency::default(), Efficiency::default());
     let (mut chi2, mut n) = (0.0, 0usize);
     let all: Vec<usize> = (0..pat.dots.len()).collect();
     for (k, pose) in poses.iter().enumerate() {
-        let bound = pose_image_bound(&cam, &pat, pose, &all, &formation).expect("bound");
+        let bound = image_bound(s, pose, &all);
         for frame in 0..frames {
             let f = r.render_pattern(&look, pose, &s.image, seed(100 * k as u64 + frame)).expect("render");
             let est = locate_pattern(&f.image, &cam, &pat, &VisionParams::default()).unwrap_or_else(|e| panic!("{}: pose {k}: {e}", s.name));

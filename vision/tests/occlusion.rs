@@ -346,8 +346,8 @@ fn occluded_images_give_the_true_pose_or_none() {
     for (name, kind, t) in &rows {
         println!("{name:<14} {kind:<20} {:>5} {:>6} {:>10} {:>6} {:>9.2}", t.cases, t.posed, t.ambiguous, t.wrong, t.worst_sigma);
     }
-    // Every row recorded before any is asserted: a failing draw still
-    // shows whole in the report.
+    // Every row recorded before any is asserted (`check_all`): a failing
+    // draw still shows whole in the report.
     let mut figures = vec![jointfree_figures::figure!("occlusion.wrong", failures.len() as f64)
         .what(format!("wrong poses (a dot identified as another, or a pose 10σ or 1 mm off), of {} cases", rows.iter().map(|(_, _, t)| t.cases).sum::<usize>()))
         .digits(0)
@@ -367,10 +367,9 @@ fn occluded_images_give_the_true_pose_or_none() {
                 .note(format!("of {} ({:.0} %)", t.cases, 100.0 * t.share())),
         );
     }
-    for f in &figures {
-        f.record();
+    // Each wrong pose by name; the `occlusion.wrong` figure above then fails.
+    if !failures.is_empty() {
+        eprintln!("{} wrong poses:\n{}", failures.len(), failures.join("\n"));
     }
-    assert!(failures.is_empty(), "{} wrong poses:\n{}", failures.len(), failures.join("\n"));
-    let violations: Vec<String> = figures.iter().filter_map(jointfree_figures::Figure::violation).collect();
-    assert!(violations.is_empty(), "{}", violations.join("\n"));
+    jointfree_figures::check_all(figures);
 }

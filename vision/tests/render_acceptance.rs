@@ -13,7 +13,6 @@ mod common;
 use common::*;
 use jointfree_render::{PatternLook, Renderer};
 use jointfree_scene::{Pattern, Scenario};
-use jointfree_vision::bound::{pose_image_bound, ImageFormation};
 use jointfree_vision::{locate_pattern, VisionError, VisionParams};
 use nalgebra::{Translation3, Vector3};
 
@@ -26,12 +25,6 @@ fn renderer(s: &Scenario) -> Renderer {
 fn seed(frame: u64) -> u64 {
     let k: u64 = std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
     k * 10_000 + frame
-}
-
-/// The pose bound of the dots `ids` from the scenario's image formation.
-fn image_bound(s: &Scenario, pose: &nalgebra::Isometry3<f64>, ids: &[usize]) -> nalgebra::Matrix6<f64> {
-    let formation = ImageFormation::rendered(s.pattern.plate_level, s.pattern.dot_level, &s.image);
-    pose_image_bound(&s.camera_model(), &s.pattern(), pose, ids, &formation).expect("the dots fix the pose")
 }
 
 /// What the scenario's camera does to the image, for the figures' text.

@@ -1,8 +1,10 @@
 //! Shared helpers of the acceptance tests: poses swept around the home pose,
-//! the Cramér-Rao bound of a frame, and error statistics.
+//! the Cramér-Rao bound of a frame (sharp-edge model, or the scenario's
+//! image formation), and error statistics.
 #![allow(dead_code)]
 
 use jointfree_scene::{pattern::Dot, Camera, Pattern, Scenario};
+use jointfree_vision::bound::{pose_image_bound, ImageFormation};
 use jointfree_vision::geometry::centroid_crb;
 use jointfree_vision::{pose_information_bound, PoseEstimate};
 use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
@@ -52,6 +54,14 @@ pub fn pose_crb(camera: &Camera, pattern: &Pattern, pose: &Isometry3<f64>, ids: 
         })
         .collect();
     pose_information_bound(camera, pattern, pose, &dots).expect("bound")
+}
+
+/// The Cramér-Rao bound of (t, r) for the dots `ids` of a frame rendered
+/// with the scenario's image formation (pixel area, blur, read and shot
+/// noise, vignetting, quantisation: `jointfree_vision::bound`).
+pub fn image_bound(s: &Scenario, pose: &Isometry3<f64>, ids: &[usize]) -> Matrix6<f64> {
+    let formation = ImageFormation::rendered(s.pattern.plate_level, s.pattern.dot_level, &s.image);
+    pose_image_bound(&s.camera_model(), &s.pattern(), pose, ids, &formation).expect("the dots fix the pose")
 }
 
 /// (t, r) error of an estimate, rotation vectors unwrapped near π.
