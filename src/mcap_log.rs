@@ -11,7 +11,11 @@
 //! - `/robot/legs` SceneUpdate: the six legs as lines A_i–B_i, in the camera frame
 //! - `/servo/state` a structured message: error, gain, leg commands, leg lengths
 //! - `/calibration/image` CompressedImage and `/calibration/legs`: the data set
-//! - metadata `dataset`: the dataset.toml text that describes camera and pattern
+//! - `/monitor/leg1` … `/monitor/leg6` (`servo --monitor`): each leg's
+//!   estimated joint shift, its 1σ, the tests' p-values and the alarm
+//! - metadata `dataset`: the dataset.toml text that describes camera and pattern;
+//!   `rig` (servo runs): the drives' model, the command latency, the
+//!   controller's kinematic model and, from the simulator, the true one
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -48,6 +52,30 @@ pub struct ServoState {
     pub leg_min: Vec<f64>,
     pub leg_max: Vec<f64>,
     pub status: String,
+    /// The measured `fixed_from_mobile` (tx, ty, tz, rx, ry, rz: m, rotation
+    /// vector) and the covariance of its fixed-frame error (δt, δθ), 36
+    /// values row by row; empty when there is none. What `calibrate --method
+    /// differential` reads back.
+    pub measured_pose: Vec<f64>,
+    pub pose_covariance: Vec<f64>,
+}
+
+/// The model monitor's state for one leg at one frame (`servo --monitor`).
+#[derive(Debug, Clone, PartialEq, foxglove::Encode)]
+pub struct MonitorLeg {
+    pub time_s: f64,
+    /// Whether this frame's interval said anything about the geometry.
+    pub informative: bool,
+    /// Estimated shift of B_i (true minus model), pattern frame, m, and 1σ;
+    /// empty before the first estimate.
+    pub shift_m: Vec<f64>,
+    pub sigma_m: Vec<f64>,
+    /// Directions of the shift the motion determines (0-3).
+    pub determined: u32,
+    /// p-values of the shift and fit tests.
+    pub p_shift: f64,
+    pub p_fit: f64,
+    pub alarm: bool,
 }
 
 /// Which limit each leg sits at in a calibration image.
@@ -90,6 +118,7 @@ pub struct RunLog {
     servo: Channel<ServoState>,
     calib_image: Channel<CompressedImage>,
     calib_legs: Channel<CalibrationLegs>,
+    monitor: Vec<Channel<MonitorLeg>>,
 }
 
 impl std::fmt::Debug for RunLog {
@@ -195,6 +224,7 @@ impl RunLog {
             servo: ch("/servo/state").build(),
             calib_image: ch("/calibration/image").build(),
             calib_legs: ch("/calibration/legs").build(),
+            monitor: (1..=6).map(|i| ch(&format!("/monitor/leg{i}")).build()).collect(),
             handle,
             live,
             _ctx: ctx,
@@ -251,6 +281,21 @@ impl RunLog {
             stamp(time_s),
         );
         self.flush()
+    }
+
+    /// Stores a metadata record (written at once; a log cut short keeps it).
+    pub fn write_metadata(&self, name: &str, entries: BTreeMap<String, String>) -> Result<()> {
+        if let Some(h) = &self.handle {
+            h.write_metadata(name, entries).context("writing MCAP metadata")?;
+        }
+        self.flush()
+    }
+
+    /// Logs the monitor's state of the six legs (flushed with the next frame).
+    pub fn log_monitor(&self, time_s: f64, legs: &[MonitorLeg]) {
+        for (channel, leg) in self.monitor.iter().zip(legs) {
+            channel.log_with_time(leg, stamp(time_s));
+        }
     }
 
     /// Logs one loop frame and flushes it to disk.
@@ -462,6 +507,8 @@ mod tests {
                     leg_min: vec![0.28; 6],
                     leg_max: vec![0.4; 6],
                     status: "running".into(),
+                    measured_pose: vec![0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
+                    pose_covariance: vec![0.0; 36],
                 }),
             };
             log.log_frame(&f).expect("frame");

@@ -124,6 +124,31 @@ pub fn write_servo_plots(run: &ServoRun, dir: &Path, title: &str, goal_leg_lengt
     Ok(out)
 }
 
+/// Writes `monitor.png`: each leg's estimated joint shift ‖δB_i‖ (µm)
+/// against time, with a dashed vertical line where a leg raised its alarm.
+pub fn write_monitor_plot(history: &[(f64, [crate::mcap_log::MonitorLeg; LEGS])], alarms: &[jointfree_calib::monitor::Alarm], dir: &Path, title: &str) -> Result<PathBuf> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating the plot folder {}", dir.display()))?;
+    let mut series: Vec<Series> = (0..LEGS)
+        .map(|i| Series {
+            name: format!("leg {}", i + 1),
+            color: LEG_COLORS[i],
+            points: history
+                .iter()
+                .filter(|(_, l)| l[i].shift_m.len() == 3)
+                .map(|(t, l)| (*t, 1e6 * l[i].shift_m.iter().map(|x| x * x).sum::<f64>().sqrt()))
+                .collect(),
+            dashed: false,
+        })
+        .collect();
+    let top = series.iter().flat_map(|s| s.points.iter().map(|p| p.1)).fold(1.0, f64::max);
+    for a in alarms {
+        series.push(Series { name: format!("alarm, leg {}", a.leg + 1), color: LEG_COLORS[a.leg], points: vec![(a.t, 0.0), (a.t, top)], dashed: true });
+    }
+    let p = dir.join("monitor.png");
+    line_plot(&p, &format!("{title}: model monitor, estimated joint shift ‖δB_i‖"), "µm", &series, &[])?;
+    Ok(p)
+}
+
 /// A linear-axis line plot with a legend; `hlines` are horizontal markers.
 fn line_plot(path: &Path, title: &str, unit: &str, series: &[Series], hlines: &[(String, f64)]) -> Result<()> {
     let pts = || series.iter().flat_map(|s| s.points.iter()).filter(|(t, v)| t.is_finite() && v.is_finite());

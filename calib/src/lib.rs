@@ -57,11 +57,15 @@
 //! bench`, beside the baselines of `baseline`.
 
 mod coupled;
+pub mod differential;
+pub mod drive;
 mod error;
 mod linear;
 mod model;
+pub mod monitor;
 mod problem;
 mod solve;
+mod stats;
 
 #[cfg(any(test, feature = "bench"))]
 pub mod baseline;
@@ -75,3 +79,4 @@ pub use model::{
     CalibParams, CalibrationEstimate, Identifiability, ImageResidual, LegCalibration, Method, Observation, Param, Start, WeakDirection,
 };
 pub use solve::{calibrate, calibrate_leg};
+pub use stats::chi2_sf;

@@ -98,6 +98,20 @@ pub struct SimulatedRobot {
     dt: f64,
     time: f64,
     rng: ChaCha8Rng,
+    /// Scheduled shifts of platform joints (fault injection), applied in time order.
+    drifts: Vec<Drift>,
+}
+
+/// A shift of one platform joint B_i at a given time: the fault a monitor
+/// must catch (a joint that slipped or wore).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Drift {
+    /// Leg index 0..5.
+    pub leg: usize,
+    /// Shift of B_leg in the mobile (pattern) frame, metres.
+    pub shift: Vector3<f64>,
+    /// Simulated time it happens, seconds.
+    pub at: f64,
 }
 
 impl SimulatedRobot {
@@ -126,7 +140,7 @@ impl SimulatedRobot {
             at_min: false,
             at_max: false,
         });
-        let mut robot = Self { truth, limits, model, legs, pose, dt, time: 0.0, rng: ChaCha8Rng::seed_from_u64(seed) };
+        let mut robot = Self { truth, limits, model, legs, pose, dt, time: 0.0, rng: ChaCha8Rng::seed_from_u64(seed), drifts: Vec::new() };
         for i in 0..LEGS {
             robot.legs[i].stop_min = robot.draw_stop(robot.limits.min[i]);
             robot.legs[i].stop_max = robot.draw_stop(robot.limits.max[i]);
@@ -158,12 +172,40 @@ impl SimulatedRobot {
             for (i, &command) in commands.iter().enumerate() {
                 self.step_leg(i, command, h);
             }
+            self.apply_due_drifts();
             let q = self.leg_lengths();
             let sol = self.truth.forward(&q, &self.pose)?;
             self.pose = sol.fixed_from_mobile;
             self.time += h;
         }
         Ok(())
+    }
+
+    /// Schedules a shift of the true platform joint `drift.leg` (fault
+    /// injection): from `drift.at` on, the same leg lengths hold the
+    /// platform where the shifted geometry puts it, so the pose jumps.
+    pub fn schedule_drift(&mut self, drift: Drift) -> Result<(), KinematicsError> {
+        if drift.leg >= LEGS {
+            return Err(KinematicsError::InvalidParameter { name: "drift leg", reason: format!("leg index {} is not in 0..{LEGS}", drift.leg) });
+        }
+        if !(drift.at.is_finite() && drift.shift.iter().all(|x| x.is_finite())) {
+            return Err(KinematicsError::NonFinite { what: "drift" });
+        }
+        self.drifts.push(drift);
+        Ok(())
+    }
+
+    fn apply_due_drifts(&mut self) {
+        let now = self.time;
+        let truth = &mut self.truth;
+        self.drifts.retain(|d| {
+            if d.at <= now {
+                truth.b[d.leg] += d.shift;
+                false
+            } else {
+                true
+            }
+        });
     }
 
     fn step_leg(&mut self, i: usize, command: f64, h: f64) {

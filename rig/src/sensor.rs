@@ -210,6 +210,15 @@ impl PoseSensor for NoisyTruthSensor {
             g * if i < 3 { self.sigma_translation } else { self.sigma_rotation }
         });
         let noisy = truth.fixed_from_mobile * jointfree_kinematics::se3::exp_twist(&Vector6::from(n));
-        Measurement::pose(self.configuration.camera_from_pattern(&noisy))
+        let camera_from_pattern = self.configuration.camera_from_pattern(&noisy);
+        // The noise is drawn in the mobile frame; isotropic, it is the same
+        // in the fixed frame to first order (δθ = Rω, δt = Rv).
+        let (vt, vr) = (self.sigma_translation.powi(2), self.sigma_rotation.powi(2));
+        let fixed = Matrix6::from_diagonal(&Vector6::new(vt, vt, vt, vr, vr, vr));
+        let covariance = match self.configuration {
+            Configuration::EyeToHand => fixed,
+            Configuration::EyeInHand => jointfree_kinematics::se3::covariance_of_inverse(&noisy, &fixed),
+        };
+        Measurement { covariance: Some(covariance), ..Measurement::pose(camera_from_pattern) }
     }
 }

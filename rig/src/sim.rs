@@ -3,7 +3,7 @@
 use std::collections::VecDeque;
 use std::time::Instant;
 
-use jointfree_kinematics::robot::{ActuatorModel, SimulatedRobot};
+use jointfree_kinematics::robot::{ActuatorModel, Drift, SimulatedRobot};
 use jointfree_kinematics::{Isometry3, LEGS};
 use jointfree_render::{PatternLook, Renderer, RobotLook};
 use jointfree_scene::scenario::ImageSpec;
@@ -66,6 +66,13 @@ impl SimulatedRig {
     /// The simulated robot: its true pose, leg lengths and clock.
     pub fn robot(&self) -> &SimulatedRobot {
         &self.robot
+    }
+
+    /// Schedules a shift of a true platform joint (fault injection for the
+    /// model monitor): see [`SimulatedRobot::schedule_drift`].
+    pub fn schedule_drift(&mut self, drift: Drift) -> Result<(), RigError> {
+        let time = self.robot.time();
+        self.robot.schedule_drift(drift).map_err(|source| RigError::Robot { time, source })
     }
 
     pub fn period(&self) -> f64 {

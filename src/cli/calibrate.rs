@@ -17,7 +17,10 @@ pub struct Args {
     /// The data-set folder (holding dataset.toml and images/), or its dataset.toml.
     dir: PathBuf,
     /// joint-free (eq. 30, no joint readings), joints (eq. 29, readings with
-    /// unknown offsets) or ikm (eq. 20, readings taken as exact).
+    /// unknown offsets), ikm (eq. 20, readings taken as exact) or
+    /// differential (eq. 18-19: DIR is then a `jointfree servo --mcap` log,
+    /// or a folder of them, whose commanded leg velocities are compared
+    /// with the poses vision measured).
     #[arg(long, default_value = "joint-free")]
     method: String,
     /// Where to write the result (written atomically).
@@ -66,6 +69,9 @@ struct Posed {
 
 pub fn run(args: Args) -> Result<()> {
     let t0 = Instant::now();
+    if args.method == "differential" {
+        return super::differential::run(&args.dir, &args.out, args.json, args.truth, args.start.as_deref());
+    }
     let method: Method = args.method.parse()?;
     let mut ds = super::load_dataset(&args.dir)?;
     if args.camera.as_deref() == Some(std::path::Path::new("estimate")) {

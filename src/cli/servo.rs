@@ -73,6 +73,9 @@ pub struct Args {
     /// Safety and convergence settings.
     #[command(flatten)]
     pub tuning: Box<Tuning>,
+    /// The model monitor and fault injection.
+    #[command(flatten)]
+    pub watch: Box<super::monitor::MonitorArgs>,
     /// Render the whole robot (base, legs, platform), not only the pattern:
     /// legs then hide dots as they pass in front of them.
     #[arg(long)]
@@ -138,13 +141,15 @@ struct ModelChoice {
     model: jointfree_kinematics::GoughStewart,
     limits: LegLimits,
     source: String,
+    /// The calibration's 1σ on A_i and B_i, where it gives them all.
+    sigmas: Option<([[f64; 3]; LEGS], [[f64; 3]; LEGS])>,
 }
 
 fn choose_model(args: &Args, scenario: &Scenario) -> Result<ModelChoice> {
     match &args.calib {
         None => {
             tracing::warn!("no --calib given: D_inv uses the scenario's nominal (CAD) model, not a calibrated one");
-            Ok(ModelChoice { model: scenario.nominal_model(), limits: scenario.nominal_limits(), source: "nominal (CAD)".into() })
+            Ok(ModelChoice { model: scenario.nominal_model(), limits: scenario.nominal_limits(), source: "nominal (CAD)".into(), sigmas: None })
         }
         Some(path) => {
             let c = Calibration::load(path).with_context(|| format!("reading the calibration {}", path.display()))?;
@@ -164,7 +169,10 @@ fn choose_model(args: &Args, scenario: &Scenario) -> Result<ModelChoice> {
                     limits.max[i] = l.q_max.unwrap_or(limits.max[i]);
                 }
             }
-            Ok(ModelChoice { model: c.model(), limits, source: format!("calibrated ({}, {})", c.method, path.display()) })
+            let sigmas = c.legs.iter().all(|l| l.sigma_a.is_some() && l.sigma_b.is_some()).then(|| {
+                (std::array::from_fn(|i| c.legs[i].sigma_a.unwrap_or_default()), std::array::from_fn(|i| c.legs[i].sigma_b.unwrap_or_default()))
+            });
+            Ok(ModelChoice { model: c.model(), limits, source: format!("calibrated ({}, {})", c.method, path.display()), sigmas })
         }
     }
 }
@@ -265,6 +273,9 @@ pub fn run(args: Args) -> Result<()> {
     let mut controller = Controller::new(choice.model.clone(), goal.fixed_from_goal, config).map_err(|e| anyhow!("{e}"))?;
     let (mut rig, period): (Box<dyn RigIo>, f64) = match &args.rig {
         Some(addr) => {
+            if !args.watch.inject_drift.is_empty() {
+                bail!("--inject-drift shifts a joint of the simulated robot: it cannot be used with --rig");
+            }
             let remote = RemoteRig::connect(addr, "jointfree servo").with_context(|| format!("connecting to the rig at {addr}"))?;
             let w = remote.welcome().clone();
             tracing::info!("rig `{}` at {addr}: {}x{}, {:.1} fps, watchdog {:.0} ms", w.name, w.width, w.height, 1.0 / w.frame_period_s, w.watchdog_s * 1e3);
@@ -283,6 +294,9 @@ pub fn run(args: Args) -> Result<()> {
         }
         None => {
             let mut sim = SimulatedRig::new(&scenario, actuators, start, renderer)?;
+            for text in &args.watch.inject_drift {
+                sim.schedule_drift(super::monitor::parse_drift(text)?)?;
+            }
             if args.full_scene {
                 if !use_vision {
                     bail!("--full-scene renders images for vision: it needs --sensor vision");
@@ -333,6 +347,14 @@ pub fn run(args: Args) -> Result<()> {
             Some(RunLog::open(path.as_deref(), live, &scenario.camera_model(), &text)?)
         }
     };
+    let mut monitor = if args.watch.monitor {
+        Some(super::monitor::RunMonitor::new(&args.watch, &choice.model, choice.sigmas, scenario.robot.error_sigma, actuators, period)?)
+    } else {
+        None
+    };
+    if let Some(log) = &mcap {
+        log.write_metadata("rig", rig_metadata(&actuators, &choice.model, args.rig.is_none().then(|| scenario.true_model()).as_ref(), conf)?)?;
+    }
     let mut mcap_error: Option<anyhow::Error> = None;
     let truth_model = scenario.true_model();
     let limits = scenario.true_limits();
@@ -343,7 +365,11 @@ pub fn run(args: Args) -> Result<()> {
                 tracing::debug!("t = {:.2} s: ‖t‖ = {:.3e} m, θ = {:.3e} rad, λ = {:.2}, {}", r.time, e.translation, e.rotation, r.lambda, jointfree_rig::status_name(r));
             }
         }
+        let monitored = monitor.as_mut().and_then(|m| m.observe(r));
         if let (Some(log), None) = (&mcap, &mcap_error) {
+            if let Some(legs) = &monitored {
+                log.log_monitor(r.time, legs);
+            }
             if let Err(e) = log.log_frame(&mcap_frame(r, frame, conf, &truth_model, &limits)) {
                 tracing::warn!("MCAP log and live view stopped: {e:#}");
                 mcap_error = Some(e);
@@ -366,11 +392,21 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(dir) = &args.plots {
         let goal_q = goal.true_fixed_from_goal.map(|g| scenario.true_model().leg_lengths(&g));
         let title = format!("λ = {gain}, {} actuators", if args.ideal { "ideal" } else { "scenario" });
-        let files = crate::plots::write_servo_plots(&run, dir, &title, goal_q, &scenario.true_limits())?;
+        let mut files = crate::plots::write_servo_plots(&run, dir, &title, goal_q, &scenario.true_limits())?;
+        if let Some(m) = &monitor {
+            files.push(crate::plots::write_monitor_plot(&m.history, m.monitor.alarms(), dir, &title)?);
+        }
         tracing::info!("plots: {}", files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
     }
 
     let mut summary = summary_json(&run, &gain, &choice.source, &goal_source, args.ideal, use_vision, conf);
+    if let Some(m) = &monitor {
+        summary["monitor"] = m.summary();
+        summary["injected_drifts"] = json!(args.watch.inject_drift);
+        for a in m.monitor.alarms() {
+            tracing::warn!("monitor: leg {} inconsistent with the model at t = {:.3} s ({} test), estimated joint shift {:.3} mm", a.leg + 1, a.t, a.test.as_str(), a.estimate.shift.norm() * 1e3);
+        }
+    }
     if use_vision {
         summary["vision_mode"] = json!(args.tuning.vision);
         summary["vision_redetections"] = json!(vision.redetections);
@@ -384,6 +420,34 @@ pub fn run(args: Args) -> Result<()> {
         bail!("servo run failed: {e}");
     }
     Ok(())
+}
+
+/// The `rig` metadata of the MCAP log: what `calibrate --method
+/// differential` needs besides the frames (the drives' model, the command
+/// latency, the controller's model to start from) and, from the simulator,
+/// the true model for `--truth`.
+fn rig_metadata(actuators: &ActuatorModel, model: &jointfree_kinematics::GoughStewart, truth: Option<&jointfree_kinematics::GoughStewart>, conf: Configuration) -> Result<std::collections::BTreeMap<String, String>> {
+    let mut meta = std::collections::BTreeMap::new();
+    meta.insert("actuators.toml".to_string(), toml::to_string(actuators).map_err(|e| anyhow!("the actuator model as TOML: {e}"))?);
+    meta.insert("latency_frames".to_string(), "1".to_string());
+    let as_calib = |m: &jointfree_kinematics::GoughStewart, method: &str| {
+        Calibration {
+            format: jointfree_scene::dataset::CALIB_FORMAT.to_string(),
+            method: method.to_string(),
+            configuration: conf,
+            residual_unit: None,
+            legs: (0..LEGS)
+                .map(|i| jointfree_scene::dataset::CalibLeg { a: m.a[i].into(), b: m.b[i].into(), q_min: None, q_max: None, q0: None, sigma_a: None, sigma_b: None, rms_residual: None })
+                .collect(),
+        }
+        .to_toml_string()
+        .map_err(|e| anyhow!("{e}"))
+    };
+    meta.insert("model.toml".to_string(), as_calib(model, "controller model")?);
+    if let Some(t) = truth {
+        meta.insert("truth.toml".to_string(), as_calib(t, "truth")?);
+    }
+    Ok(meta)
 }
 
 /// One frame of the MCAP log.
@@ -421,6 +485,8 @@ fn mcap_frame<'a>(r: &FrameRecord, frame: &'a CameraFrame, conf: Configuration, 
             leg_min: limits.min.to_vec(),
             leg_max: limits.max.to_vec(),
             status: jointfree_rig::status_name(r).to_string(),
+            measured_pose: r.measured.map(|p| p.translation.vector.iter().chain(p.rotation.scaled_axis().iter()).copied().collect()).unwrap_or_default(),
+            pose_covariance: r.measured_covariance.filter(|_| r.measured.is_some()).map(|c| c.transpose().iter().copied().collect()).unwrap_or_default(),
         }),
     }
 }
