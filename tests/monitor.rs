@@ -1,17 +1,27 @@
 //! The model monitor (`jointfree servo --monitor`) and the differential
-//! method (`jointfree calibrate --method differential`), against the
-//! simulator's truth: a joint shifted mid-motion is flagged on its leg, runs
-//! without a fault raise nothing, and recorded runs calibrate A_i, B_i.
+//! method (`jointfree calibrate --method differential`), end to end against
+//! the simulator's truth: a platform joint shifted mid-motion is flagged on
+//! its leg from rendered pixels, 100 runs without a fault raise nothing, and
+//! recorded servo runs calibrate A_i, B_i.
 
 use std::path::Path;
 use std::process::Command;
 
-use jointfree_kinematics::{GoughStewart, LEGS};
+use jointfree_calib::synth::{limit_observations, SynthSpec};
+use jointfree_calib::{calibrate, CalibParams};
+use jointfree_kinematics::{GoughStewart, Vector3, LEGS};
 use jointfree_scene::dataset::{CalibLeg, Calibration, CALIB_FORMAT};
 use jointfree_scene::Scenario;
-use rand::SeedableRng;
+use nalgebra::{Matrix3, SymmetricEigen};
+use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
 use serde_json::Value;
+
+/// The stated 1σ of the calibrations the runs use (what `jointfree
+/// calibrate` reports on the default scenario is 10-20 µm).
+const CALIB_SIGMA: f64 = 1e-5;
+/// The truth sensor's noise, per axis: about vision's on the default scenario.
+const POSE_NOISE: &str = "3e-6,3e-5";
 
 fn jointfree(args: &[&str]) -> Value {
     let out = Command::new(env!("CARGO_BIN_EXE_jointfree")).args(args).arg("--json").output().expect("jointfree runs");
@@ -19,19 +29,17 @@ fn jointfree(args: &[&str]) -> Value {
     serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("JSON on stdout ({e}):\n{}", String::from_utf8_lossy(&out.stdout)))
 }
 
-/// A calibration of the default scenario's true geometry with errors drawn
-/// at `sigma` per axis (seeded), which it states as its 1σ: what
-/// `jointfree calibrate` gives, with a known error.
-fn write_calibration(path: &Path, sigma: f64, seed: u64) -> GoughStewart {
-    let s = Scenario::default_scenario();
+/// A calibration of `s`'s true geometry with errors drawn at `sigma` per
+/// axis (seeded), which it states as its 1σ: what `jointfree calibrate`
+/// gives, with a known error.
+fn write_calibration(s: &Scenario, path: &Path, sigma: f64, seed: u64) -> GoughStewart {
     let truth = s.true_model();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let n = Normal::new(0.0, sigma.max(1e-300)).expect("normal");
-    let mut draw = || if sigma > 0.0 { n.sample(&mut rng) } else { 0.0 };
+    let n = Normal::new(0.0, sigma).expect("normal");
     let legs: Vec<CalibLeg> = (0..LEGS)
         .map(|i| CalibLeg {
-            a: std::array::from_fn(|k| truth.a[i][k] + draw()),
-            b: std::array::from_fn(|k| truth.b[i][k] + draw()),
+            a: std::array::from_fn(|k| truth.a[i][k] + n.sample(&mut rng)),
+            b: std::array::from_fn(|k| truth.b[i][k] + n.sample(&mut rng)),
             q_min: Some(s.true_limits().min[i]),
             q_max: Some(s.true_limits().max[i]),
             q0: None,
@@ -45,28 +53,226 @@ fn write_calibration(path: &Path, sigma: f64, seed: u64) -> GoughStewart {
     c.model()
 }
 
-fn monitor_summary(v: &Value) -> String {
-    let m = &v["monitor"];
-    let mut out = String::new();
-    for a in m["alarms"].as_array().expect("alarms") {
-        out += &format!("  alarm leg {} t {:.3} {} |δ| {:.1} µm\n", a["leg"], a["t"].as_f64().unwrap_or(-1.0), a["test"], a["shift_norm"].as_f64().unwrap_or(-1.0) * 1e6);
-    }
-    for l in m["legs"].as_array().expect("legs") {
-        out += &format!("  leg {} frames {} det {} |δ| {:?} σ {:?} χ²/dof {:?}\n", l["leg"], l["informative_frames"], l["determined"], l["shift_norm"].as_f64().map(|x| x * 1e6), l["sigma"], l["chi2_per_dof"]);
-    }
-    out
+fn vec3(v: &Value) -> Vector3<f64> {
+    let x: Vec<f64> = serde_json::from_value(v.clone()).unwrap_or_else(|e| panic!("{v}: {e}"));
+    Vector3::new(x[0], x[1], x[2])
 }
 
+fn alarms(v: &Value) -> Vec<(usize, f64)> {
+    v["monitor"]["alarms"].as_array().expect("alarms").iter().map(|a| (a["leg"].as_u64().expect("leg") as usize, a["t"].as_f64().expect("t"))).collect()
+}
+
+/// The estimate's error in the directions it determines, and its
+/// Mahalanobis distance there: (‖P e‖, eᵀ Σ⁺ e, directions).
+fn determined_error(estimate: &Value, truth: &Vector3<f64>) -> (f64, f64, usize) {
+    let e = vec3(&estimate["shift"]) - truth;
+    let rows: Vec<Vec<f64>> = serde_json::from_value(estimate["covariance"].clone()).expect("covariance");
+    let cov = Matrix3::from_fn(|r, c| rows[r][c]);
+    let eig = SymmetricEigen::new(cov);
+    let determined = estimate["determined"].as_u64().expect("determined") as usize;
+    // The covariance is singular along the undetermined directions: its
+    // `determined` largest eigenvalues are the determined ones.
+    let mut order: Vec<usize> = (0..3).collect();
+    order.sort_by(|&x, &y| eig.eigenvalues[y].total_cmp(&eig.eigenvalues[x]));
+    let (mut proj, mut maha, mut k) = (Vector3::zeros(), 0.0, 0);
+    for &j in order.iter().take(determined) {
+        let l = eig.eigenvalues[j];
+        {
+            let v = eig.eigenvectors.column(j).into_owned();
+            proj += v * v.dot(&e);
+            maha += v.dot(&e).powi(2) / l;
+            k += 1;
+        }
+    }
+    (proj.norm(), maha, k)
+}
+
+/// From rendered pixels (vision tracking each frame, the scenario's drives,
+/// a calibration good to 10 µm): a 1 mm shift of one platform joint at
+/// t = 0.5 s, while the platform moves, is flagged on that leg and on no
+/// other, 0.01-0.04 s after it happens (measured over 3 legs and
+/// directions; held at 0.1 s); the change is placed within 2 frames; the
+/// shift's size is within 3.7σ (χ² 99.9 % for 3 directions) of the truth
+/// in the directions the remaining motion determines, and within 0.1 mm.
+/// Mutation: the monitor's command latency 0 (`latency_frames: 0` in
+/// MonitorConfig::new): alarms on every leg at once; the change point
+/// pinned at the alarm frame minus 0.1 s: size error 0.4 mm, fails.
 #[test]
-fn experiment() {
+fn a_joint_shifted_mid_motion_is_flagged_on_its_leg_from_rendered_pixels() {
+    let s = Scenario::default_scenario();
     let dir = tempfile::tempdir().expect("tempdir");
     let calib = dir.path().join("calib.toml");
-    write_calibration(&calib, 0.0, 1);
-    let c = calib.to_str().expect("path");
-    for extra in [vec!["--ideal"], vec![], vec!["--monitor-model-sigma", "1e-5"], vec!["--inject-drift", "3:0.001,0,0@0.5"], vec!["--inject-drift", "3:0,0.001,0@0.5"]] {
-        let mut args = vec!["servo", "--calib", c, "--monitor", "--sensor", "truth", "--pose-noise", "3e-6,3e-5", "--gain", "3"];
-        args.extend(extra.iter());
+    write_calibration(&s, &calib, CALIB_SIGMA, 1);
+    let plots = dir.path().join("plots");
+    let mut figures = Vec::new();
+    let (mut worst_delay, mut worst_error, mut worst_maha) = (0.0f64, 0.0f64, 0.0f64);
+    for (k, (leg, shift)) in [(3usize, Vector3::new(1e-3, 0.0, 0.0)), (1, Vector3::new(0.0, 1e-3, 0.0)), (5, Vector3::new(0.0, 0.0, -1e-3))].into_iter().enumerate() {
+        let drift = format!("{leg}:{},{},{}@0.5", shift.x, shift.y, shift.z);
+        let mut args = vec!["servo", "--calib", calib.to_str().expect("path"), "--monitor", "--inject-drift", &drift, "--timeout", "3"];
+        let p = plots.to_str().expect("path");
+        if k == 0 {
+            args.extend(["--plots", p]);
+        }
         let v = jointfree(&args);
-        println!("{extra:?}: {}\n{}", v["stopped_because"], monitor_summary(&v));
+        assert_eq!(v["sensor"], "vision");
+        let a = alarms(&v);
+        assert_eq!(a.iter().map(|a| a.0).collect::<Vec<_>>(), vec![leg], "case {k}: alarms {a:?}\n{:#}", v["monitor"]);
+        let delay = a[0].1 - 0.5;
+        let changed = v["monitor"]["alarms"][0]["changed_at"].as_f64().expect("changed_at");
+        let est = &v["monitor"]["legs"][leg - 1];
+        let (err, maha, dirs) = determined_error(est, &shift);
+        println!("case {k}: leg {leg} flagged {delay:.3} s after, change at {changed:.3} s, shift {:?} µm, {dirs} directions, error {:.1} µm ({maha:.2} χ²)", (vec3(&est["shift"]) * 1e6).as_slice(), err * 1e6);
+        assert!(dirs >= 2, "case {k}: only {dirs} directions determined");
+        assert!((0.5..=0.521).contains(&changed), "case {k}: change placed at {changed} s");
+        worst_delay = worst_delay.max(delay);
+        worst_error = worst_error.max(err);
+        worst_maha = worst_maha.max(maha);
     }
+    assert!(plots.join("monitor.png").exists(), "monitor.png");
+    figures.push(
+        jointfree_figures::figure!("monitor.detection_delay", worst_delay)
+            .what("model monitor, 1 mm platform-joint shift at t = 0.5 s mid-motion, rendered pixels: worst delay of the alarm over 3 legs")
+            .unit("s")
+            .digits(3)
+            .at_most(0.1, "the stated detection time"),
+    );
+    figures.push(
+        jointfree_figures::figure!("monitor.shift_error", worst_error * 1e6)
+            .what("the same: worst error of the estimated shift in the directions the motion determines")
+            .unit("µm")
+            .digits(1)
+            .at_most(100.0, "the stated accuracy: a tenth of the shift"),
+    );
+    figures.push(
+        jointfree_figures::figure!("monitor.shift_chi2", worst_maha)
+            .what("the same: worst χ² of that error against the reported covariance")
+            .digits(2)
+            .at_most(16.3, "χ² 99.9 % for 3 directions"),
+    );
+    jointfree_figures::check_all(figures);
+}
+
+/// 100 runs without a fault, each on a different robot (the scenario's
+/// manufacturing errors redrawn), from a different random start, with its
+/// own calibration (10 µm errors, stated), the scenario's drives (lag,
+/// dead band, backlash) and pose noise like vision's: no alarm. Each run
+/// tests each leg at 200-300 frames; α = 1e-6 per test.
+/// Mutation: the dead-band margin 0 (commands in the dead band trusted):
+/// alarms in 64 of 100 runs.
+#[test]
+fn a_hundred_runs_without_a_fault_raise_no_alarm() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(19);
+    let mut false_alarms = Vec::new();
+    let mut informative = Vec::new();
+    for run in 0..100u64 {
+        let mut s = Scenario::default_scenario();
+        s.robot.error_seed = 1000 + run;
+        s.image.seed = 2000 + run;
+        // A random start, 20-90 mm and 0.05-0.3 rad from the goal, with
+        // every leg 5 mm inside its stroke.
+        loop {
+            let t = Vector3::from_fn(|_, _| rng.random_range(-1.0..1.0)).normalize() * rng.random_range(0.02..0.09);
+            let r = Vector3::from_fn(|_, _| rng.random_range(-1.0..1.0)).normalize() * rng.random_range(0.05..0.3);
+            s.servo.initial_error.translation = t.into();
+            s.servo.initial_error.rotation = r.into();
+            if s.true_limits().margin(&s.true_model().leg_lengths(&s.servo_poses().1)) > 0.005 {
+                break;
+            }
+        }
+        let scenario = dir.path().join(format!("s{run}.toml"));
+        std::fs::write(&scenario, s.to_toml_string()).expect("scenario");
+        let calib = dir.path().join(format!("c{run}.toml"));
+        write_calibration(&s, &calib, CALIB_SIGMA, 3000 + run);
+        let v = jointfree(&["servo", "--scenario", scenario.to_str().expect("path"), "--calib", calib.to_str().expect("path"), "--sensor", "truth", "--pose-noise", POSE_NOISE, "--monitor", "--timeout", "4"]);
+        let a = alarms(&v);
+        if !a.is_empty() {
+            false_alarms.push((run, a));
+        }
+        for l in v["monitor"]["legs"].as_array().expect("legs") {
+            informative.push(l["informative_frames"].as_u64().expect("frames"));
+        }
+    }
+    informative.sort_unstable();
+    let median = informative[informative.len() / 2];
+    println!("100 runs: false alarms {false_alarms:?}; informative frames per leg {}-{}, median {median}", informative[0], informative[informative.len() - 1]);
+    assert!(median > 150, "a leg's median of informative frames is {median}: the test would test little");
+    jointfree_figures::figure!("monitor.false_alarm_runs", false_alarms.len() as f64)
+        .what("model monitor: runs with an alarm among 100 without a fault (the scenario's drives, 10 µm calibrations, vision-like pose noise)")
+        .digits(0)
+        .at_most(0.0, "no false alarm")
+        .note("0 of 100: the rate is below 3 % at 95 % confidence")
+        .check();
+}
+
+/// The differential method (eq. 18-19) from 6 recorded servo runs (the
+/// scenario's drives, vision-like pose noise, 6 goals), started from the
+/// CAD model the runs used (1.7 mm off per joint): A_i and B_i within
+/// 3.5σ of the truth per axis, χ²/dof near 1, and RMS errors measured
+/// against eq. 30 on the same rig, truth and pose noise (64 joint-limit
+/// poses). The MCAP logs carry the monitor's six topics.
+/// Mutation: the drive model's dead band dropped when reading the logs
+/// (`friction_speed = 0`): errors of 9σ, fails.
+#[test]
+fn the_differential_method_calibrates_from_recorded_servo_runs() {
+    let s = Scenario::default_scenario();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let logs = dir.path().join("logs");
+    std::fs::create_dir_all(&logs).expect("dir");
+    let goals = ["0,0,1.002,3.1416,0,0", "0.02,0,0.99,3.1416,0.1,0", "-0.02,0.015,1.01,3.05,0,0.2", "0,-0.02,0.995,3.1416,-0.1,-0.2", "0.015,0.02,1.0,3.2,0.05,0.1", "-0.01,-0.01,0.985,3.1,-0.05,-0.15"];
+    for (k, g) in goals.iter().enumerate() {
+        let log = logs.join(format!("run{k}.mcap"));
+        jointfree(&["servo", "--sensor", "truth", "--pose-noise", POSE_NOISE, "--goal-pose", g, "--monitor", "--mcap", log.to_str().expect("path")]);
+    }
+    let out = dir.path().join("calib.toml");
+    let v = jointfree(&["calibrate", logs.to_str().expect("path"), "--method", "differential", "--truth", "--out", out.to_str().expect("path")]);
+    let c = Calibration::load(&out).expect("calib.toml reads");
+    assert_eq!(c.method, "differential");
+    let truth = s.true_model();
+    let mut worst: f64 = 0.0;
+    for (i, l) in v["legs"].as_array().expect("legs").iter().enumerate() {
+        let (da, db) = (vec3(&l["a"]) - truth.a[i], vec3(&l["b"]) - truth.b[i]);
+        let (sa, sb) = (vec3(&l["sigma_a"]), vec3(&l["sigma_b"]));
+        for ax in 0..3 {
+            worst = worst.max((da[ax] / sa[ax]).abs()).max((db[ax] / sb[ax]).abs());
+        }
+        let chi = l["chi2_per_dof"].as_f64().expect("chi2");
+        assert!((0.8..1.25).contains(&chi), "leg {}: χ²/dof {chi}", i + 1);
+        assert!(l["condition"].as_f64().is_some_and(|c| c.is_finite() && c > 1.0), "leg {}: condition {}", i + 1, l["condition"]);
+    }
+    let (ra, rb) = (v["truth"]["a_error_rms"].as_f64().expect("a rms"), v["truth"]["b_error_rms"].as_f64().expect("b rms"));
+    // Eq. 30 on the same rig: 64 joint-limit poses with the same pose noise.
+    let spec = SynthSpec { translation_sigma: Vector3::repeat(3e-6), rotation_sigma: Vector3::repeat(3e-5), encoders: None, seed: 7, ..SynthSpec::default() };
+    let data = limit_observations(&truth, &s.true_limits(), &s.home_pose(), &spec).expect("joint-limit poses");
+    let eq30 = calibrate(&data.observations, &CalibParams::default()).expect("eq. 30");
+    let rms = |f: &dyn Fn(usize) -> f64| ((0..LEGS).map(|i| f(i).powi(2)).sum::<f64>() / LEGS as f64).sqrt();
+    let (fa, fb) = (rms(&|i| (eq30.legs[i].a - truth.a[i]).norm()), rms(&|i| (eq30.legs[i].b - truth.b[i]).norm()));
+    println!("differential from 6 servo runs: A RMS {:.1} µm, B RMS {:.1} µm (worst {worst:.2}σ); eq. 30 from 64 joint-limit poses: A {:.1} µm, B {:.1} µm", ra * 1e6, rb * 1e6, fa * 1e6, fb * 1e6);
+    let log = log_topics(&logs.join("run0.mcap"));
+    for i in 1..=6 {
+        assert!(log.iter().filter(|t| **t == format!("/monitor/leg{i}")).count() > 100, "/monitor/leg{i}");
+    }
+    jointfree_figures::check_all([
+        jointfree_figures::figure!("differential.worst_sigma", worst).what("differential method, 6 servo runs: worst |error| / reported 1σ over every axis of A_i, B_i").digits(2).at_most(3.5, "36 axes at a 0.999 two-sided level"),
+        jointfree_figures::figure!("differential.a_rms", ra * 1e3).what("differential method (eq. 18-19), 6 recorded servo runs, pose noise 3 µm / 30 µrad: A_i RMS error").unit("mm").digits(4).baseline("eq. 30, 64 joint-limit poses, same noise", fa * 1e3),
+        jointfree_figures::figure!("differential.b_rms", rb * 1e3).what("the same: B_i RMS error").unit("mm").digits(4).baseline("eq. 30, 64 joint-limit poses, same noise", fb * 1e3),
+    ]);
+}
+
+/// Topic of every message in an (unchunked) MCAP log.
+fn log_topics(path: &Path) -> Vec<String> {
+    use mcap::records::Record;
+    let bytes = std::fs::read(path).expect("log");
+    let mut channels = std::collections::BTreeMap::new();
+    let mut topics = Vec::new();
+    for rec in mcap::read::LinearReader::new(&bytes).expect("MCAP") {
+        match rec.expect("record") {
+            Record::Channel(c) => {
+                channels.insert(c.id, c.topic.clone());
+            }
+            Record::Message { header, .. } => topics.extend(channels.get(&header.channel_id).cloned()),
+            _ => {}
+        }
+    }
+    topics
 }

@@ -362,6 +362,35 @@ mod tests {
         SimulatedRobot::new(gs, limits, model, home, dt, 7).expect("valid robot")
     }
 
+    /// A scheduled shift of B_i: from its time on the same leg lengths hold
+    /// the platform where the shifted geometry puts it (FK of the shifted
+    /// truth), and not before. Mutation: the drift applied to `a` instead
+    /// of `b`: fails at the check of B_3.
+    #[test]
+    fn a_scheduled_joint_shift_moves_the_platform_at_its_time() {
+        let mut r = robot(ActuatorModel::ideal(), 1e-3);
+        let shift = Vector3::new(1e-3, -0.5e-3, 0.2e-3);
+        r.schedule_drift(Drift { leg: 2, shift, at: 0.05 }).expect("drift");
+        assert!(r.schedule_drift(Drift { leg: 6, shift, at: 0.0 }).is_err(), "leg index 6 refused");
+        let before = r.pose();
+        r.apply(&[0.0; LEGS], 0.04).expect("apply");
+        assert_eq!(r.pose(), before, "nothing moves before the drift");
+        let q = r.leg_lengths();
+        r.apply(&[0.0; LEGS], 0.02).expect("apply");
+        let (dt, _) = pose_distance(&r.pose(), &before);
+        assert!(dt > 1e-4, "the platform moved by {dt} m");
+        assert_eq!(r.leg_lengths(), q, "the legs did not move");
+        let mut shifted = r.truth().clone();
+        assert!((shifted.b[2] - (crate::test_support::sample_robot().0.b[2] + shift)).norm() < 1e-15);
+        shifted.b[2] -= shift;
+        let through_shifted = r.truth().leg_lengths(&r.pose());
+        let through_old = shifted.leg_lengths(&r.pose());
+        for i in 0..LEGS {
+            assert!((through_shifted[i] - q[i]).abs() < 1e-9, "leg {i}: {} against {}", through_shifted[i], q[i]);
+        }
+        assert!((through_old[2] - q[2]).abs() > 1e-4, "the old geometry no longer fits leg 3");
+    }
+
     /// Moves at constant body twist τ for `t` seconds with commands
     /// refreshed every `period`, returns the pose error to the exact screw.
     fn screw_error(dt: f64, period: f64) -> (f64, f64) {

@@ -138,12 +138,24 @@ impl RunMonitor {
     }
 }
 
+/// Unit vectors along which the motion left the shift undetermined (the
+/// estimate is zero there: it is the shift's projection on the others).
+fn undetermined(e: &ShiftEstimate) -> Vec<[f64; 3]> {
+    let eig = nalgebra::SymmetricEigen::new(e.covariance);
+    let mut order: Vec<usize> = (0..3).collect();
+    order.sort_by(|&x, &y| eig.eigenvalues[y].total_cmp(&eig.eigenvalues[x]));
+    order.iter().skip(e.determined).map(|&j| std::array::from_fn(|k| eig.eigenvectors[(k, j)])).collect()
+}
+
 fn estimate_json(e: Option<&ShiftEstimate>) -> serde_json::Value {
     match e {
         Some(e) => json!({
+            "undetermined": undetermined(e),
             "shift": [e.shift.x, e.shift.y, e.shift.z],
             "sigma": [e.sigma().x, e.sigma().y, e.sigma().z],
             "shift_norm": e.shift.norm(),
+            // Singular along the directions the motion did not determine.
+            "covariance": (0..3).map(|r| (0..3).map(|c| e.covariance[(r, c)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
             "determined": e.determined,
             "observations": e.observations,
             "segments": e.segments,
