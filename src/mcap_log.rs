@@ -432,6 +432,12 @@ impl LogContents {
 pub fn read_log(path: &Path) -> Result<LogContents> {
     use mcap::records::Record;
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    // The reader only fails on its first record, which a truncated log may
+    // also do: the magic tells a log cut short from a file of another kind.
+    const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+    if !bytes.starts_with(MAGIC) {
+        anyhow::bail!("{} is not an MCAP file (it does not start with the MCAP magic bytes)", path.display());
+    }
     let reader = mcap::read::LinearReader::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
         .with_context(|| format!("{} is not an MCAP file", path.display()))?;
     let mut out = LogContents::default();

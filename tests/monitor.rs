@@ -92,11 +92,12 @@ fn determined_error(estimate: &Value, truth: &Vector3<f64>) -> (f64, f64, usize)
 /// t = 0.5 s, while the platform moves, is flagged on that leg and on no
 /// other, 0.01-0.04 s after it happens (measured over 3 legs and
 /// directions; held at 0.1 s); the change is placed within 2 frames; the
-/// shift's size is within 3.7σ (χ² 99.9 % for 3 directions) of the truth
+/// shift's size is within χ² 16.3 (99.9 % for 3 directions) of the truth
 /// in the directions the remaining motion determines, and within 0.1 mm.
 /// Mutation: the monitor's command latency 0 (`latency_frames: 0` in
-/// MonitorConfig::new): alarms on every leg at once; the change point
-/// pinned at the alarm frame minus 0.1 s: size error 0.4 mm, fails.
+/// MonitorConfig::new): alarms on all six legs at 0.03 s, fails; the
+/// change point pinned at the alarm frame minus 0.1 s: placed at 0.44 s
+/// (size error 0.24 mm), fails.
 #[test]
 fn a_joint_shifted_mid_motion_is_flagged_on_its_leg_from_rendered_pixels() {
     let s = Scenario::default_scenario();
@@ -130,21 +131,21 @@ fn a_joint_shifted_mid_motion_is_flagged_on_its_leg_from_rendered_pixels() {
     }
     assert!(plots.join("monitor.png").exists(), "monitor.png");
     figures.push(
-        jointfree_figures::figure!("monitor.detection_delay", worst_delay)
+        jointfree_figures::figure!("accuracy.servo.monitor.detection_delay", worst_delay)
             .what("model monitor, 1 mm platform-joint shift at t = 0.5 s mid-motion, rendered pixels: worst delay of the alarm over 3 legs")
             .unit("s")
             .digits(3)
             .at_most(0.1, "the stated detection time"),
     );
     figures.push(
-        jointfree_figures::figure!("monitor.shift_error", worst_error * 1e6)
+        jointfree_figures::figure!("accuracy.servo.monitor.shift_error", worst_error * 1e6)
             .what("the same: worst error of the estimated shift in the directions the motion determines")
             .unit("µm")
             .digits(1)
             .at_most(100.0, "the stated accuracy: a tenth of the shift"),
     );
     figures.push(
-        jointfree_figures::figure!("monitor.shift_chi2", worst_maha)
+        jointfree_figures::figure!("accuracy.servo.monitor.shift_chi2", worst_maha)
             .what("the same: worst χ² of that error against the reported covariance")
             .digits(2)
             .at_most(16.3, "χ² 99.9 % for 3 directions"),
@@ -156,9 +157,12 @@ fn a_joint_shifted_mid_motion_is_flagged_on_its_leg_from_rendered_pixels() {
 /// manufacturing errors redrawn), from a different random start, with its
 /// own calibration (10 µm errors, stated), the scenario's drives (lag,
 /// dead band, backlash) and pose noise like vision's: no alarm. Each run
-/// tests each leg at 200-300 frames; α = 1e-6 per test.
-/// Mutation: the dead-band margin 0 (commands in the dead band trusted):
-/// alarms in 64 of 100 runs.
+/// tests each leg at a median of 195 frames; α = 1e-6 per test.
+/// Mutation: the backlash left out of the drive model (`half = 0` in
+/// `LegDrive::step`): alarms in 9 of 100 runs; the dead band left out: in
+/// 100 of 100. (Trusting commands within the dead band, margin 0, still
+/// passes here: the simulator's dead band is exactly the model's; the
+/// margin is for real drives.)
 #[test]
 fn a_hundred_runs_without_a_fault_raise_no_alarm() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -197,7 +201,7 @@ fn a_hundred_runs_without_a_fault_raise_no_alarm() {
     let median = informative[informative.len() / 2];
     println!("100 runs: false alarms {false_alarms:?}; informative frames per leg {}-{}, median {median}", informative[0], informative[informative.len() - 1]);
     assert!(median > 150, "a leg's median of informative frames is {median}: the test would test little");
-    jointfree_figures::figure!("monitor.false_alarm_runs", false_alarms.len() as f64)
+    jointfree_figures::figure!("accuracy.servo.monitor.false_alarm_runs", false_alarms.len() as f64)
         .what("model monitor: runs with an alarm among 100 without a fault (the scenario's drives, 10 µm calibrations, vision-like pose noise)")
         .digits(0)
         .at_most(0.0, "no false alarm")
@@ -205,14 +209,19 @@ fn a_hundred_runs_without_a_fault_raise_no_alarm() {
         .check();
 }
 
+/// √(χ²₁₈(0.999) / 18): an RMS over 18 honest axes stays below this
+/// multiple of the RMS of their σ at the 99.9 % level.
+const RMS_OF_SIGMA: f64 = 1.533;
+
 /// The differential method (eq. 18-19) from 6 recorded servo runs (the
 /// scenario's drives, vision-like pose noise, 6 goals), started from the
 /// CAD model the runs used (1.7 mm off per joint): A_i and B_i within
-/// 3.5σ of the truth per axis, χ²/dof near 1, and RMS errors measured
-/// against eq. 30 on the same rig, truth and pose noise (64 joint-limit
-/// poses). The MCAP logs carry the monitor's six topics.
-/// Mutation: the drive model's dead band dropped when reading the logs
-/// (`friction_speed = 0`): errors of 9σ, fails.
+/// 3.5σ of the truth per axis, χ²/dof near 1, RMS errors within what the
+/// reported σ predict (χ² 99.9 %), measured against eq. 30 on the same
+/// rig, truth and pose noise (64 joint-limit poses). The MCAP logs carry
+/// the monitor's six topics.
+/// Mutation: the dead band left out of the drive model (`LegDrive::step`):
+/// χ²/dof 45 on leg 1, fails.
 #[test]
 fn the_differential_method_calibrates_from_recorded_servo_runs() {
     let s = Scenario::default_scenario();
@@ -230,9 +239,13 @@ fn the_differential_method_calibrates_from_recorded_servo_runs() {
     assert_eq!(c.method, "differential");
     let truth = s.true_model();
     let mut worst: f64 = 0.0;
+    // What the reported 1σ predict for the RMS errors (sum of the variances).
+    let (mut var_a, mut var_b) = (0.0, 0.0);
     for (i, l) in v["legs"].as_array().expect("legs").iter().enumerate() {
         let (da, db) = (vec3(&l["a"]) - truth.a[i], vec3(&l["b"]) - truth.b[i]);
         let (sa, sb) = (vec3(&l["sigma_a"]), vec3(&l["sigma_b"]));
+        var_a += sa.norm_squared() / LEGS as f64;
+        var_b += sb.norm_squared() / LEGS as f64;
         for ax in 0..3 {
             worst = worst.max((da[ax] / sa[ax]).abs()).max((db[ax] / sb[ax]).abs());
         }
@@ -253,9 +266,9 @@ fn the_differential_method_calibrates_from_recorded_servo_runs() {
         assert!(log.iter().filter(|t| **t == format!("/monitor/leg{i}")).count() > 100, "/monitor/leg{i}");
     }
     jointfree_figures::check_all([
-        jointfree_figures::figure!("differential.worst_sigma", worst).what("differential method, 6 servo runs: worst |error| / reported 1σ over every axis of A_i, B_i").digits(2).at_most(3.5, "36 axes at a 0.999 two-sided level"),
-        jointfree_figures::figure!("differential.a_rms", ra * 1e3).what("differential method (eq. 18-19), 6 recorded servo runs, pose noise 3 µm / 30 µrad: A_i RMS error").unit("mm").digits(4).baseline("eq. 30, 64 joint-limit poses, same noise", fa * 1e3),
-        jointfree_figures::figure!("differential.b_rms", rb * 1e3).what("the same: B_i RMS error").unit("mm").digits(4).baseline("eq. 30, 64 joint-limit poses, same noise", fb * 1e3),
+        jointfree_figures::figure!("accuracy.calib.differential.worst_sigma", worst).what("differential method, 6 servo runs: worst |error| / reported 1σ over every axis of A_i, B_i").digits(2).at_most(3.5, "36 axes at a 0.999 two-sided level"),
+        jointfree_figures::figure!("accuracy.calib.differential.a_rms", ra * 1e3).what("differential method (eq. 18-19), 6 recorded servo runs, pose noise 3 µm / 30 µrad: A_i RMS error").unit("mm").digits(4).baseline("eq. 30, 64 joint-limit poses, same noise", fa * 1e3).at_most(RMS_OF_SIGMA * var_a.sqrt() * 1e3, format!("1.53 x the RMS the reported 1σ predict ({:.4} mm): χ² 99.9 % for 18 axes", var_a.sqrt() * 1e3)),
+        jointfree_figures::figure!("accuracy.calib.differential.b_rms", rb * 1e3).what("the same: B_i RMS error").unit("mm").digits(4).baseline("eq. 30, 64 joint-limit poses, same noise", fb * 1e3).at_most(RMS_OF_SIGMA * var_b.sqrt() * 1e3, format!("1.53 x the RMS the reported 1σ predict ({:.4} mm): χ² 99.9 % for 18 axes", var_b.sqrt() * 1e3)),
     ]);
 }
 
@@ -275,4 +288,40 @@ fn log_topics(path: &Path) -> Vec<String> {
         }
     }
     topics
+}
+
+/// Bad input gets a clear refusal that names what is wrong, and nothing
+/// is written: a malformed `--inject-drift`, a file that is not an MCAP
+/// log, a folder without logs, a log without the `rig` metadata.
+#[test]
+fn bad_monitor_and_differential_input_is_refused_by_name() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let run = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_jointfree")).args(args).output().expect("jointfree runs");
+        assert!(!out.status.success(), "jointfree {args:?} should refuse");
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    for (arg, says) in [("7:0,0,0@1", "legs are numbered 1 to 6"), ("3:0.001,0@1", "three finite numbers"), ("3:0.001,0,0", "no `@T`"), ("3:0,0,0@-1", "T must be")] {
+        let e = run(&["servo", "--sensor", "truth", "--inject-drift", arg]);
+        assert!(e.contains(says) && e.contains(arg), "{arg}: {e}");
+    }
+    let out = dir.path().join("calib.toml");
+    let o = out.to_str().expect("path");
+    let not_mcap = dir.path().join("notes.mcap");
+    std::fs::write(&not_mcap, "not an MCAP file").expect("write");
+    let e = run(&["calibrate", not_mcap.to_str().expect("path"), "--method", "differential", "--out", o]);
+    assert!(e.contains("notes.mcap") && e.contains("not an MCAP file"), "{e}");
+    let empty = dir.path().join("empty");
+    std::fs::create_dir_all(&empty).expect("dir");
+    let e = run(&["calibrate", empty.to_str().expect("path"), "--method", "differential", "--out", o]);
+    assert!(e.contains("no .mcap servo logs"), "{e}");
+    // A log of another program: MCAP, but without the drives' model.
+    let bare = dir.path().join("bare.mcap");
+    {
+        let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&bare).expect("create"))).expect("writer");
+        w.finish().expect("finish");
+    }
+    let e = run(&["calibrate", bare.to_str().expect("path"), "--method", "differential", "--out", o]);
+    assert!(e.contains("bare.mcap") && e.contains("no `rig` metadata"), "{e}");
+    assert!(!out.exists(), "nothing written");
 }

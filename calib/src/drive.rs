@@ -210,8 +210,8 @@ mod tests {
     /// integration at its 1 ms step, with its own backlash and stops): over
     /// the informative intervals of a varied command sequence the predicted
     /// leg displacement matches the true one to 1e-12 m.
-    /// Mutation: the lag's distance term dropped (`target * h` only) gives
-    /// errors of 1e-4 m: fails; the dead-band subtraction dropped: 2e-6 m.
+    /// Mutation: the lag's distance term dropped (`target * h` only): worst
+    /// error 4.4e-5 m, fails; the dead-band subtraction dropped: 8.1e-6 m.
     #[test]
     fn the_drive_model_predicts_the_simulated_legs_where_it_says_it_does() {
         let (gs, pose) = rig();
@@ -240,17 +240,21 @@ mod tests {
 
     /// In the dead band, at rest and through a reversal nothing is
     /// informative; a steady command is, once the play is taken up.
-    /// Mutation: `informative` ignoring the dead band: fails at the 1.5x command.
+    /// Mutation: `informative` ignoring the dead band (`out_of_dead_band =
+    /// target != 0.0`): fails at the 1.5x command.
     #[test]
     fn the_dead_band_rest_and_reversals_carry_no_information() {
         let model = ActuatorModel { time_constant: 0.0, friction_speed: 1e-3, backlash: 1e-4, max_speed: 1.0, limit_repeatability: 0.0 };
         let mut d = LegDrive::new(model, 2.0);
         assert!(!d.step(0.0, 0.01).informative, "at rest");
-        assert!(!d.step(1.5e-3, 0.01).informative, "1.5x the friction speed: within the margin");
-        // 0.02 m/s: 0.2 mm a frame; the first frames take up the unknown play.
+        // 0.02 m/s: 0.19 mm a frame; the first frame takes up the unknown play.
         assert!(!d.step(0.02, 0.01).informative, "play unknown");
         let iv = d.step(0.02, 0.01);
         assert!(iv.informative && (iv.displacement - (0.019 * 0.01)).abs() < 1e-15, "{iv:?}");
+        // The same direction, the play taken up, but 1.5x the friction speed:
+        // the leg moves (0.5 mm/s) by the model, but too near the dead band.
+        let slow = d.step(1.5e-3, 0.01);
+        assert!(!slow.informative && (slow.displacement - 0.5e-5).abs() < 1e-15, "{slow:?}");
         let back = d.step(-0.02, 0.01);
         assert!(!back.informative, "reversal: the play is taken up first");
         assert!((back.displacement + (0.019 * 0.01 - 1e-4)).abs() < 1e-15, "{back:?}");

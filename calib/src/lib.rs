@@ -51,6 +51,24 @@
 //! takes Marquardt steps on the block-assembled 48 x 48 normal equations
 //! (cross-checked against the crate in a unit test).
 //!
+//! # From motion: the monitor and the differential method (eq. 18-19)
+//! - [`drive`] predicts each leg's displacement over a frame from the
+//!   commanded velocities (first-order lag, dead band, saturation,
+//!   backlash; one frame of command latency) and says which frames carry
+//!   information: at rest, in the dead band or taking up the backlash a
+//!   leg says nothing about its A_i, B_i.
+//! - [`monitor`] tests, on line, each leg's measured length change
+//!   `Δ‖R B_i + t − A_i‖` (from vision's poses, with their covariance)
+//!   against that prediction over a sliding window (default 1 s): a χ²
+//!   test of the fitted parameter shift (δA_i, δB_i, 6 unknowns, with a
+//!   prior of the calibration's 1σ) and of the fit itself. An alarm names
+//!   the leg, the time (s) and the change point, and gives the shift of
+//!   B_i (metres, pattern frame) with its 3x3 covariance and the
+//!   directions the motion leaves undetermined.
+//! - [`differential`] fits A_i, B_i to whole recorded runs the same way
+//!   (Gauss-Newton per leg, from a start model), with the condition number
+//!   and the weakest direction.
+//!
 //! `synth` (the `test-fixtures` feature) makes joint-limit data with known
 //! truth. With the `bench`
 //! feature, `bench::run` gives the solve-time figures for `jointfree

@@ -63,8 +63,9 @@ fn run_monitor(frames: &[RunFrame], model: &GoughStewart, sigma: f64, actuators:
 /// With the true model, the scenario's drives and known pose noise: no
 /// alarm over 8 runs of 6 s (each leg tested about 550 times a run), and
 /// the residual χ² per degree of freedom near 1 (the noise model is honest).
-/// Mutation: the command latency taken as 0 frames: alarms on every leg
-/// within 0.1 s; the projected pose variance halved: χ²/dof 2, fails.
+/// Mutation: the command latency taken as 0 frames (MonitorConfig::new),
+/// or the projected pose variance halved (`Monitor::observation`): alarms,
+/// fails.
 #[test]
 fn the_true_model_raises_no_alarm_and_its_residuals_match_the_noise() {
     let act = Scenario::default_scenario().actuators;
@@ -88,8 +89,8 @@ fn the_true_model_raises_no_alarm_and_its_residuals_match_the_noise() {
 /// A 1 mm shift of one platform joint at t = 2 s, mid-motion: flagged on
 /// that leg and no other within 0.1 s, the change placed within a frame, and
 /// the shift estimated within 3σ (its reported 1σ) on every axis.
-/// Mutation: the change point pinned at the alarm's frame minus 0.2 s: the
-/// estimate is off by 8σ.
+/// Mutation: the change point pinned at the alarm's frame minus 0.1 s:
+/// placed at 1.91 s, fails.
 #[test]
 fn a_shifted_platform_joint_is_flagged_on_its_leg_and_sized() {
     let act = Scenario::default_scenario().actuators;
@@ -118,8 +119,8 @@ fn a_shifted_platform_joint_is_flagged_on_its_leg_and_sized() {
 /// within 3.5σ of the truth per axis (σ as reported), and the same rig's
 /// joint-limit calibration (eq. 30, 64 poses with the same pose noise)
 /// for comparison.
-/// Mutation: the drive's dead band ignored in the prediction (friction
-/// speed 0 in the model): errors of 12σ.
+/// Mutation: the dead band left out of the drive model (`LegDrive::step`):
+/// χ²/dof 52 on leg 1, fails.
 #[test]
 fn the_differential_method_recovers_the_joints_from_recorded_motion() {
     let s = Scenario::default_scenario();
