@@ -71,20 +71,103 @@ impl ActuatorModel {
     }
 }
 
-/// State of one leg's actuator.
+/// State of one actuator: a hexapod's prismatic leg (metres, m/s) or a
+/// Delta's revolute arm (radians, rad/s). Shared so both rigs step alike.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct Actuator {
-    /// Motor velocity, m/s.
+pub(crate) struct Actuator {
+    /// Motor velocity.
     speed: f64,
-    /// Motor position in leg-length units, metres.
+    /// Motor position in joint units.
     motor: f64,
-    /// Leg length, metres (what the kinematics sees).
-    length: f64,
+    /// Joint value (what the kinematics sees).
+    pub(crate) position: f64,
     /// Where the hard stops are reached this time (redrawn on each arrival).
     stop_min: f64,
     stop_max: f64,
     at_min: bool,
     at_max: bool,
+}
+
+impl Actuator {
+    /// At rest at `position`; where the stops of nominal `(min, max)` will
+    /// be met first is drawn from `rng` (the lower one first).
+    pub(crate) fn at_rest(position: f64, nominal: (f64, f64), m: &ActuatorModel, rng: &mut ChaCha8Rng) -> Self {
+        let stop_min = draw_stop(rng, m.limit_repeatability, nominal.0);
+        let stop_max = draw_stop(rng, m.limit_repeatability, nominal.1);
+        Self { speed: 0.0, motor: position, position, stop_min, stop_max, at_min: false, at_max: false }
+    }
+
+    /// One integration step of `h` seconds under `command`; a stop left is
+    /// redrawn from `rng` around its nominal `min` or `max` (the lower one first).
+    pub(crate) fn step(&mut self, m: &ActuatorModel, command: f64, h: f64, nominal: (f64, f64), rng: &mut ChaCha8Rng) {
+        // Coulomb friction as a dead band, then saturation.
+        let mag = (command.abs() - m.friction_speed).max(0.0).min(m.max_speed);
+        let target = mag.copysign(command);
+        if m.time_constant > 0.0 {
+            // Exact solution of the first-order lag over one step, for the
+            // speed and for the distance travelled.
+            let a = (-h / m.time_constant).exp();
+            self.motor += target * h + (self.speed - target) * m.time_constant * (1.0 - a);
+            self.speed = target + (self.speed - target) * a;
+        } else {
+            self.speed = target;
+            self.motor += target * h;
+        }
+        // Backlash: the joint follows the motor only once the play is taken up.
+        let half = 0.5 * m.backlash;
+        if self.motor - self.position > half {
+            self.position = self.motor - half;
+        } else if self.position - self.motor > half {
+            self.position = self.motor + half;
+        }
+        // Hard stops on the joint; the motor cannot push past them either.
+        let (stop_min, stop_max) = (self.stop_min, self.stop_max);
+        if self.position <= stop_min {
+            self.position = stop_min;
+            self.motor = self.motor.max(stop_min - half);
+            self.speed = self.speed.max(0.0);
+            self.at_min = true;
+        } else if self.position >= stop_max {
+            self.position = stop_max;
+            self.motor = self.motor.min(stop_max + half);
+            self.speed = self.speed.min(0.0);
+            self.at_max = true;
+        }
+        // Leaving a stop redraws where it will be met next time.
+        let leave_min = self.at_min && self.position > stop_min;
+        let leave_max = self.at_max && self.position < stop_max;
+        if leave_min {
+            self.at_min = false;
+            self.stop_min = draw_stop(rng, m.limit_repeatability, nominal.0);
+        }
+        if leave_max {
+            self.at_max = false;
+            self.stop_max = draw_stop(rng, m.limit_repeatability, nominal.1);
+        }
+    }
+
+    /// Which stop it is pressed against: `Some(true)` the upper one.
+    pub(crate) fn at_stop(&self) -> Option<bool> {
+        if self.at_max {
+            Some(true)
+        } else if self.at_min {
+            Some(false)
+        } else {
+            None
+        }
+    }
+}
+
+/// Where a stop of nominal position `nominal` is met on this approach, for
+/// a 1σ repeatability `sigma` (validated >= 0).
+pub(crate) fn draw_stop(rng: &mut ChaCha8Rng, sigma: f64, nominal: f64) -> f64 {
+    if sigma > 0.0 {
+        // Normal::new only fails for a negative or NaN σ, excluded by validate().
+        let n = Normal::new(0.0, sigma).unwrap_or_else(|_| unreachable_normal());
+        nominal + n.sample(rng)
+    } else {
+        nominal
+    }
 }
 
 /// The simulated robot.
@@ -131,32 +214,10 @@ impl SimulatedRobot {
         }
         let q = truth.leg_lengths(&pose);
         limits.check(&q)?;
-        let legs = std::array::from_fn(|i| Actuator {
-            speed: 0.0,
-            motor: q[i],
-            length: q[i],
-            stop_min: limits.min[i],
-            stop_max: limits.max[i],
-            at_min: false,
-            at_max: false,
-        });
-        let mut robot = Self { truth, limits, model, legs, pose, dt, time: 0.0, rng: ChaCha8Rng::seed_from_u64(seed), drifts: Vec::new() };
-        for i in 0..LEGS {
-            robot.legs[i].stop_min = robot.draw_stop(robot.limits.min[i]);
-            robot.legs[i].stop_max = robot.draw_stop(robot.limits.max[i]);
-        }
-        Ok(robot)
-    }
-
-    fn draw_stop(&mut self, nominal: f64) -> f64 {
-        let s = self.model.limit_repeatability;
-        if s > 0.0 {
-            // Normal::new only fails for a negative or NaN σ, excluded by validate().
-            let n = Normal::new(0.0, s).unwrap_or_else(|_| unreachable_normal());
-            nominal + n.sample(&mut self.rng)
-        } else {
-            nominal
-        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        // In leg order, min before max: the draws of the seed's stream.
+        let legs = std::array::from_fn(|i| Actuator::at_rest(q[i], (limits.min[i], limits.max[i]), &model, &mut rng));
+        Ok(Self { truth, limits, model, legs, pose, dt, time: 0.0, rng, drifts: Vec::new() })
     }
 
     /// Applies the six leg-velocity commands (m/s) for `duration` seconds,
@@ -209,59 +270,8 @@ impl SimulatedRobot {
     }
 
     fn step_leg(&mut self, i: usize, command: f64, h: f64) {
-        let m = self.model;
-        // Coulomb friction as a dead band, then saturation.
-        let mag = (command.abs() - m.friction_speed).max(0.0).min(m.max_speed);
-        let target = mag.copysign(command);
-        let leg = &mut self.legs[i];
-        if m.time_constant > 0.0 {
-            // Exact solution of the first-order lag over one step, for the
-            // speed and for the distance travelled.
-            let a = (-h / m.time_constant).exp();
-            leg.motor += target * h + (leg.speed - target) * m.time_constant * (1.0 - a);
-            leg.speed = target + (leg.speed - target) * a;
-        } else {
-            leg.speed = target;
-            leg.motor += target * h;
-        }
-        // Backlash: the leg follows the motor only once the play is taken up.
-        let half = 0.5 * m.backlash;
-        if leg.motor - leg.length > half {
-            leg.length = leg.motor - half;
-        } else if leg.length - leg.motor > half {
-            leg.length = leg.motor + half;
-        }
-        // Hard stops on the leg; the motor cannot push past them either.
-        let (stop_min, stop_max) = (leg.stop_min, leg.stop_max);
-        let mut arrived_min = false;
-        let mut arrived_max = false;
-        if leg.length <= stop_min {
-            leg.length = stop_min;
-            leg.motor = leg.motor.max(stop_min - half);
-            leg.speed = leg.speed.max(0.0);
-            arrived_min = !leg.at_min;
-            leg.at_min = true;
-        } else if leg.length >= stop_max {
-            leg.length = stop_max;
-            leg.motor = leg.motor.min(stop_max + half);
-            leg.speed = leg.speed.min(0.0);
-            arrived_max = !leg.at_max;
-            leg.at_max = true;
-        }
-        // Leaving a stop redraws where it will be met next time.
-        let leave_min = leg.at_min && leg.length > stop_min;
-        let leave_max = leg.at_max && leg.length < stop_max;
-        let _ = (arrived_min, arrived_max);
-        if leave_min {
-            self.legs[i].at_min = false;
-            let nominal = self.limits.min[i];
-            self.legs[i].stop_min = self.draw_stop(nominal);
-        }
-        if leave_max {
-            self.legs[i].at_max = false;
-            let nominal = self.limits.max[i];
-            self.legs[i].stop_max = self.draw_stop(nominal);
-        }
+        let nominal = (self.limits.min[i], self.limits.max[i]);
+        self.legs[i].step(&self.model, command, h, nominal, &mut self.rng);
     }
 
     /// Drives every leg to the stop named in `at_max` (true: max, false: min)
@@ -293,20 +303,12 @@ impl SimulatedRobot {
 
     /// True leg lengths (ground truth, and what encoders would read).
     pub fn leg_lengths(&self) -> [f64; LEGS] {
-        std::array::from_fn(|i| self.legs[i].length)
+        std::array::from_fn(|i| self.legs[i].position)
     }
 
     /// Which legs are pressed against a stop.
     pub fn at_stop(&self) -> [Option<bool>; LEGS] {
-        std::array::from_fn(|i| {
-            if self.legs[i].at_max {
-                Some(true)
-            } else if self.legs[i].at_min {
-                Some(false)
-            } else {
-                None
-            }
-        })
+        std::array::from_fn(|i| self.legs[i].at_stop())
     }
 
     /// Simulated time, seconds.
