@@ -11,6 +11,10 @@ pub enum KinematicsError {
     Singular { condition: f64 },
     #[error("leg {leg} length {length:.6} m is outside its limits [{min:.6}, {max:.6}] m")]
     LegOutOfLimits { leg: usize, length: f64, min: f64, max: f64 },
+    #[error("leg {leg} cannot reach the pose: the forearm's sphere misses the arm's circle (discriminant {discriminant:.3e} < 0)")]
+    Unreachable { leg: usize, discriminant: f64 },
+    #[error("arm {joint} angle {angle:.6} rad is outside its limits [{min:.6}, {max:.6}] rad")]
+    JointOutOfLimits { joint: usize, angle: f64, min: f64, max: f64 },
     #[error("expected {expected} leg values, got {got}")]
     WrongLegCount { expected: usize, got: usize },
     #[error("non-finite value in {what}")]

@@ -14,6 +14,16 @@
 //!   the mobile origin and `ω` the angular velocity, both in `m` coordinates.
 //!   A constant twist moves the pose along `fixed_from_mobile · exp(τ t)`.
 //! - Units: metres, radians, seconds. Rotations as rotation vectors u·θ.
+//! - Delta robot ([`Delta`], eq. 7-8): leg `i` has the actuator point `A_i`
+//!   and the orthonormal pair `x_i, y_i` spanning its arm's rotation plane in
+//!   the fixed frame, the nacelle point `B_i` in the mobile frame, the arm
+//!   length `l_i` and the forearm length `L_i` (metres). The joint `q_i`
+//!   (radians) puts the elbow at `C_i = A_i + l_i (cos q_i x_i + sin q_i y_i)`
+//!   (so it turns about `x_i × y_i`, `q_i = 0` along `x_i`) and the model is
+//!   `‖fRm B_i + ftm − C_i‖ = L_i`. Its IKM takes the elbow-out root (see
+//!   [`Delta::joint_angles`]); its `D_inv` is 3 x 6 on the same twists; its
+//!   nacelle only translates, so FK keeps the rotation it is given. Its
+//!   actuators' [`robot::ActuatorModel`] reads in rad and rad/s.
 //!
 //! # What it takes and gives
 //! [`GoughStewart`] gives the inverse kinematic model, the unit vectors of the
@@ -23,7 +33,12 @@
 //! joint-free calibration (eq. 30). [`robot::SimulatedRobot`] is a rig with
 //! imperfect actuators: it takes six leg-velocity commands and yields the pose
 //! a camera would see; its true parameters serve ground truth only.
+//! [`Delta`] gives the Delta robot's IKM, `D_inv` and FK; [`DeltaDesign`]
+//! builds one from its nominal dimensions placed in given sensor frames;
+//! [`SimulatedDelta`] is its rig (three arm-velocity commands in, the
+//! nacelle pose out, arms driven against their stops for calibration).
 
+mod delta;
 mod error;
 mod forward;
 mod gough_stewart;
@@ -32,6 +47,7 @@ mod mechanism;
 pub mod robot;
 pub mod se3;
 
+pub use delta::{ArmLimits, Delta, DeltaDesign, SimulatedDelta, DELTA_LEGS};
 pub use error::KinematicsError;
 pub use forward::{forward_kinematics, FkOptions, FkSolution};
 pub use gough_stewart::{GoughStewart, LegLimits};
