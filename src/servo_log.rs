@@ -84,7 +84,7 @@ pub(crate) mod tests {
         let (goal, start) = s.servo_poses();
         let mut rig = SimulatedRig::new(&s, ActuatorModel::ideal(), start, None).expect("rig");
         let mut sensor = NoisyTruthSensor::new(1e-6, 1e-6, s.camera.configuration, 9);
-        let config = ControllerConfig { gain: Gain::Constant(8.0), max_leg_speed: s.servo.max_leg_speed, limits: Some(s.nominal_limits()), ..ControllerConfig::default() };
+        let config = ControllerConfig { gain: Gain::Constant(8.0), max_leg_speed: s.servo.max_leg_speed, limits: Some(s.nominal_limits().into()), ..ControllerConfig::default() };
         let mut ctl = Controller::new(s.nominal_model(), goal, config).expect("controller");
         let lc = LoopConfig { configuration: s.camera.configuration, period: rig.period(), timeout: s.servo.timeout, stop_when_converged: true, rest_frames: 3, stall_seconds: None };
         run_servo(&mut rig, &mut sensor, &mut ctl, &Goal { fixed_from_goal: goal, true_fixed_from_goal: Some(goal) }, &lc, |_, _| {})

@@ -236,13 +236,13 @@ fn a_command_towards_a_joint_limit_stops_the_motion() {
     // A goal 0.15 m up needs legs longer than the 0.40 m stops.
     let goal = home * pose_from_vectors(Vector3::new(0.0, 0.0, 0.15), Vector3::zeros());
     assert!(gs.leg_lengths(&goal).iter().any(|&q| q > 0.40));
-    let config = ControllerConfig { limits: Some(limits), max_leg_speed: 0.05, ..Default::default() };
+    let config = ControllerConfig { limits: Some(limits.into()), max_leg_speed: 0.05, ..Default::default() };
     let r = run(&gs, &gs, goal, home, config, 0.01, 10.0);
     let last = r.commands.last().expect("frames");
-    let Status::Stopped(StopReason::LegLimit { leg, predicted, limit }) = last.status else {
+    let Status::Stopped(StopReason::LegLimit { leg, predicted, limit, unit }) = last.status else {
         panic!("expected a leg-limit stop, got {:?}", last.status);
     };
-    assert_eq!(limit, 0.40);
+    assert_eq!((limit, unit), (0.40, "m"));
     // The stop comes in the frame where the prediction crosses limit −
     // margin: past it by at most one frame's travel at the speed limit.
     assert!(predicted > 0.40 - 5e-4 && predicted <= 0.40 - 5e-4 + 0.05 * 0.01, "predicted {predicted}");
@@ -252,9 +252,9 @@ fn a_command_towards_a_joint_limit_stops_the_motion() {
     let longest = (0..LEGS).max_by(|&i, &j| q[i].total_cmp(&q[j])).unwrap_or(0);
     assert!(q.iter().all(|&v| v < 0.40 - 5e-4), "{q:?}");
     assert!((q[leg] - q[longest]).abs() < 1e-9, "leg {leg} stopped, leg {longest} longest: {q:?}");
-    println!("stopped: {} (legs {q:?})", StopReason::LegLimit { leg, predicted, limit });
+    println!("stopped: {} (legs {q:?})", StopReason::LegLimit { leg, predicted, limit, unit });
     // Latched until reset.
-    let mut ctl = Controller::new(gs.clone(), goal, ControllerConfig { limits: Some(limits), ..Default::default() }).expect("ok");
+    let mut ctl = Controller::new(gs.clone(), goal, ControllerConfig { limits: Some(limits.into()), ..Default::default() }).expect("ok");
     let pose = *r.poses.last().expect("frames");
     let first = ctl.step(Some(&pose), 0.01);
     assert!(matches!(first.status, Status::Stopped(StopReason::LegLimit { .. })));
@@ -332,7 +332,7 @@ fn bad_settings_are_refused_by_name() {
         (ControllerConfig { max_leg_speed: 0.0, ..Default::default() }, "max_leg_speed"),
         (ControllerConfig { gain: Gain::Constant(-1.0), ..Default::default() }, "gain"),
         (ControllerConfig { max_missing_frames: 0, ..Default::default() }, "max_missing_frames"),
-        (ControllerConfig { limits: Some(LegLimits::uniform(0.4, 0.3)), ..Default::default() }, "limits"),
+        (ControllerConfig { limits: Some(LegLimits::uniform(0.4, 0.3).into()), ..Default::default() }, "limits"),
     ] {
         let e = Controller::new(gs.clone(), home, cfg).expect_err(key).to_string();
         assert!(e.contains(key), "{e}");

@@ -3,23 +3,25 @@
 use std::collections::VecDeque;
 use std::fmt;
 
-use jointfree_kinematics::{GoughStewart, LegLimits, LEGS};
-use nalgebra::{Isometry3, Vector6};
+use jointfree_kinematics::{GoughStewart, LEGS};
+use nalgebra::{DMatrix, Isometry3, SMatrix, Vector6};
 
 use crate::interaction::{pbvs_twist, rotation_part, servo_error, translation_part};
+use crate::mechanism::{JointLimits, ServoModel, Task};
 use crate::{ControlError, Gain};
 
 /// Settings of [`Controller`]. `Default` is the paper's λ = 3 with the
 /// default scenario's safety limits.
 #[derive(Debug, Clone, PartialEq)]
-pub struct ControllerConfig {
+pub struct ControllerConfig<const N: usize = LEGS> {
     pub gain: Gain,
-    /// Leg-velocity saturation, m/s: a larger command is scaled down as a
-    /// whole, so the Cartesian direction (and the decoupling) is kept.
+    /// Joint-velocity saturation (m/s for legs, rad/s for arms): a larger
+    /// command is scaled down as a whole, so the Cartesian direction (and
+    /// the decoupling) is kept.
     pub max_leg_speed: f64,
     /// Joint limits of the model; `None` turns the limit stop off.
-    pub limits: Option<LegLimits>,
-    /// Distance to a limit that counts as reaching it, metres.
+    pub limits: Option<JointLimits<N>>,
+    /// Distance to a limit that counts as reaching it, in the joints' unit.
     pub limit_margin: f64,
     /// How far ahead a command is extrapolated for the limit check, in
     /// control periods (one to run it, one for the camera's latency).
@@ -32,6 +34,7 @@ pub struct ControllerConfig {
     /// Converged when, over the last `settle_frames` frames (all with a
     /// pose), the mean of ᵐt_m* and of u·θ are below these (metres,
     /// radians) and no single frame is beyond `settle_spread` times them.
+    /// A translation-only task ([`Task::Translation`]) tests ᵐt_m* alone.
     /// The mean averages the measurement noise out: near the goal the loop
     /// moves far less per frame than vision's noise.
     pub tolerance_translation: f64,
@@ -40,7 +43,7 @@ pub struct ControllerConfig {
     pub settle_spread: f64,
 }
 
-impl Default for ControllerConfig {
+impl<const N: usize> Default for ControllerConfig<N> {
     fn default() -> Self {
         Self {
             gain: Gain::Constant(3.0),
@@ -58,7 +61,7 @@ impl Default for ControllerConfig {
     }
 }
 
-impl ControllerConfig {
+impl<const N: usize> ControllerConfig<N> {
     pub fn validate(&self) -> Result<(), ControlError> {
         self.gain.validate()?;
         let bad = |key: &'static str, v: f64| ControlError::InvalidConfig { key, reason: format!("must be finite and > 0, got {v}") };
@@ -87,7 +90,7 @@ impl ControllerConfig {
             return Err(ControlError::InvalidConfig { key: "max_missing_frames", reason: "must be >= 1".into() });
         }
         if let Some(l) = &self.limits {
-            if (0..LEGS).any(|i| !(l.min[i].is_finite() && l.max[i].is_finite() && l.min[i] < l.max[i])) {
+            if (0..N).any(|i| !(l.min[i].is_finite() && l.max[i].is_finite() && l.min[i] < l.max[i])) {
                 return Err(ControlError::InvalidConfig { key: "limits", reason: format!("each min must be below its max: {l:?}") });
             }
         }
@@ -98,8 +101,9 @@ impl ControllerConfig {
 /// Why the controller stopped the legs for good (until [`Controller::reset`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum StopReason {
-    /// The command would have taken `leg` to `predicted` metres, past `limit`.
-    LegLimit { leg: usize, predicted: f64, limit: f64 },
+    /// The command would have taken joint `leg` to `predicted` (m or rad),
+    /// past `limit`.
+    LegLimit { leg: usize, predicted: f64, limit: f64, unit: &'static str },
     /// D_inv at the measured pose is too close to a singularity.
     IllConditioned { condition: f64, max: f64 },
     /// The measured pose (or what came of it) was not finite.
@@ -120,9 +124,9 @@ impl StopReason {
 impl fmt::Display for StopReason {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            StopReason::LegLimit { leg, predicted, limit } => {
+            StopReason::LegLimit { leg, predicted, limit, unit } => {
                 // Legs are numbered from 1 for people, as in every report.
-                write!(f, "leg {} would reach {predicted:.6} m, past its limit {limit:.6} m", leg + 1)
+                write!(f, "leg {} would reach {predicted:.6} {unit}, past its limit {limit:.6} {unit}", leg + 1)
             }
             StopReason::IllConditioned { condition, max } => {
                 write!(f, "D_inv condition number {condition:.1} exceeds {max:.1}")
@@ -166,9 +170,9 @@ impl Status {
 
 /// One control output.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Command {
-    /// Leg velocities to send, m/s.
-    pub q_dot: [f64; LEGS],
+pub struct Command<const N: usize = LEGS> {
+    /// Joint velocities to send (m/s for legs, rad/s for arms).
+    pub q_dot: [f64; N],
     /// The mobile-frame twist they realise in the model, (m/s, rad/s).
     pub twist: Vector6<f64>,
     /// The servo error of this frame's measurement (None without one).
@@ -177,18 +181,20 @@ pub struct Command {
     pub lambda: f64,
     /// Factor (≤ 1) the command was scaled by to respect the leg speed.
     pub saturation: f64,
-    /// Condition number of D_inv at the measured pose (NaN without one).
+    /// Condition number of D_inv at the measured pose, on the task's
+    /// columns (NaN without one).
     pub condition: f64,
-    /// Leg lengths the model gives at the measured pose (None without one).
-    pub model_leg_lengths: Option<[f64; LEGS]>,
+    /// Joint values (leg lengths, arm angles) the model gives at the
+    /// measured pose (None without one).
+    pub model_leg_lengths: Option<[f64; N]>,
     pub status: Status,
 }
 
-impl Command {
+impl<const N: usize> Command<N> {
     /// Zero leg velocities with this status.
     pub fn rest(status: Status) -> Self {
         Command {
-            q_dot: [0.0; LEGS],
+            q_dot: [0.0; N],
             twist: Vector6::zeros(),
             s: None,
             lambda: 0.0,
@@ -203,25 +209,27 @@ impl Command {
 /// Pose-based visual servoing through the differential inverse kinematic
 /// model (eq. 15): `q̇ = −λ D_inv(ᶠT_m, ξ) L⁻¹(s) s`. It takes the measured
 /// `fixed_from_mobile` (eq. 16 eye-to-hand, 17 eye-in-hand: the caller
-/// converts), so the same law serves both configurations.
+/// converts), so the same law serves both configurations. It drives any
+/// [`ServoModel`]: the Gough-Stewart platform (the default) on the full
+/// error, the Delta on its translation ([`Task`]).
 #[derive(Debug, Clone)]
-pub struct Controller {
-    model: GoughStewart,
+pub struct Controller<M = GoughStewart, const N: usize = LEGS> {
+    model: M,
     goal: Isometry3<f64>,
-    config: ControllerConfig,
+    config: ControllerConfig<N>,
     missing: usize,
     /// The servo errors of the last frames, for the convergence test.
     window: VecDeque<Vector6<f64>>,
-    last: [f64; LEGS],
+    last: [f64; N],
     last_twist: Vector6<f64>,
     stopped: Option<StopReason>,
 }
 
-impl Controller {
+impl<M: ServoModel<N>, const N: usize> Controller<M, N> {
     /// A controller of the (calibrated) `model` towards `fixed_from_goal`.
-    pub fn new(model: GoughStewart, fixed_from_goal: Isometry3<f64>, config: ControllerConfig) -> Result<Self, ControlError> {
+    pub fn new(model: M, fixed_from_goal: Isometry3<f64>, config: ControllerConfig<N>) -> Result<Self, ControlError> {
         config.validate()?;
-        if model.a.iter().chain(model.b.iter()).any(|p| !p.iter().all(|v| v.is_finite())) {
+        if !model.is_finite() {
             return Err(ControlError::NonFinite { what: "kinematic model" });
         }
         check_pose(&fixed_from_goal, "goal pose")?;
@@ -231,7 +239,7 @@ impl Controller {
             config,
             missing: 0,
             window: VecDeque::new(),
-            last: [0.0; LEGS],
+            last: [0.0; N],
             last_twist: Vector6::zeros(),
             stopped: None,
         })
@@ -249,11 +257,11 @@ impl Controller {
         Ok(())
     }
 
-    pub fn config(&self) -> &ControllerConfig {
+    pub fn config(&self) -> &ControllerConfig<N> {
         &self.config
     }
 
-    pub fn model(&self) -> &GoughStewart {
+    pub fn model(&self) -> &M {
         &self.model
     }
 
@@ -262,13 +270,13 @@ impl Controller {
         self.stopped = None;
         self.missing = 0;
         self.window.clear();
-        self.last = [0.0; LEGS];
+        self.last = [0.0; N];
         self.last_twist = Vector6::zeros();
     }
 
     /// One control period: the pose measured this frame (or None when
     /// vision found none) and the period `dt` until the next command.
-    pub fn step(&mut self, measured_fixed_from_mobile: Option<&Isometry3<f64>>, dt: f64) -> Command {
+    pub fn step(&mut self, measured_fixed_from_mobile: Option<&Isometry3<f64>>, dt: f64) -> Command<N> {
         if let Some(reason) = self.stopped {
             return Command::rest(Status::Stopped(reason));
         }
@@ -276,7 +284,7 @@ impl Controller {
             self.missing += 1;
             self.window.clear();
             if self.missing >= self.config.max_missing_frames {
-                self.last = [0.0; LEGS];
+                self.last = [0.0; N];
                 self.last_twist = Vector6::zeros();
                 return Command::rest(Status::PoseLost { missing: self.missing });
             }
@@ -291,11 +299,15 @@ impl Controller {
         }
 
         let s = servo_error(pose, &self.goal);
-        let d_inv = self.model.d_inv(pose);
-        let q_model = self.model.leg_lengths(pose);
-        let condition = condition_number(&d_inv);
+        let task = self.model.task();
         let mut cmd = Command::rest(Status::Servoing);
         cmd.s = Some(s);
+        // Out of the model's reach: as singular as it gets.
+        let (Some(d_inv), Some(q_model)) = (self.model.d_inv_at(pose), self.model.joints_at(pose)) else {
+            cmd.condition = f64::INFINITY;
+            return self.stop(cmd, StopReason::IllConditioned { condition: f64::INFINITY, max: self.config.max_condition });
+        };
+        let condition = condition_number(&d_inv, task);
         cmd.condition = condition;
         cmd.model_leg_lengths = Some(q_model);
         // NaN or infinite (singular) counts as over the threshold.
@@ -303,19 +315,31 @@ impl Controller {
             return self.stop(cmd, StopReason::IllConditioned { condition, max: self.config.max_condition });
         }
 
-        if self.is_settled(&s) {
-            self.last = [0.0; LEGS];
+        if self.is_settled(&s, task) {
+            self.last = [0.0; N];
             self.last_twist = Vector6::zeros();
             cmd.status = Status::Converged;
             return cmd;
         }
 
-        let lambda = self.config.gain.lambda(s.norm());
-        let twist = pbvs_twist(&s, lambda);
+        let (lambda, twist) = match task {
+            Task::Full => {
+                let lambda = self.config.gain.lambda(s.norm());
+                (lambda, pbvs_twist(&s, lambda))
+            }
+            Task::Translation => {
+                // The gain sees the error the loop can reduce.
+                let t = translation_part(&s);
+                let lambda = self.config.gain.lambda(t.norm());
+                let mut twist = Vector6::zeros();
+                twist.fixed_rows_mut::<3>(0).copy_from(&(t * lambda));
+                (lambda, twist)
+            }
+        };
         let q_dot = d_inv * twist;
         let peak = q_dot.amax();
         let scale = if peak > self.config.max_leg_speed { self.config.max_leg_speed / peak } else { 1.0 };
-        let q_dot: [f64; LEGS] = std::array::from_fn(|i| q_dot[i] * scale);
+        let q_dot: [f64; N] = std::array::from_fn(|i| q_dot[i] * scale);
         cmd.lambda = lambda;
         cmd.saturation = scale;
         if q_dot.iter().any(|v| !v.is_finite()) {
@@ -324,17 +348,17 @@ impl Controller {
 
         if let Some(limits) = &self.config.limits {
             let horizon = self.config.limit_lookahead_frames * dt;
-            for i in 0..LEGS {
+            for i in 0..N {
                 let predicted = q_model[i] + q_dot[i] * horizon;
                 let lo = limits.min[i] + self.config.limit_margin;
                 let hi = limits.max[i] - self.config.limit_margin;
                 // Only a leg moving towards its limit is stopped: one already
                 // inside the margin may still back away from it.
                 if q_dot[i] < 0.0 && predicted < lo {
-                    return self.stop(cmd, StopReason::LegLimit { leg: i, predicted, limit: limits.min[i] });
+                    return self.stop(cmd, StopReason::LegLimit { leg: i, predicted, limit: limits.min[i], unit: self.model.joint_unit() });
                 }
                 if q_dot[i] > 0.0 && predicted > hi {
-                    return self.stop(cmd, StopReason::LegLimit { leg: i, predicted, limit: limits.max[i] });
+                    return self.stop(cmd, StopReason::LegLimit { leg: i, predicted, limit: limits.max[i], unit: self.model.joint_unit() });
                 }
             }
         }
@@ -347,7 +371,7 @@ impl Controller {
     }
 
     /// Pushes `s` into the window and applies the convergence test.
-    fn is_settled(&mut self, s: &Vector6<f64>) -> bool {
+    fn is_settled(&mut self, s: &Vector6<f64>, task: Task) -> bool {
         let c = &self.config;
         self.window.push_back(*s);
         while self.window.len() > c.settle_frames {
@@ -358,16 +382,18 @@ impl Controller {
         }
         let (tt, tr) = (c.tolerance_translation, c.tolerance_rotation);
         let spread = c.settle_spread;
+        // A translation-only task cannot reduce the rotation: not judged.
+        let tr = if task == Task::Translation { f64::INFINITY } else { tr };
         let each = self.window.iter().all(|s| translation_part(s).norm() < spread * tt && rotation_part(s).norm() < spread * tr);
         let mean = self.window.iter().sum::<Vector6<f64>>() / self.window.len() as f64;
         each && translation_part(&mean).norm() < tt && rotation_part(&mean).norm() < tr
     }
 
-    fn stop(&mut self, mut cmd: Command, reason: StopReason) -> Command {
+    fn stop(&mut self, mut cmd: Command<N>, reason: StopReason) -> Command<N> {
         self.stopped = Some(reason);
-        self.last = [0.0; LEGS];
+        self.last = [0.0; N];
         self.last_twist = Vector6::zeros();
-        cmd.q_dot = [0.0; LEGS];
+        cmd.q_dot = [0.0; N];
         cmd.twist = Vector6::zeros();
         cmd.status = Status::Stopped(reason);
         cmd
@@ -383,9 +409,11 @@ fn check_pose(p: &Isometry3<f64>, what: &'static str) -> Result<(), ControlError
     }
 }
 
-/// 2-norm condition number, infinite when singular.
-fn condition_number(m: &nalgebra::Matrix6<f64>) -> f64 {
-    let s = m.singular_values();
+/// 2-norm condition number of D_inv on the task's columns (all six, or
+/// the translation's three), infinite when singular.
+fn condition_number<const N: usize>(m: &SMatrix<f64, N, 6>, task: Task) -> f64 {
+    let columns = if task == Task::Translation { 3 } else { 6 };
+    let s = DMatrix::from_fn(N, columns, |r, c| m[(r, c)]).singular_values();
     let (max, min) = (s.max(), s.min());
     if min > 0.0 && max.is_finite() {
         max / min

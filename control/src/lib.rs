@@ -23,15 +23,25 @@
 //! calibrated model ξ, with the gain ([`Gain`], constant or adaptive), the
 //! saturation and the safety stops (joint limits, conditioning, lost pose)
 //! in its [`Status`].
+//!
+//! The law is written once for every mechanism through [`ServoModel`]: the
+//! Gough-Stewart platform (six legs, m, m/s) drives the whole error
+//! ([`Task::Full`]); the Delta robot (three arms, rad, rad/s) cannot turn
+//! its nacelle, so it drives the translation only ([`Task::Translation`]:
+//! `τ = (λ ᵐt_m*, 0)`, the rotation part of `s` reported, never commanded,
+//! and left out of the gain and the convergence test). [`Controller`]'s
+//! defaults are the hexapod's: `Controller` is `Controller<GoughStewart, 6>`.
 
 mod controller;
 mod error;
 mod gain;
 mod interaction;
+mod mechanism;
 
 pub use controller::{Command, Controller, ControllerConfig, Status, StopReason};
 pub use error::ControlError;
 pub use gain::Gain;
+pub use mechanism::{JointLimits, ServoModel, Task};
 pub use interaction::{
     error_of, interaction_matrix, interaction_matrix_inverse, pbvs_twist, rotation_interaction,
     rotation_interaction_inverse, rotation_part, servo_error, translation_part,
@@ -39,3 +49,5 @@ pub use interaction::{
 
 #[cfg(test)]
 mod closed_loop_tests;
+#[cfg(test)]
+mod delta_tests;

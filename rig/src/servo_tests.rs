@@ -192,7 +192,7 @@ fn a_goal_past_the_joint_limits_stops_at_the_limit() {
     let far = s.fixed_from_mobile(&(s.robot.home.isometry() * jointfree_kinematics::se3::pose_from_vectors([0.0, 0.0, 0.12].into(), [0.0; 3].into())));
     let mut rig = SimulatedRig::new(&s, ActuatorModel::ideal(), start, None).expect("rig");
     let mut sensor = NoisyTruthSensor::new(0.0, 0.0, s.camera.configuration, 1);
-    let config = ControllerConfig { max_leg_speed: s.servo.max_leg_speed, limits: Some(s.nominal_limits()), ..Default::default() };
+    let config = ControllerConfig { max_leg_speed: s.servo.max_leg_speed, limits: Some(s.nominal_limits().into()), ..Default::default() };
     let mut ctl = Controller::new(s.nominal_model(), far, config).expect("controller");
     let lc = LoopConfig { configuration: s.camera.configuration, period: rig.period(), timeout: s.servo.timeout, stop_when_converged: true, rest_frames: 3, stall_seconds: None };
     let g = Goal { fixed_from_goal: far, true_fixed_from_goal: Some(far) };

@@ -18,7 +18,7 @@ use jointfree_scene::{Configuration, Scenario};
 
 fn controller(s: &Scenario) -> Controller {
     let (goal, _) = s.servo_poses();
-    let config = ControllerConfig { gain: Gain::Constant(8.0), max_leg_speed: s.servo.max_leg_speed, limits: Some(s.nominal_limits()), ..ControllerConfig::default() };
+    let config = ControllerConfig { gain: Gain::Constant(8.0), max_leg_speed: s.servo.max_leg_speed, limits: Some(s.nominal_limits().into()), ..ControllerConfig::default() };
     Controller::new(s.nominal_model(), goal, config).expect("controller")
 }
 

@@ -263,7 +263,7 @@ pub fn run(args: Args) -> Result<()> {
     let config = ControllerConfig {
         gain,
         max_leg_speed: scenario.servo.max_leg_speed,
-        limits: (!args.tuning.no_limit_stop).then_some(choice.limits),
+        limits: (!args.tuning.no_limit_stop).then_some(choice.limits.into()),
         max_condition: args.tuning.max_condition,
         max_missing_frames: args.tuning.max_missing_frames,
         tolerance_translation: args.tuning.tol_translation,
