@@ -38,7 +38,7 @@ fn servo(s: &Scenario, case: &Case) -> ServoRun {
     let config = ControllerConfig {
         gain: case.gain,
         max_leg_speed: s.servo.max_leg_speed,
-        limits: case.limits.then(|| s.nominal_limits()),
+        limits: case.limits.then(|| s.nominal_limits().into()),
         ..ControllerConfig::default()
     };
     let model = case.model.clone().unwrap_or_else(|| s.nominal_model());
@@ -206,7 +206,7 @@ fn a_goal_past_the_joint_limits_stops_at_the_limit() {
     // The robot's own stops alone keep the true margin positive: what the
     // controller promises is its model's legs outside the limit margin.
     let qm = r.records.last().and_then(|x| x.leg_lengths_model).expect("model lengths");
-    let (nominal, margin) = (s.nominal_limits(), ControllerConfig::default().limit_margin);
+    let (nominal, margin) = (s.nominal_limits(), ControllerConfig::<LEGS>::default().limit_margin);
     println!("model legs at the stop {qm:?}");
     assert!((0..LEGS).all(|i| qm[i] > nominal.min[i] + margin && qm[i] < nominal.max[i] - margin), "model legs within the margin: {qm:?}");
 }
