@@ -413,8 +413,15 @@ fn check_pose(p: &Isometry3<f64>, what: &'static str) -> Result<(), ControlError
 /// the translation's three), infinite when singular.
 fn condition_number<const N: usize>(m: &SMatrix<f64, N, 6>, task: Task) -> f64 {
     let columns = if task == Task::Translation { 3 } else { 6 };
-    let s = DMatrix::from_fn(N, columns, |r, c| m[(r, c)]).singular_values();
-    let (max, min) = (s.max(), s.min());
+    // The hexapod's square D_inv keeps the fixed-size SVD (no allocation
+    // in the loop's hot path); other shapes go through a dynamic one.
+    let (max, min) = if N == 6 && columns == 6 {
+        let s = nalgebra::Matrix6::from_fn(|r, c| m[(r, c)]).singular_values();
+        (s.max(), s.min())
+    } else {
+        let s = DMatrix::from_fn(N, columns, |r, c| m[(r, c)]).singular_values();
+        (s.max(), s.min())
+    };
     if min > 0.0 && max.is_finite() {
         max / min
     } else {
