@@ -69,12 +69,25 @@
 //!   (Gauss-Newton per leg, from a start model), with the condition number
 //!   and the weakest direction.
 //!
+//! # The Delta robot
+//! [`delta`] calibrates Clavel's Delta (`jointfree_kinematics::Delta`)
+//! from images with arms pressed against their stops
+//! ([`DeltaObservation`]: pose, covariance, which arm is at which stop).
+//! The nacelle only translates, so B_i cannot be told from the elbow: per
+//! arm the identified numbers are the elbows at the two stops in the gauge
+//! B_i = the start model's (only E^s − R0 B_i is gauge-free) and L_i, a
+//! two-sphere fit of shared radius. The arm's radius l_i and the tilt of its
+//! plane about the chord between the two elbows are not identified (nor the
+//! joint zero): [`calibrate_delta`] takes them from the CAD model. Units and
+//! the pose covariance convention are the hexapod's.
+//!
 //! `synth` (the `test-fixtures` feature) makes joint-limit data with known
 //! truth. With the `bench`
 //! feature, `bench::run` gives the solve-time figures for `jointfree
 //! bench`, beside the baselines of `baseline`.
 
 mod coupled;
+pub mod delta;
 pub mod differential;
 pub mod drive;
 mod error;
@@ -92,6 +105,7 @@ pub mod bench;
 #[cfg(any(test, feature = "test-fixtures"))]
 pub mod synth;
 
+pub use delta::{arm_through_elbows, calibrate_delta, ArmCalibration, ArmGeometry, DeltaCalibration, DeltaObservation, StopFit};
 pub use error::CalibError;
 pub use model::{
     CalibParams, CalibrationEstimate, Identifiability, ImageResidual, LegCalibration, Method, Observation, Param, Start, WeakDirection,

@@ -1,11 +1,13 @@
 //! Synthetic calibration data: the 64 joint-limit poses of a known robot,
 //! with the stops' repeatability, pose-measurement noise of a known
-//! covariance and encoder readings with offsets. For tests, benchmarks and
+//! covariance and encoder readings with offsets; and the Delta's stop
+//! images (`delta_observations`) of a known true Delta. For tests, benchmarks and
 //! the `jointfree bench` figures; the true values come with the data.
 
 use jointfree_kinematics::limits::{limit_poses, LegState};
-use jointfree_kinematics::se3::perturb_translation_rotation;
-use jointfree_kinematics::{GoughStewart, Isometry3, LegLimits, Matrix6, Vector3, LEGS};
+use jointfree_kinematics::robot::ActuatorModel;
+use jointfree_kinematics::se3::{perturb_translation_rotation, pose_from_vectors};
+use jointfree_kinematics::{ArmLimits, Delta, DeltaDesign, GoughStewart, Isometry3, LegLimits, Matrix6, SimulatedDelta, Vector3, Vector6, DELTA_LEGS, LEGS};
 use jointfree_scene::PosePerturbation;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -152,6 +154,173 @@ pub fn limit_observations(
             data.true_poses.push(pose);
             data.true_lengths.push(truth.leg_lengths(&pose));
         }
+    }
+    Ok(data)
+}
+
+/// The sample Delta of `jointfree_kinematics::delta`'s tests as drawn:
+/// base radius 0.2 m, nacelle 0.05 m, arms 0.25 m, forearms 0.6 m.
+pub fn delta_design() -> DeltaDesign {
+    DeltaDesign { base_radius: 0.2, nacelle_radius: 0.05, arm: 0.25, forearm: 0.6 }
+}
+
+/// Eye-to-hand frames of the sample Delta: the camera 1.4 m from the base
+/// and turned, the pattern offset and tilted on the nacelle
+/// (`fixed_from_base`, `mobile_from_nacelle`).
+pub fn delta_frames() -> (Isometry3<f64>, Isometry3<f64>) {
+    let fixed_from_base = pose_from_vectors(Vector3::new(0.05, -0.1, 1.4), Vector3::new(2.8, 0.3, -0.2));
+    let mobile_from_nacelle = pose_from_vectors(Vector3::new(0.01, 0.02, -0.03), Vector3::new(0.1, -0.2, 0.4));
+    (fixed_from_base, mobile_from_nacelle)
+}
+
+/// The CAD model of the sample Delta in the sensor frames, its CAD stops
+/// (0.1 to 0.9 rad on every arm) and its home pose (every arm at 0.5 rad).
+pub fn delta_cad() -> Result<(Delta, ArmLimits, Isometry3<f64>), CalibError> {
+    let (fixed_from_base, mobile_from_nacelle) = delta_frames();
+    let cad = Delta::from_design(&delta_design(), &fixed_from_base, &mobile_from_nacelle)?;
+    let home = fixed_from_base * delta_design().home(0.5)? * mobile_from_nacelle.inverse();
+    Ok((cad, ArmLimits::uniform(0.1, 0.9), home))
+}
+
+/// Manufacturing errors of a Delta (1σ, drawn independently).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DeltaErrors {
+    /// Per coordinate of A_i and B_i, metres.
+    pub points: f64,
+    /// Of each arm l_i and forearm L_i, metres.
+    pub lengths: f64,
+    /// Of each arm plane's orientation (x_i, y_i turned by a small rotation
+    /// of this 1σ per fixed-frame axis), radians.
+    pub axes: f64,
+    /// Of each stop angle, radians.
+    pub stops: f64,
+}
+
+impl Default for DeltaErrors {
+    fn default() -> Self {
+        Self { points: 3e-4, lengths: 3e-4, axes: 1e-3, stops: 2e-3 }
+    }
+}
+
+/// A true Delta: `cad` with the errors of `errors`, and its true stops.
+pub fn delta_truth(cad: &Delta, cad_limits: &ArmLimits, errors: &DeltaErrors, seed: u64) -> Result<(Delta, ArmLimits), CalibError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut v = |s: f64| Vector3::from_fn(|_, _| s * normal(&mut rng));
+    let mut t = cad.clone();
+    let mut limits = *cad_limits;
+    for i in 0..DELTA_LEGS {
+        t.a[i] += v(errors.points);
+        t.b[i] += v(errors.points);
+        let turn = nalgebra::Rotation3::new(v(errors.axes));
+        t.x[i] = turn * t.x[i];
+        t.y[i] = turn * t.y[i];
+        let d = v(errors.lengths);
+        t.arm[i] += d.x;
+        t.forearm[i] += d.y;
+        let s = v(errors.stops);
+        limits.min[i] += s.x;
+        limits.max[i] += s.y;
+    }
+    t.validate()?;
+    Ok((t, limits))
+}
+
+/// How the Delta's stop images are taken and measured.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DeltaSynthSpec {
+    /// 1σ of the angle at which a stop is met, per approach, radians.
+    pub limit_repeatability: f64,
+    /// Covariance of the pose error (δt, δθ), fixed frame; noise is drawn
+    /// from it (zero: exact poses).
+    pub pose_covariance: Matrix6<f64>,
+    /// Give each observation `pose_covariance`.
+    pub attach_covariance: bool,
+    /// The other two arms visit an n x n grid of angles while one arm is
+    /// pressed against a stop (n ≥ 3 gives ≥ 6 spread positions).
+    pub grid: usize,
+    /// Margin of that grid from the stops, radians.
+    pub margin: f64,
+    pub seed: u64,
+}
+
+impl DeltaSynthSpec {
+    /// Vision-like noise: 3 µm per axis and 30 µrad per axis, independent.
+    pub fn vision_like(seed: u64) -> Self {
+        let mut c = Matrix6::zeros();
+        for k in 0..3 {
+            c[(k, k)] = 3e-6f64.powi(2);
+            c[(k + 3, k + 3)] = 30e-6f64.powi(2);
+        }
+        Self { limit_repeatability: 4e-5, pose_covariance: c, attach_covariance: true, grid: 3, margin: 0.1, seed }
+    }
+}
+
+/// The Delta's stop images and their truth.
+#[derive(Debug, Clone)]
+pub struct DeltaSynthData {
+    pub observations: Vec<crate::DeltaObservation>,
+    /// The true poses of the same images (the true-pose floor's input).
+    pub true_poses: Vec<Isometry3<f64>>,
+    /// The true arm angles in each image.
+    pub true_angles: Vec<[f64; DELTA_LEGS]>,
+}
+
+impl DeltaSynthData {
+    /// The same images with their true poses and no covariance.
+    pub fn with_true_poses(&self) -> Vec<crate::DeltaObservation> {
+        self.observations
+            .iter()
+            .zip(&self.true_poses)
+            .map(|(o, p)| crate::DeltaObservation { fixed_from_mobile: *p, covariance: None, ..o.clone() })
+            .collect()
+    }
+}
+
+/// The calibration sequence on `truth` (stops `limits`), by
+/// [`SimulatedDelta::drive_to_stops`] from `home`: for each arm and each of
+/// its stops, the other two arms driven over a `spec.grid`² grid of angles
+/// (commands from the truth's angles, open loop); then the 8 all-stop
+/// combinations. Labels are the rig's `at_stop`; measured poses are the
+/// truth plus noise of `spec.pose_covariance`.
+pub fn delta_observations(truth: &Delta, limits: &ArmLimits, home: &Isometry3<f64>, spec: &DeltaSynthSpec) -> Result<DeltaSynthData, CalibError> {
+    let model = ActuatorModel { limit_repeatability: spec.limit_repeatability, ..ActuatorModel::ideal() };
+    let mut rig = SimulatedDelta::new(truth.clone(), *limits, model, *home, 2e-3, spec.seed)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed ^ 0x5EED_DE17A);
+    let chol = spec.pose_covariance.cholesky().map(|c| c.l()).unwrap_or_else(Matrix6::zeros);
+    let n = spec.grid.max(2);
+    let mut sequence = Vec::new();
+    for arm in 0..DELTA_LEGS {
+        for at_max in [false, true] {
+            for g in 0..n * n {
+                let mut stops = [None; DELTA_LEGS];
+                stops[arm] = Some(at_max);
+                let mut target = [0.0; DELTA_LEGS];
+                let others: Vec<usize> = (0..DELTA_LEGS).filter(|k| *k != arm).collect();
+                for (o, &k) in others.iter().enumerate() {
+                    let step = if o == 0 { g % n } else { g / n };
+                    let (lo, hi) = (limits.min[k] + spec.margin, limits.max[k] - spec.margin);
+                    target[k] = lo + (hi - lo) * step as f64 / (n - 1) as f64;
+                }
+                sequence.push((stops, target));
+            }
+        }
+    }
+    for bits in 0..8u8 {
+        sequence.push((std::array::from_fn(|i| Some(bits & (1 << i) != 0)), [0.0; DELTA_LEGS]));
+    }
+    let mut data = DeltaSynthData { observations: vec![], true_poses: vec![], true_angles: vec![] };
+    for (stops, target) in sequence {
+        let q = rig.joint_angles();
+        let moves: [f64; DELTA_LEGS] = std::array::from_fn(|i| if stops[i].is_some() { 0.0 } else { target[i] - q[i] });
+        let pose = rig.drive_to_stops(stops, moves, 1.0)?;
+        let noise = chol * Vector6::from_fn(|_, _| normal(&mut rng));
+        data.observations.push(crate::DeltaObservation {
+            fixed_from_mobile: perturb_translation_rotation(&pose, &noise),
+            covariance: spec.attach_covariance.then_some(spec.pose_covariance),
+            stops: rig.at_stop(),
+        });
+        data.true_poses.push(pose);
+        data.true_angles.push(rig.joint_angles());
     }
     Ok(data)
 }
