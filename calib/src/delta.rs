@@ -13,6 +13,12 @@
 //! is a gauge. Those come from the start (CAD) model (see
 //! [`arm_through_elbows`]).
 //!
+//! What those cost control (tests/delta.rs, sample Delta, l = 0.25 m):
+//! D_inv's rows scale as 1/l_i, so its relative error (translation
+//! columns) is δl/l (measured 1.00-1.02 δl/l for δl of 0.1-3 mm) plus
+//! 0.031 per radian of tilt about the chord (3e-5 at 1 mrad); what the data
+//! identify adds about 6e-5. A CAD l_i to 0.3 mm is a 1.2e-3 gain error.
+//!
 //! Per arm: a closed-form sphere fit (linear in (E, L² − ‖E‖²) per stop),
 //! then weighted Gauss-Newton on the 7 unknowns with analytic Jacobians; the
 //! residual variance is the pose covariance projected on the forearm plus a

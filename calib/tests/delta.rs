@@ -65,6 +65,13 @@ fn elbow_rms(e: &V7) -> f64 {
     (e.fixed_rows::<6>(0).norm_squared() / 6.0).sqrt()
 }
 
+/// Seeds 0..16, or `DELTA_SEEDS=a` for a..a + 16 (to measure the spread
+/// of the figures over other sets of data).
+fn seeds() -> std::ops::Range<u64> {
+    let a = std::env::var("DELTA_SEEDS").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    a..a + 16
+}
+
 fn mean_sd(v: &[f64]) -> (f64, f64) {
     let n = v.len() as f64;
     let m = v.iter().sum::<f64>() / n;
@@ -184,27 +191,53 @@ fn monte_carlo(seeds: std::ops::Range<u64>) -> Vec<(Case, DeltaSynthData, DeltaC
         .collect()
 }
 
-/// χ²_7 at the 0.999 level.
-const CHI2_7_999: f64 = 24.322;
+/// The CAD arm length, metres (the truth's is within a few tenths of a mm).
+fn k_arm() -> f64 {
+    delta_cad().expect("the sample design").0.arm[0]
+}
+
+/// The 0.999 bound of an arm's χ² = eᵀ C⁻¹ e (7 unknowns). C carries a
+/// variance component estimated from the arm's n − 7 = 19 degrees of freedom
+/// (26 images), so the statistic is 7·F(7, 19), not χ²_7 (0.999 quantile
+/// 24.3): its 0.999 quantile is 40.9 (from the Beta(3.5, 9.5) quantile of
+/// X / (X + 19)). Where the pose covariance dominates it tends to χ²_7,
+/// which this bound covers.
+const CHI2_7_999: f64 = 40.9;
+
+/// Two-sided 0.999 band (normal approximation, ±3.29 sd) of the sum of
+/// `arms` independent 7·F(7, dof) statistics: mean 7 dof / (dof − 2),
+/// variance 49 · 2 dof² (dof + 5) / (7 (dof − 2)² (dof − 4)) each. It also
+/// covers the sum of χ²_7 (mean 7, variance 14) where the pose covariance
+/// dominates.
+fn pooled_band(arms: usize, dof: f64) -> (f64, f64) {
+    let (n, m) = (arms as f64, 7.0 * dof / (dof - 2.0));
+    let v = 49.0 * 2.0 * dof * dof * (dof + 5.0) / (7.0 * (dof - 2.0).powi(2) * (dof - 4.0));
+    (n * m - 3.29 * (n * v).sqrt(), n * m + 3.29 * (n * v).sqrt())
+}
 
 /// Over 16 seeds (48 arms): each arm's gauge-free error (E^s − R0 B_i, L_i)
-/// against the truth within the 0.999 χ²_7 bound of its reported
-/// covariance, the pooled χ² within its two-sided 0.999 band (a covariance
-/// too small or too large fails), for the measured poses and for the
-/// true-pose floor; and the RMS elbow error against the floor's.
+/// against the truth within the 0.999 bound of eᵀC⁻¹e for its reported
+/// covariance C (7·F(7, 19): see [`CHI2_7_999`]), the pooled sum within its
+/// two-sided 0.999 band (a covariance too small or too large fails), for
+/// the measured poses and for the true-pose floor; the floor's stop scatter
+/// against the truth's; and the RMS elbow error against the floor's.
 /// Mutations: the covariance halved (`info.try_inverse()` · 0.5 in
-/// `calibrate_arm`) gives an arm χ² of 35.1 (bound 24.3): fails; the
-/// stop-scatter component dropped (`s2` · 0 in `variances`) leaves only the
-/// pose covariance: χ² 25.6, and 6e20 on the floor (no pose covariance):
-/// fails; the Jacobian's L column −0.5 for −1 (`jacobian_row`): χ² 392:
-/// fails. (A uniform scatter gain for (u·τ)² passes: χ² 360 / 336; the
-/// gain varies little over these images.)
+/// `calibrate_arm`) gives an arm's 43.7 (bound 40.9): fails; · 1.6, a
+/// pooled 230 (band 255-496): fails; the stop-scatter component dropped
+/// (`s2` · 0 in `variances`) leaves only the pose covariance: 6e20 on the
+/// floor (no pose covariance): fails; the Jacobian's L column −0.5 for −1
+/// (`jacobian_row`): 392: fails. (A uniform scatter gain for (u·τ)² passes:
+/// pooled 360; the gain varies little over these images.) Over 4 other sets
+/// of 16 seeds (`DELTA_SEEDS=16`, 32, 48, 64) the pooled sums were 344-392
+/// (floor 352-410; expected 375); the set from 32 stops at a floor arm of
+/// 43.8, about as often as 96 arms at a 0.999 bound allow (9 %).
 #[test]
 fn errors_within_their_covariance_and_near_the_floor() {
-    let runs = monte_carlo(0..16);
+    let runs = monte_carlo(seeds());
     let (mut pooled, mut pooled_floor, mut arms) = (0.0, 0.0, 0usize);
     let (mut en, mut ef, mut ln, mut lf, mut cn, mut cf) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     let mut per_seed = Vec::new();
+    let mut scatter2 = 0.0;
     for (k, _, noisy, floor) in &runs {
         let (mut sn, mut sf) = (0.0, 0.0);
         for (a, f) in noisy.arms.iter().zip(&floor.arms) {
@@ -220,15 +253,15 @@ fn errors_within_their_covariance_and_near_the_floor() {
             lf += e_f[6] * e_f[6];
             cn += (0..6).map(|j| a.covariance[(j, j)]).sum::<f64>() / 6.0;
             cf += (0..6).map(|j| f.covariance[(j, j)]).sum::<f64>() / 6.0;
+            scatter2 += f.stop_scatter.powi(2);
         }
         en += sn;
         ef += sf;
         per_seed.push((sn / sf).sqrt());
     }
-    let dof = 7.0 * arms as f64;
-    let (p, pf) = (chi2_sf(pooled, dof), chi2_sf(pooled_floor, dof));
-    println!("pooled χ² over {arms} arms: {pooled:.1} / {dof} (p {p:.3}), floor {pooled_floor:.1} (p {pf:.3})");
-    assert!((0.001..0.999).contains(&p) && (0.001..0.999).contains(&pf), "pooled χ² p-values {p:.4}, floor {pf:.4}");
+    let (lo, hi) = pooled_band(arms, 19.0);
+    println!("pooled χ² over {arms} arms: {pooled:.1}, floor {pooled_floor:.1} (0.999 band {lo:.0}-{hi:.0}; χ²_{} would give p {:.3}, {:.3})", 7 * arms, chi2_sf(pooled, 7.0 * arms as f64), chi2_sf(pooled_floor, 7.0 * arms as f64));
+    assert!((lo..hi).contains(&pooled) && (lo..hi).contains(&pooled_floor), "pooled χ² {pooled:.1}, floor {pooled_floor:.1}: band {lo:.0}-{hi:.0}");
     let n = arms as f64;
     let ratio = (en / ef).sqrt();
     let (m, sd) = mean_sd(&per_seed);
@@ -241,6 +274,13 @@ fn errors_within_their_covariance_and_near_the_floor() {
         per_seed.iter().copied().fold(0.0, f64::max)
     );
     println!("forearm RMS error {:.1} µm vs floor {:.1} µm", (ln / n).sqrt() * 1e6, (lf / n).sqrt() * 1e6);
+    // The floor's scatter component against the truth, l_i σ_q = 0.25 m ·
+    // 4e-5 rad = 10 µm: pooled over 48 arms of 19 dof its RMS has a 1σ of
+    // 2.3 %, so ±10 % is 4 sd.
+    let scatter = (scatter2 / n).sqrt();
+    let expected = k_arm() * DeltaSynthSpec::vision_like(0).limit_repeatability;
+    println!("stop scatter from the floor's residuals {:.2} µm (truth {:.2} µm)", scatter * 1e6, expected * 1e6);
+    assert!((scatter / expected - 1.0).abs() < 0.1, "stop scatter {scatter:e} m against {expected:e} m");
     // Over 5 sets of 16 seeds (0..80) the pooled ratio was 1.004, 1.064,
     // 1.185, 0.958, 1.035 (mean 1.049, sd 0.086): the limit is mean + 4 sd.
     jointfree_figures::figure!("accuracy.calib.delta.floor_ratio", ratio)
@@ -516,5 +556,72 @@ fn bad_input_is_refused_or_flagged() {
     for a in &c.arms {
         let x = chi2(&k, a);
         assert!(x <= CHI2_7_999, "arm {}: χ² {x:.1} with the bad labels", a.arm);
+    }
+}
+
+/// Correlated pose noise, as a camera gives it: depth (the camera's z, the
+/// fixed frame's) 10 µm, lateral 3 µm, rotation 30 µrad, each lateral
+/// translation correlated at 0.9 with the tilt about the other lateral axis.
+/// The weights project this covariance on each forearm; over 16 seeds every
+/// arm's error is within its 0.999 bound and the pooled χ² within its
+/// band, at 10 µm and at 1 µm stops; at 10 µm stops the stop scatter
+/// estimated beside the pose covariance is the truth's within 10 % (4 sd of
+/// the pooled estimate; measured 9.65-10.28 µm over 4 sets of 16). At 1 µm
+/// stops it reads about 3 µm: a per-arm component below its resolution
+/// (its per-arm sd is ~30 µm² here) is truncated at 0, which biases the
+/// pooled value up (with no stop scatter at all it reads 2.9 µm); the pose
+/// noise then dominates and the ratio to the floor is printed, 7-11x.
+/// Mutations: the pose covariance dropped from the weights (`pose_var` 0 in
+/// `variances`) moves the pose noise into the scatter component: 13.07 µm:
+/// fails; the covariance halved: an arm's 45.8 (bound 40.9): fails. (Its correlations
+/// dropped, a diagonal covariance, passes: on these forearms they shift the
+/// projected variances little.)
+#[test]
+fn correlated_pose_noise() {
+
+    let mut c = nalgebra::Matrix6::zeros();
+    let sd = [3e-6, 3e-6, 10e-6, 30e-6, 30e-6, 30e-6];
+    for k in 0..6 {
+        c[(k, k)] = sd[k] * sd[k];
+    }
+    // x with tilt about y, y with tilt about x (opposite sign), as PnP.
+    c[(0, 4)] = 0.9 * sd[0] * sd[4];
+    c[(4, 0)] = c[(0, 4)];
+    c[(1, 3)] = -0.9 * sd[1] * sd[3];
+    c[(3, 1)] = c[(1, 3)];
+    for (repeat, label) in [(4e-5, "10 µm stops"), (4e-6, "1 µm stops")] {
+        let (mut pooled, mut arms, mut en, mut ef, mut cn, mut cf, mut s2) = (0.0, 0usize, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for seed in seeds() {
+            let k = case(seed, &DeltaErrors::default());
+            let d = k.data(&DeltaSynthSpec { pose_covariance: c, limit_repeatability: repeat, ..DeltaSynthSpec::vision_like(seed) });
+            let noisy = k.calibrate(&d.observations);
+            let floor = k.calibrate(&d.with_true_poses());
+            for (a, f) in noisy.arms.iter().zip(&floor.arms) {
+                let x = chi2(&k, a);
+                assert!(x <= CHI2_7_999, "{label}, seed {seed}, arm {}: χ² {x:.1}", a.arm);
+                pooled += x;
+                arms += 1;
+                en += elbow_rms(&error7(&k, a)).powi(2);
+                ef += elbow_rms(&error7(&k, f)).powi(2);
+                cn += (0..6).map(|j| a.covariance[(j, j)]).sum::<f64>();
+                cf += (0..6).map(|j| f.covariance[(j, j)]).sum::<f64>();
+                s2 += a.stop_scatter.powi(2);
+            }
+        }
+        let (lo, hi) = pooled_band(arms, 19.0);
+        println!(
+            "correlated pose noise, {label}: pooled χ² {pooled:.1} (band {lo:.0}-{hi:.0}); elbow RMS {:.1} µm vs floor {:.1} µm: {:.2}x (covariances predict {:.2}x)",
+            (en / arms as f64).sqrt() * 1e6,
+            (ef / arms as f64).sqrt() * 1e6,
+            (en / ef).sqrt(),
+            (cn / cf).sqrt()
+        );
+        let scatter = (s2 / arms as f64).sqrt();
+        let truth = repeat * k_arm();
+        println!("  stop scatter estimated beside the pose covariance {:.2} µm (truth {:.2} µm)", scatter * 1e6, truth * 1e6);
+        if repeat > 1e-5 {
+            assert!((scatter / truth - 1.0).abs() < 0.1, "{label}: stop scatter {scatter:e} m against {truth:e} m");
+        }
+        assert!((lo..hi).contains(&pooled), "{label}: pooled χ² {pooled:.1}, band {lo:.0}-{hi:.0}");
     }
 }
