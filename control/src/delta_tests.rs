@@ -144,7 +144,13 @@ fn the_translation_decays_at_rate_lambda_and_the_rotation_is_left_alone() {
         let z = (1.0 + (1.0 - 4.0 * a).sqrt()) / 2.0;
         let expected = -z.ln() / period;
         println!("Delta, λ = {lambda}: fitted rate {rate:.5}, expected {expected:.5}");
-        assert!((rate / expected - 1.0).abs() < 2e-3, "λ = {lambda}: rate {rate} against {expected}");
+        jointfree_figures::figure!(format!("accuracy.control.delta.decay_rate.{lambda}"), rate)
+            .what(format!("Delta robot, translation task: fitted decay rate of ‖ᵐt_m*‖ at λ = {lambda} (period 1 ms, one frame of latency)"))
+            .unit("1/s")
+            .digits(4)
+            .at_least(expected * (1.0 - 2e-3), format!("{expected:.4} expected with the latency and a zero-order hold, within 0.2 %"))
+            .at_most(expected * (1.0 + 2e-3), format!("{expected:.4} expected with the latency and a zero-order hold, within 0.2 %"))
+            .check();
         let theta0 = rotation_part(&r.errors[0]);
         let drift = r.errors.iter().map(|s| (rotation_part(s) - theta0).norm()).fold(0.0, f64::max);
         assert!(drift < 1e-12, "the rotation error moved by {drift:e} rad");
@@ -180,7 +186,13 @@ fn a_built_delta_reaches_its_goal_under_the_adaptive_gain() {
         worst = worst.max(final_error);
         println!("seed {seed}: within 0.05 mm from {reached:?} s, true error after 8 s {:.1} µm ({:?})", final_error * 1e6, r.commands.last().map(|c| c.status));
     }
-    assert!(worst <= 5e-5, "worst true final error {worst:e} m");
+    jointfree_figures::figure!("accuracy.control.delta.final_error", worst * 1e3)
+        .what("Delta robot, CAD model on 8 built robots, drives at the arm's scale, adaptive gain, pose noise 3 µm / 30 µrad: worst true error after 8 s")
+        .unit("mm")
+        .digits(4)
+        .at_most(0.05, "the issue's goal")
+        .note("the dead band stalls the arms near the goal")
+        .check();
 }
 
 /// A goal past an arm's stop stops the loop before it gets there, naming
