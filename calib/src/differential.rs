@@ -131,7 +131,8 @@ fn solve_leg(leg: usize, points: &[Point], a0: Vector3<f64>, b0: Vector3<f64>, f
         let eig = SymmetricEigen::new(lin.info);
         let max = eig.eigenvalues.max();
         let min = eig.eigenvalues.min();
-        if !(min > max * 1e-14) {
+        // NaN counts as degenerate too.
+        if min.partial_cmp(&(max * 1e-14)) != Some(std::cmp::Ordering::Greater) {
             return Err(CalibError::Degenerate { leg, condition: if min > 0.0 { (max / min).sqrt() } else { f64::INFINITY } });
         }
         let step = -eig.eigenvectors * Matrix6::from_diagonal(&eig.eigenvalues.map(|l| 1.0 / l)) * eig.eigenvectors.transpose() * lin.gradient;

@@ -159,6 +159,9 @@ pub struct LegState {
     pub alarmed: bool,
 }
 
+/// A measured `fixed_from_mobile` with its 6x6 covariance.
+type MeasuredPose = (Isometry3<f64>, Matrix6<f64>);
+
 /// The monitor of a whole run.
 #[derive(Debug, Clone)]
 pub struct Monitor {
@@ -168,7 +171,7 @@ pub struct Monitor {
     config: MonitorConfig,
     window_frames: usize,
     commands: CommandQueue<LEGS>,
-    previous: Option<(f64, Option<(Isometry3<f64>, Matrix6<f64>)>)>,
+    previous: Option<(f64, Option<MeasuredPose>)>,
     legs: Vec<LegMonitor>,
     alarms: Vec<Alarm>,
 }

@@ -558,8 +558,8 @@ mod tests {
             let (delta, home) = sample();
             let pose = home * exp_twist(&m);
             let q = delta.joint_angles(&pose).expect("reachable");
-            for i in 0..DELTA_LEGS {
-                let c = delta.a[i] + delta.arm[i] * (q[i].cos() * delta.x[i] + q[i].sin() * delta.y[i]);
+            for (i, qi) in q.iter().enumerate() {
+                let c = delta.a[i] + delta.arm[i] * (qi.cos() * delta.x[i] + qi.sin() * delta.y[i]);
                 let b = pose.rotation * delta.b[i] + pose.translation.vector;
                 let residual = (b - c).norm() - delta.forearm[i];
                 prop_assert!(residual.abs() <= 1e-12, "leg {i}: ‖RB + t − C‖ − L = {residual:e} m");
