@@ -12,6 +12,8 @@ pub enum RenderError {
     InvalidInput { what: String, reason: String },
     #[error("image {width}x{height} exceeds the adapter's limit of {limit} pixels per side")]
     TooLarge { width: u32, height: u32, limit: u32 },
+    #[error("the Delta's arm {arm} cannot reach the pose: {reason}")]
+    Unreachable { arm: usize, reason: String },
     #[error("reading the frame back from the GPU failed: {reason}")]
     Readback { reason: String },
 }

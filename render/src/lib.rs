@@ -1,5 +1,6 @@
 //! Headless wgpu renderer of the camera images of a planar dot pattern (and
-//! of the hexapod that carries it), with exact ground truth.
+//! of the robot that carries it: the hexapod or the Delta), with exact
+//! ground truth.
 //!
 //! # Conventions
 //! - Frames: `camera` is OpenCV's (x right, y down, z forward); `pattern`
@@ -89,7 +90,7 @@ mod truth;
 pub use bench::{bench_fps, BenchFigures, BenchOptions, NaiveRenderer};
 pub use error::RenderError;
 pub use renderer::{RenderOptions, RenderedFrame, Renderer};
-pub use robot::{occluded_dots, RobotLook};
+pub use robot::{occluded_dots, DeltaLinkage, Linkage, RobotLook};
 pub use truth::{dot_truth, DotTruth, FrameTruth};
 
 pub use jointfree_scene::scenario::ImageSpec;

@@ -17,7 +17,7 @@ pub(crate) use readback::packed_width;
 use readback::{Packed, RowTargets};
 
 use crate::dot_instances::{dot_instances, footprints_overlap, DotGpu, FrameGpu};
-use crate::robot::{scene_mesh, MeshVertex};
+use crate::robot::{occluded_by, scene_mesh, solids, MeshVertex};
 use crate::sensor::{blur_weights, plate_value, SensorGpu, SensorKey};
 use crate::truth::{dot_truth, FrameTruth};
 use crate::{PatternLook, RenderError, RobotLook};
@@ -194,8 +194,10 @@ impl Renderer {
         Ok(RenderedFrame { image: img, truth })
     }
 
-    /// Base, legs, platform and pattern plate with depth: legs hide dots, and
-    /// the truth marks the hidden ones not visible.
+    /// Base, legs (a Delta's arms and forearms), platform and pattern plate
+    /// with depth: legs hide dots, and the truth marks the hidden ones not
+    /// visible. A pose the robot cannot take is an error
+    /// ([`RenderError::Unreachable`] for a Delta's arm).
     pub fn render_scene(
         &mut self,
         look: &PatternLook,
@@ -206,10 +208,12 @@ impl Renderer {
     ) -> Result<RenderedFrame, RenderError> {
         validate_frame(look, camera_from_pattern, image)?;
         robot.validate()?;
+        // One set of solids for the drawing and the truth's occlusion test.
+        let solids = solids(robot, camera_from_pattern)?;
         let instances = self.upload_dots(look, camera_from_pattern);
         let key = SensorKey::of(image, look.peak_level().max(robot.peak_level()));
         self.upload_sensor(image, key, look.plate_level, frame_index);
-        let mesh = scene_mesh(&self.camera, look, robot, camera_from_pattern, self.cull_hidden);
+        let mesh = scene_mesh(&self.camera, look, robot, &solids, camera_from_pattern, self.cull_hidden);
         if mesh.len() > self.mesh_capacity {
             self.mesh_capacity = mesh.len().next_power_of_two();
             self.mesh_buf = self.device.create_buffer(&wgpu::BufferDescriptor {
@@ -240,7 +244,7 @@ impl Renderer {
         let src = self.effects(&mut encoder, image, key);
         let img = self.read_back(encoder, key, src)?;
         let mut dots = dot_truth(&self.camera, &look.pattern, camera_from_pattern);
-        let hidden = crate::robot::occluded_dots(&look.pattern, robot, camera_from_pattern);
+        let hidden = occluded_by(&look.pattern, &solids, camera_from_pattern);
         for (d, h) in dots.iter_mut().zip(hidden) {
             d.visible &= !h;
         }
@@ -390,8 +394,9 @@ mod tests {
         let mut culled_any = false;
         for (k, base_from_platform) in poses.iter().enumerate() {
             let pose = s.camera_from_pattern(base_from_platform);
-            let full = scene_mesh(&r.camera, &look, &robot, &pose, false).len();
-            let culled = scene_mesh(&r.camera, &look, &robot, &pose, true).len();
+            let parts = solids(&robot, &pose).expect("a hexapod takes every pose");
+            let full = scene_mesh(&r.camera, &look, &robot, &parts, &pose, false).len();
+            let culled = scene_mesh(&r.camera, &look, &robot, &parts, &pose, true).len();
             culled_any |= culled < full;
             r.cull_hidden = true;
             let a = r.render_scene(&look, &robot, &pose, &spec, 3).expect("renders").image;

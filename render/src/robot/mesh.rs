@@ -1,12 +1,12 @@
 //! The scene's meshes, projected on the CPU: the plate, the platform, the
-//! base and the legs as triangles in clip coordinates (mesh.wgsl), drawn
-//! only where they face the camera, and with an ideal lens without the
-//! parts the platform provably hides.
+//! base and the rods (legs, arms, forearms) as triangles in clip
+//! coordinates (mesh.wgsl), drawn only where they face the camera, and with
+//! an ideal lens without the parts the platform provably hides.
 
 use jointfree_scene::Camera;
 use nalgebra::{Isometry3, Point3, Vector3};
 
-use super::{slabs, RobotLook, Slab};
+use super::{RobotLook, Slab, Solids};
 use crate::clip::{depth_coefficients, NEAR};
 use crate::PatternLook;
 
@@ -214,16 +214,17 @@ impl MeshBuilder<'_> {
     }
 }
 
-/// Every triangle of the scene, projected: the plate, the platform, the
-/// base and the legs (the legs' 16-gons are inscribed in their cylinders,
-/// so a dot the exact test calls visible is never touched).
+/// Every triangle of the scene, projected: the plate and `solids` (the
+/// robot's at `camera_from_pattern`, [`super::solids`]): the platform, the
+/// rods, the base (the rods' 16-gons are inscribed in their cylinders, so
+/// a dot the exact test calls visible is never touched).
 ///
-/// With an ideal lens (`cull`), a leg or the base that the platform's
+/// With an ideal lens (`cull`), a rod or the base that the platform's
 /// facing disc wholly hides is left out (see [`Occluder::hides`]): at the
 /// servo goal and home poses the base and every leg: their fragments,
 /// which the depth test would reject, and the legs' long thin triangles,
 /// which cost the rasteriser per tile they cross.
-pub(crate) fn scene_mesh(camera: &Camera, look: &PatternLook, robot: &RobotLook, camera_from_pattern: &Isometry3<f64>, cull: bool) -> Vec<MeshVertex> {
+pub(crate) fn scene_mesh(camera: &Camera, look: &PatternLook, robot: &RobotLook, solids: &Solids, camera_from_pattern: &Isometry3<f64>, cull: bool) -> Vec<MeshVertex> {
     let max_r2 = if camera.has_distortion() {
         let corners = [(-0.5, -0.5), (camera.width as f64 - 0.5, -0.5), (-0.5, camera.height as f64 - 0.5), (camera.width as f64 - 0.5, camera.height as f64 - 0.5)];
         let r2 = corners
@@ -251,19 +252,17 @@ pub(crate) fn scene_mesh(camera: &Camera, look: &PatternLook, robot: &RobotLook,
     }
     // Roughly front to back for the usual view (camera above the
     // platform), so that the depth test rejects early.
-    let [base, platform] = slabs(robot, camera_from_pattern);
-    m.slab(&platform, robot.platform_level);
-    let occluder = if cull && !camera.has_distortion() { Occluder::of(&platform) } else { None };
+    let Solids { base, platform, rods } = solids;
+    m.slab(platform, robot.platform_level);
+    let occluder = if cull && !camera.has_distortion() { Occluder::of(platform) } else { None };
     let hidden = |points: &[Vector3<f64>]| occluder.as_ref().is_some_and(|o| o.hides(points));
-    for i in 0..6 {
-        let a = robot.base_points_camera[i].coords;
-        let b = (camera_from_pattern * robot.platform_points_pattern[i]).coords;
-        if (b - a).norm() >= 1e-9 && !hidden(&cylinder_vertices(&a, &b, robot.leg_radius)) {
-            m.cylinder(&a, &b, robot.leg_radius, robot.leg_level);
+    for r in rods {
+        if (r.b - r.a).norm() >= 1e-9 && !hidden(&cylinder_vertices(&r.a, &r.b, r.radius)) {
+            m.cylinder(&r.a, &r.b, r.radius, r.level);
         }
     }
-    if !hidden(&slab_vertices(&base)) {
-        m.slab(&base, robot.base_level);
+    if !hidden(&slab_vertices(base)) {
+        m.slab(base, robot.base_level);
     }
     m.out
 }

@@ -1,11 +1,13 @@
 //! The exact occlusion test of the dots: rays from the camera centre to
-//! each dot's centre and rim, against the legs' cylinders and the base's and
-//! platform's slabs (the truth's visibility in scene renders).
+//! each dot's centre and rim, against the rods' cylinders (legs, arms,
+//! forearms) and the base's and platform's slabs (the truth's visibility in
+//! scene renders).
 
 use jointfree_scene::Pattern;
 use nalgebra::{Isometry3, Point3, Vector3};
 
-use super::{slabs, RobotLook, Slab};
+use super::{solids, RobotLook, Slab, Solids};
+use crate::RenderError;
 use crate::truth::{rim_point, RIM_SAMPLES};
 
 /// Shortest distance between segments p0-p1 and q0-q1.
@@ -79,16 +81,18 @@ fn ray_hits_slab(x: &Vector3<f64>, s: &Slab) -> bool {
     (u * t - w).norm() <= s.radius
 }
 
-/// Which dots are hidden, wholly or in part, by a leg, the base or the
-/// platform (or seen from the unprinted side): rays from the camera centre
-/// to the dot's centre and 64 rim points, tested against the exact
-/// cylinders of the legs and slabs of the base and platform.
-pub fn occluded_dots(pattern: &Pattern, robot: &RobotLook, camera_from_pattern: &Isometry3<f64>) -> Vec<bool> {
+/// Which dots are hidden, wholly or in part, by a leg (arm, forearm), the
+/// base or the platform (or seen from the unprinted side): rays from the
+/// camera centre to the dot's centre and 64 rim points, tested against the
+/// exact cylinders of the rods and slabs of the base and platform. An error
+/// where the robot cannot take the pose (a Delta's arm that cannot reach).
+pub fn occluded_dots(pattern: &Pattern, robot: &RobotLook, camera_from_pattern: &Isometry3<f64>) -> Result<Vec<bool>, RenderError> {
+    Ok(occluded_by(pattern, &solids(robot, camera_from_pattern)?, camera_from_pattern))
+}
+
+/// [`occluded_dots`] against the solids of the pose, as the mesh draws them.
+pub(crate) fn occluded_by(pattern: &Pattern, solids: &Solids, camera_from_pattern: &Isometry3<f64>) -> Vec<bool> {
     let face = pattern.viewed_from.seen_from(camera_from_pattern);
-    let [base, platform] = slabs(robot, camera_from_pattern);
-    let legs: Vec<(Vector3<f64>, Vector3<f64>)> = (0..6)
-        .map(|i| (robot.base_points_camera[i].coords, (camera_from_pattern * robot.platform_points_pattern[i]).coords))
-        .collect();
     let origin = Vector3::zeros();
     pattern
         .dots
@@ -101,7 +105,9 @@ pub fn occluded_dots(pattern: &Pattern, robot: &RobotLook, camera_from_pattern: 
             let samples = std::iter::once(centre)
                 .chain((0..RIM_SAMPLES).map(|k| rim_point(dot, camera_from_pattern, 2.0 * std::f64::consts::PI * k as f64 / RIM_SAMPLES as f64).coords));
             samples.into_iter().any(|x| {
-                legs.iter().any(|(a, b)| segment_distance(&origin, &x, a, b) < robot.leg_radius) || ray_hits_slab(&x, &base) || ray_hits_slab(&x, &platform)
+                solids.rods.iter().any(|r| segment_distance(&origin, &x, &r.a, &r.b) < r.radius)
+                    || ray_hits_slab(&x, &solids.base)
+                    || ray_hits_slab(&x, &solids.platform)
             })
         })
         .collect()
