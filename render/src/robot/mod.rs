@@ -300,8 +300,8 @@ mod tests {
     /// The Delta's rods are its kinematics: each arm l_i long from A_i,
     /// each forearm rod L_i long, the pair parallel and 2h apart, ending
     /// at B_i ± h n_i; the hexapod's are its six legs.
-    /// Mutation: the forearm rods ending at B_i without the offset fails
-    /// the end's check (3e-2 m off).
+    /// Mutation: the forearm rods ending at B_i without the offset h n_i
+    /// (`solids`) makes leg 0's first rod 0.60075 m long for 0.6: fails.
     #[test]
     fn rods_follow_the_kinematics() {
         let design = DeltaDesign { base_radius: 0.2, nacelle_radius: 0.05, arm: 0.25, forearm: 0.6 };
