@@ -153,20 +153,7 @@ fn stop_name(upper: bool) -> &'static str {
 
 fn check_inputs(obs: &[DeltaObservation]) -> Result<(), CalibError> {
     for (image, o) in obs.iter().enumerate() {
-        let p = &o.fixed_from_mobile;
-        if !(p.translation.vector.iter().all(|v| v.is_finite()) && p.rotation.coords.iter().all(|v| v.is_finite())) {
-            return Err(CalibError::NonFinite { image, what: "pose" });
-        }
-        if let Some(c) = o.covariance {
-            if c.iter().any(|v| !v.is_finite()) {
-                return Err(CalibError::NonFinite { image, what: "pose covariance" });
-            }
-            let asym = (c - c.transpose()).abs().max();
-            let eig = c.symmetric_eigenvalues();
-            if asym > 1e-9 * c.abs().max().max(1e-300) || eig.min() < -1e-9 * eig.max().abs().max(1e-300) {
-                return Err(CalibError::BadCovariance { image });
-            }
-        }
+        crate::solve::check_measured_pose(image, &o.fixed_from_mobile, o.covariance.as_ref())?;
     }
     Ok(())
 }

@@ -6,7 +6,7 @@ use std::time::Instant;
 use jointfree_kinematics::limits::LegState;
 use jointfree_kinematics::{Vector3, LEGS};
 use levenberg_marquardt::{LevenbergMarquardt, MinimizationReport};
-use nalgebra::{DMatrix, DVector, Vector6};
+use nalgebra::{DMatrix, DVector, Isometry3, Matrix6, Vector6};
 use rayon::prelude::*;
 
 use crate::linear::closed_form;
@@ -24,24 +24,30 @@ pub(crate) fn length_gradient(row: &Row, a: &Vector3<f64>, b: &Vector3<f64>) -> 
 
 pub(crate) fn check_inputs(obs: &[Observation]) -> Result<(), CalibError> {
     for (image, o) in obs.iter().enumerate() {
-        let p = &o.fixed_from_mobile;
-        if !(p.translation.vector.iter().all(|v| v.is_finite()) && p.rotation.coords.iter().all(|v| v.is_finite())) {
-            return Err(CalibError::NonFinite { image, what: "pose" });
-        }
+        check_measured_pose(image, &o.fixed_from_mobile, o.covariance.as_ref())?;
         if let Some(j) = o.joints {
             if j.iter().any(|v| !v.is_finite()) {
                 return Err(CalibError::NonFinite { image, what: "joint reading" });
             }
         }
-        if let Some(c) = o.covariance {
-            if c.iter().any(|v| !v.is_finite()) {
-                return Err(CalibError::NonFinite { image, what: "pose covariance" });
-            }
-            let asym = (c - c.transpose()).abs().max();
-            let eig = c.symmetric_eigenvalues();
-            if asym > 1e-9 * c.abs().max().max(1e-300) || eig.min() < -1e-9 * eig.max().abs().max(1e-300) {
-                return Err(CalibError::BadCovariance { image });
-            }
+    }
+    Ok(())
+}
+
+/// A measured pose is finite and its covariance, if any, a finite
+/// symmetric positive semi-definite matrix (to rounding).
+pub(crate) fn check_measured_pose(image: usize, p: &Isometry3<f64>, covariance: Option<&Matrix6<f64>>) -> Result<(), CalibError> {
+    if !(p.translation.vector.iter().all(|v| v.is_finite()) && p.rotation.coords.iter().all(|v| v.is_finite())) {
+        return Err(CalibError::NonFinite { image, what: "pose" });
+    }
+    if let Some(c) = covariance {
+        if c.iter().any(|v| !v.is_finite()) {
+            return Err(CalibError::NonFinite { image, what: "pose covariance" });
+        }
+        let asym = (c - c.transpose()).abs().max();
+        let eig = c.symmetric_eigenvalues();
+        if asym > 1e-9 * c.abs().max().max(1e-300) || eig.min() < -1e-9 * eig.max().abs().max(1e-300) {
+            return Err(CalibError::BadCovariance { image });
         }
     }
     Ok(())
