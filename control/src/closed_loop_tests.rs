@@ -62,7 +62,7 @@ fn run(model: &GoughStewart, truth: &GoughStewart, goal: Isometry3<f64>, start: 
 }
 
 /// Least-squares slope of ln(y) against t.
-fn log_slope(t: &[f64], y: &[f64]) -> f64 {
+pub(crate) fn log_slope(t: &[f64], y: &[f64]) -> f64 {
     let n = t.len() as f64;
     let ly: Vec<f64> = y.iter().map(|v| v.ln()).collect();
     let mt = t.iter().sum::<f64>() / n;

@@ -11,6 +11,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
+use crate::closed_loop_tests::log_slope;
 use crate::*;
 
 fn design() -> DeltaDesign {
@@ -98,17 +99,6 @@ fn run(model: &Delta, truth: &Delta, drives: ActuatorModel, goal: Isometry3<f64>
         }
     }
     out
-}
-
-/// Least-squares slope of ln(y) against t.
-fn log_slope(t: &[f64], y: &[f64]) -> f64 {
-    let n = t.len() as f64;
-    let ly: Vec<f64> = y.iter().map(|v| v.ln()).collect();
-    let mt = t.iter().sum::<f64>() / n;
-    let ml = ly.iter().sum::<f64>() / n;
-    let num: f64 = t.iter().zip(&ly).map(|(a, b)| (a - mt) * (b - ml)).sum();
-    let den: f64 = t.iter().map(|a| (a - mt).powi(2)).sum();
-    num / den
 }
 
 /// A start 40 mm from the goal, off every axis; the goal's orientation

@@ -499,6 +499,7 @@ impl SimulatedDelta {
 mod tests {
     use super::*;
     use crate::se3::{exp_twist, pose_distance, pose_from_vectors};
+    use crate::test_support::any_pose;
     use nalgebra::{Translation3, Vector6};
     use proptest::prelude::*;
 
@@ -527,11 +528,6 @@ mod tests {
     fn small_motion() -> impl Strategy<Value = Vector6<f64>> {
         (prop::array::uniform3(-0.05f64..0.05), prop::array::uniform3(-0.2f64..0.2))
             .prop_map(|(t, r)| Vector6::new(t[0], t[1], t[2], r[0], r[1], r[2]))
-    }
-
-    fn any_pose() -> impl Strategy<Value = Isometry3<f64>> {
-        (prop::array::uniform3(-2.0f64..2.0), prop::array::uniform3(-2.0f64..2.0))
-            .prop_map(|(t, r)| pose_from_vectors(t.into(), r.into()))
     }
 
     proptest! {

@@ -166,21 +166,16 @@ impl ParallelMechanism for GoughStewart {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::se3::{exp_twist, pose_from_vectors};
+    use crate::se3::exp_twist;
     use approx::assert_relative_eq;
     use nalgebra::Vector6;
     use proptest::prelude::*;
 
-    use crate::test_support::sample_robot;
+    use crate::test_support::{any_pose, sample_robot};
 
     fn small_motion() -> impl Strategy<Value = Vector6<f64>> {
         (prop::array::uniform3(-0.04f64..0.04), prop::array::uniform3(-0.2f64..0.2))
             .prop_map(|(t, r)| Vector6::new(t[0], t[1], t[2], r[0], r[1], r[2]))
-    }
-
-    fn any_pose() -> impl Strategy<Value = Isometry3<f64>> {
-        (prop::array::uniform3(-2.0f64..2.0), prop::array::uniform3(-2.0f64..2.0))
-            .prop_map(|(t, r)| pose_from_vectors(t.into(), r.into()))
     }
 
     proptest! {

@@ -81,4 +81,11 @@ pub(crate) mod test_support {
         let home = pose_from_vectors(Vector3::new(0.0, 0.0, 0.35), Vector3::zeros());
         (GoughStewart::new(a, b), home)
     }
+
+    /// Any pose within 2 m and 2 rad (frame changes for invariance tests).
+    pub(crate) fn any_pose() -> impl proptest::strategy::Strategy<Value = Isometry3<f64>> {
+        use proptest::prelude::*;
+        (prop::array::uniform3(-2.0f64..2.0), prop::array::uniform3(-2.0f64..2.0))
+            .prop_map(|(t, r)| pose_from_vectors(t.into(), r.into()))
+    }
 }

@@ -77,32 +77,7 @@ fn forearms_hide_dots_and_the_truth_says_so() {
     let clean = r.render_pattern(&l, &p, &exact16(), 0).expect("pattern");
     let hidden: Vec<usize> = f.truth.dots.iter().filter(|d| !d.visible).map(|d| d.id).collect();
     eprintln!("hidden dots: {hidden:?}; image {}", dump(&f.image, "delta-occlusion"));
-    let m = 65535.0;
-    for d in &f.truth.dots {
-        let dot = &l.pattern.dots[d.id];
-        if d.visible {
-            // An unhidden dot is drawn on the plate exactly as without the robot.
-            let (x0, y0, x1, y1) = window(&cam, dot, &p, 2.0);
-            for yy in y0..=y1 {
-                for xx in x0..=x1 {
-                    let (a, b) = (f.image.get(xx, yy) as i64, clean.image.get(xx, yy) as i64);
-                    assert!((a - b).abs() <= 1, "dot {} pixel ({xx}, {yy}): scene {a} vs pattern {b}", d.id);
-                }
-            }
-        } else {
-            // Hidden: wherever the forearm covers the dot's footprint the
-            // image shows neither the dot nor the plate.
-            let (x0, y0, x1, y1) = window(&cam, dot, &p, 0.0);
-            let covered = (y0..=y1)
-                .flat_map(|yy| (x0..=x1).map(move |xx| (xx, yy)))
-                .filter(|&(xx, yy)| {
-                    let v = f.image.get(xx, yy) as f64 / m;
-                    (v - l.plate_level).abs() > 0.02 && (v - l.dot_level).abs() > 0.02
-                })
-                .count();
-            assert!(covered > 0, "dot {} is marked hidden but nothing covers it", d.id);
-        }
-    }
+    assert_dots_match_their_visibility(&f, &clean, &l, &cam, &p);
     // Each rod of the parallelogram covers part of a dot: 0 and 8.
     assert!(!hidden.is_empty() && hidden.len() < 9, "a forearm should hide some dots, not all: {hidden:?}");
 }

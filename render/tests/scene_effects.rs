@@ -31,34 +31,7 @@ fn legs_hide_dots_and_the_truth_says_so() {
     let hidden: Vec<usize> = f.truth.dots.iter().filter(|d| !d.visible).map(|d| d.id).collect();
     eprintln!("hidden dots: {hidden:?}; image {}", dump(&f.image, "scene-occlusion"));
     assert!(!hidden.is_empty() && hidden.len() < 9, "a leg should hide some dots, not all: {hidden:?}");
-    let m = 65535.0;
-    for d in &f.truth.dots {
-        let (x, y) = (d.center_px.x.round() as u32, d.center_px.y.round() as u32);
-        let v = f.image.get(x, y) as f64 / m;
-        let dot = &l.pattern.dots[d.id];
-        if d.visible {
-            // An unhidden dot is drawn on the plate exactly as without the robot.
-            let (x0, y0, x1, y1) = window(&cam, dot, &p, 2.0);
-            for yy in y0..=y1 {
-                for xx in x0..=x1 {
-                    let (a, b) = (f.image.get(xx, yy) as i64, clean.image.get(xx, yy) as i64);
-                    assert!((a - b).abs() <= 1, "dot {} pixel ({xx}, {yy}): scene {a} vs pattern {b}", d.id);
-                }
-            }
-        } else {
-            // Hidden: wherever the leg covers the dot's footprint the image
-            // shows neither the dot nor the plate.
-            let (x0, y0, x1, y1) = window(&cam, dot, &p, 0.0);
-            let leg_pixels = (y0..=y1)
-                .flat_map(|yy| (x0..=x1).map(move |xx| (xx, yy)))
-                .filter(|&(xx, yy)| {
-                    let v = f.image.get(xx, yy) as f64 / m;
-                    (v - l.plate_level).abs() > 0.02 && (v - l.dot_level).abs() > 0.02
-                })
-                .count();
-            assert!(leg_pixels > 0, "dot {} is marked hidden but nothing covers it (centre grey {v:.3})", d.id);
-        }
-    }
+    assert_dots_match_their_visibility(&f, &clean, &l, &cam, &p);
 }
 
 /// Mutation: the scene cleared to the plate's grey instead of the

@@ -1,7 +1,7 @@
 //! Shared helpers of the GPU tests. A missing adapter fails the test.
 #![allow(dead_code)]
 
-use jointfree_render::{GrayImage, PatternLook, Renderer};
+use jointfree_render::{GrayImage, PatternLook, RenderedFrame, Renderer};
 use jointfree_scene::scenario::ImageSpec;
 use jointfree_scene::{Camera, Dot, Pattern, Polarity};
 use nalgebra::{Isometry3, Point2, Point3, Vector3};
@@ -88,3 +88,33 @@ pub fn dump(img: &GrayImage, name: &str) -> String {
     }
 }
 
+/// The scene's pixels against its truth's visibility: each dot the exact
+/// occlusion test calls visible is drawn as in the pattern-only render
+/// `clean` (within 1 level over its window plus 2 px), and each one it
+/// calls hidden has pixels that are neither dot nor plate (the occluder).
+pub fn assert_dots_match_their_visibility(f: &RenderedFrame, clean: &RenderedFrame, l: &PatternLook, cam: &Camera, p: &Isometry3<f64>) {
+    let m = 65535.0;
+    for d in &f.truth.dots {
+        let dot = &l.pattern.dots[d.id];
+        if d.visible {
+            let (x0, y0, x1, y1) = window(cam, dot, p, 2.0);
+            for yy in y0..=y1 {
+                for xx in x0..=x1 {
+                    let (a, b) = (f.image.get(xx, yy) as i64, clean.image.get(xx, yy) as i64);
+                    assert!((a - b).abs() <= 1, "dot {} pixel ({xx}, {yy}): scene {a} vs pattern {b}", d.id);
+                }
+            }
+        } else {
+            let (x0, y0, x1, y1) = window(cam, dot, p, 0.0);
+            let covered = (y0..=y1)
+                .flat_map(|yy| (x0..=x1).map(move |xx| (xx, yy)))
+                .filter(|&(xx, yy)| {
+                    let v = f.image.get(xx, yy) as f64 / m;
+                    (v - l.plate_level).abs() > 0.02 && (v - l.dot_level).abs() > 0.02
+                })
+                .count();
+            let centre = f.image.get(d.center_px.x.round() as u32, d.center_px.y.round() as u32) as f64 / m;
+            assert!(covered > 0, "dot {} is marked hidden but nothing covers it (centre grey {centre:.3})", d.id);
+        }
+    }
+}
