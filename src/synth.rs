@@ -180,8 +180,9 @@ pub fn write_dataset(s: &Scenario, root: &Path, options: &DatasetOptions, progre
             .collect(),
     );
     truth.write(&root.join("truth.toml")).context("writing truth.toml")?;
-    let dataset = Dataset {
+    let dataset: Dataset = Dataset {
         root: root.to_path_buf(),
+        mechanism: jointfree_scene::Mechanism::GoughStewart,
         configuration: s.camera.configuration,
         camera,
         pattern: look.pattern.clone(),

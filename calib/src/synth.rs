@@ -182,47 +182,14 @@ pub fn delta_cad() -> Result<(Delta, ArmLimits, Isometry3<f64>), CalibError> {
     Ok((cad, ArmLimits::uniform(0.1, 0.9), home))
 }
 
-/// Manufacturing errors of a Delta (1σ, drawn independently).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct DeltaErrors {
-    /// Per coordinate of A_i and B_i, metres.
-    pub points: f64,
-    /// Of each arm l_i and forearm L_i, metres.
-    pub lengths: f64,
-    /// Of each arm plane's orientation (x_i, y_i turned by a small rotation
-    /// of this 1σ per fixed-frame axis), radians.
-    pub axes: f64,
-    /// Of each stop angle, radians.
-    pub stops: f64,
-}
+/// Manufacturing errors of a Delta: kinematics' (the scenario's truth uses
+/// the same draws).
+pub use jointfree_kinematics::delta::DeltaErrors;
 
-impl Default for DeltaErrors {
-    fn default() -> Self {
-        Self { points: 3e-4, lengths: 3e-4, axes: 1e-3, stops: 2e-3 }
-    }
-}
-
-/// A true Delta: `cad` with the errors of `errors`, and its true stops.
+/// A true Delta: `cad` with the errors of `errors`, and its true stops
+/// ([`jointfree_kinematics::delta::perturbed_delta`]).
 pub fn delta_truth(cad: &Delta, cad_limits: &ArmLimits, errors: &DeltaErrors, seed: u64) -> Result<(Delta, ArmLimits), CalibError> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut v = |s: f64| Vector3::from_fn(|_, _| s * normal(&mut rng));
-    let mut t = cad.clone();
-    let mut limits = *cad_limits;
-    for i in 0..DELTA_LEGS {
-        t.a[i] += v(errors.points);
-        t.b[i] += v(errors.points);
-        let turn = nalgebra::Rotation3::new(v(errors.axes));
-        t.x[i] = turn * t.x[i];
-        t.y[i] = turn * t.y[i];
-        let d = v(errors.lengths);
-        t.arm[i] += d.x;
-        t.forearm[i] += d.y;
-        let s = v(errors.stops);
-        limits.min[i] += s.x;
-        limits.max[i] += s.y;
-    }
-    t.validate()?;
-    Ok((t, limits))
+    Ok(jointfree_kinematics::delta::perturbed_delta(cad, cad_limits, errors, seed)?)
 }
 
 /// How the Delta's stop images are taken and measured.

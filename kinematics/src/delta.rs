@@ -8,7 +8,7 @@
 //! frame) and the implicit model is `‖R B_i + t − C_i(q_i)‖ = L_i` (eq. 8).
 
 use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Matrix3x6, Translation3, Vector3};
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -344,6 +344,49 @@ impl ParallelMechanism for Delta {
             Err(_) => DMatrix::from_element(DELTA_LEGS, 6, f64::NAN),
         }
     }
+}
+
+/// Manufacturing errors of a Delta (1σ, drawn independently).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DeltaErrors {
+    /// Per coordinate of A_i and B_i, metres.
+    pub points: f64,
+    /// Of each arm l_i and forearm L_i, metres.
+    pub lengths: f64,
+    /// Of each arm plane's orientation (x_i, y_i turned by a small rotation
+    /// of this 1σ per fixed-frame axis), radians.
+    pub axes: f64,
+    /// Of each stop angle, radians.
+    pub stops: f64,
+}
+
+impl Default for DeltaErrors {
+    fn default() -> Self {
+        Self { points: 3e-4, lengths: 3e-4, axes: 1e-3, stops: 2e-3 }
+    }
+}
+
+/// A true Delta: `cad` with the errors of `errors`, and its true stops.
+pub fn perturbed_delta(cad: &Delta, cad_limits: &ArmLimits, errors: &DeltaErrors, seed: u64) -> Result<(Delta, ArmLimits), KinematicsError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut v = |s: f64| Vector3::from_fn(|_, _| s * rng.sample::<f64, _>(rand_distr::StandardNormal));
+    let mut t = cad.clone();
+    let mut limits = *cad_limits;
+    for i in 0..DELTA_LEGS {
+        t.a[i] += v(errors.points);
+        t.b[i] += v(errors.points);
+        let turn = nalgebra::Rotation3::new(v(errors.axes));
+        t.x[i] = turn * t.x[i];
+        t.y[i] = turn * t.y[i];
+        let d = v(errors.lengths);
+        t.arm[i] += d.x;
+        t.forearm[i] += d.y;
+        let s = v(errors.stops);
+        limits.min[i] += s.x;
+        limits.max[i] += s.y;
+    }
+    t.validate()?;
+    Ok((t, limits))
 }
 
 /// Joint limits of the three arms, radians.

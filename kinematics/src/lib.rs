@@ -38,7 +38,7 @@
 //! [`SimulatedDelta`] is its rig (three arm-velocity commands in, the
 //! nacelle pose out, arms driven against their stops for calibration).
 
-mod delta;
+pub mod delta;
 mod error;
 mod forward;
 mod gough_stewart;
@@ -47,7 +47,7 @@ mod mechanism;
 pub mod robot;
 pub mod se3;
 
-pub use delta::{ArmLimits, Delta, DeltaDesign, SimulatedDelta, DELTA_LEGS};
+pub use delta::{ArmLimits, Delta, DeltaDesign, DeltaErrors, SimulatedDelta, DELTA_LEGS};
 pub use error::KinematicsError;
 pub use forward::{forward_kinematics, FkOptions, FkSolution};
 pub use gough_stewart::{GoughStewart, LegLimits};

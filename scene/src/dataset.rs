@@ -11,25 +11,35 @@ use jointfree_kinematics::se3::pose_from_vectors;
 use jointfree_kinematics::{Isometry3, LEGS};
 use serde::{Deserialize, Serialize};
 
-use crate::{write_atomic, Camera, Configuration, Pattern, SceneError};
+use crate::{write_atomic, Camera, Configuration, Mechanism, Pattern, SceneError};
 
 pub const DATASET_FORMAT: &str = "jointfree-dataset/1";
 pub const TRUTH_FORMAT: &str = "jointfree-truth/1";
 pub const CALIB_FORMAT: &str = "jointfree-calib/1";
 pub const CAMERA_FORMAT: &str = "jointfree-camera/1";
 
-/// One `[[image]]` of dataset.toml.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ImageEntry {
+/// One `[[image]]` of dataset.toml, for a mechanism of `N` joints (six
+/// legs; a Delta's three arms).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImageEntry<const N: usize = LEGS> {
     /// Path relative to the data-set folder.
     pub file: String,
-    pub legs: [LegState; LEGS],
+    /// Each joint: held at its lower or upper stop, or free.
+    pub legs: [LegState; N],
     /// Encoder readings, each with an unknown offset.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub joints: Option<[f64; LEGS]>,
+    pub joints: Option<[f64; N]>,
 }
 
-impl ImageEntry {
+// What the file holds, before the joint count is checked.
+#[derive(Debug, Deserialize)]
+struct ImageEntryIn {
+    file: String,
+    legs: Vec<LegState>,
+    #[serde(default)]
+    joints: Option<Vec<f64>>,
+}
+
+impl<const N: usize> ImageEntry<N> {
     /// Whether every leg is at a limit (a joint-free calibration image).
     pub fn all_at_limits(&self) -> bool {
         self.legs.iter().all(|l| *l != LegState::Free)
@@ -52,22 +62,43 @@ struct CameraIn {
 #[derive(Debug, Deserialize)]
 struct DatasetIn {
     format: String,
+    #[serde(default)]
+    mechanism: Mechanism,
     configuration: Configuration,
     camera: CameraIn,
     pattern: toml::Value,
     #[serde(default, rename = "image")]
-    images: Vec<ImageEntry>,
+    images: Vec<ImageEntryIn>,
 }
 
-/// A data-set folder: its description and where it lives.
+/// A data-set folder: its description and where it lives. `N` is the
+/// mechanism's joint count: `Dataset` (six, a Gough-Stewart platform's) or
+/// `Dataset<3>` (a Delta's, `mechanism = "delta"`); [`dataset_mechanism`]
+/// says which a folder holds.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Dataset {
+pub struct Dataset<const N: usize = LEGS> {
     /// The folder holding dataset.toml; image paths are relative to it.
     pub root: PathBuf,
+    pub mechanism: Mechanism,
     pub configuration: Configuration,
     pub camera: Camera,
     pub pattern: Pattern,
-    pub images: Vec<ImageEntry>,
+    pub images: Vec<ImageEntry<N>>,
+}
+
+/// Which mechanism the data set at `path` (a folder or its dataset.toml) is of.
+pub fn dataset_mechanism(path: &Path) -> Result<Mechanism, SceneError> {
+    let file = if path.is_dir() { path.join("dataset.toml") } else { path.to_path_buf() };
+    crate::scenario::mechanism_of(&read_text(&file)?, &file)
+}
+
+/// Refuses a file of another mechanism than the reader's (`N` joints), naming both.
+fn check_mechanism(path: &Path, found: Mechanism, joints: usize) -> Result<(), SceneError> {
+    if found.joints() == joints {
+        return Ok(());
+    }
+    let wanted = [Mechanism::GoughStewart, Mechanism::Delta].into_iter().find(|m| m.joints() == joints).map_or("another", Mechanism::as_str);
+    Err(SceneError::invalid(path, "mechanism", format!("is a {} file ({} joints), but a {wanted} one is read here", found.as_str(), found.joints())))
 }
 
 fn parse_err(path: &Path, e: impl std::fmt::Display) -> SceneError {
@@ -101,36 +132,59 @@ impl CameraIn {
 }
 
 impl Dataset {
-    /// Reads `path`, which is a dataset.toml or the folder that holds one.
+    /// Reads a Gough-Stewart data set: `path` is a dataset.toml or the
+    /// folder that holds one (a Delta's: [`Dataset::read`] with `N` = 3).
     pub fn load(path: &Path) -> Result<Self, SceneError> {
+        Self::read(path)
+    }
+
+    /// Parses a Gough-Stewart dataset.toml's text; `file` names it in errors.
+    pub fn from_toml_str(text: &str, file: &Path, root: PathBuf) -> Result<Self, SceneError> {
+        Self::parse(text, file, root)
+    }
+}
+
+impl<const N: usize> Dataset<N> {
+    /// Reads `path`, which is a dataset.toml or the folder that holds one,
+    /// of a mechanism with `N` joints (refused, naming it, otherwise).
+    pub fn read(path: &Path) -> Result<Self, SceneError> {
         let file = if path.is_dir() { path.join("dataset.toml") } else { path.to_path_buf() };
         let text = read_text(&file)?;
         let root = file.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
-        Self::from_toml_str(&text, &file, root)
+        Self::parse(&text, &file, root)
     }
 
     /// Parses dataset.toml text; `file` names it in errors.
-    pub fn from_toml_str(text: &str, file: &Path, root: PathBuf) -> Result<Self, SceneError> {
+    pub fn parse(text: &str, file: &Path, root: PathBuf) -> Result<Self, SceneError> {
         let raw: DatasetIn = toml::from_str(text).map_err(|e| parse_err(file, e))?;
         check_format(file, &raw.format, DATASET_FORMAT)?;
+        check_mechanism(file, raw.mechanism, N)?;
         let camera = raw.camera.camera(file, "camera.")?;
         let pattern = parse_pattern(&raw.pattern, file)?;
         pattern.validate().map_err(|e| e.in_file(file, "pattern."))?;
-        for (i, im) in raw.images.iter().enumerate() {
+        let mut images = Vec::with_capacity(raw.images.len());
+        for (i, im) in raw.images.into_iter().enumerate() {
             if im.file.trim().is_empty() {
                 return Err(SceneError::invalid(file, format!("image[{i}].file"), "is empty"));
             }
-            if let Some(j) = im.joints {
-                if let Some(k) = j.iter().position(|v| !v.is_finite()) {
-                    return Err(SceneError::invalid(file, format!("image[{i}].joints[{k}]"), "must be finite"));
+            let count = |key: &str, n: usize| SceneError::invalid(file, format!("image[{i}].{key}"), format!("a {} has {N} joints, found {n} entries", raw.mechanism.as_str()));
+            let legs: [LegState; N] = im.legs.as_slice().try_into().map_err(|_| count("legs", im.legs.len()))?;
+            let joints = match im.joints {
+                None => None,
+                Some(j) => {
+                    if let Some(k) = j.iter().position(|v| !v.is_finite()) {
+                        return Err(SceneError::invalid(file, format!("image[{i}].joints[{k}]"), "must be finite"));
+                    }
+                    Some(<[f64; N]>::try_from(j.as_slice()).map_err(|_| count("joints", j.len()))?)
                 }
-            }
+            };
+            images.push(ImageEntry { file: im.file, legs, joints });
         }
-        Ok(Self { root, configuration: raw.configuration, camera, pattern, images: raw.images })
+        Ok(Self { root, mechanism: raw.mechanism, configuration: raw.configuration, camera, pattern, images })
     }
 
     /// Absolute path of an image entry.
-    pub fn image_path(&self, entry: &ImageEntry) -> PathBuf {
+    pub fn image_path(&self, entry: &ImageEntry<N>) -> PathBuf {
         self.root.join(&entry.file)
     }
 
@@ -141,7 +195,11 @@ impl Dataset {
         let c = &self.camera;
         let nums: Vec<f64> = [c.fx, c.fy, c.cx, c.cy].into_iter().chain(c.distortion).collect();
         finite(&file, "camera", &nums)?;
-        let _ = writeln!(s, "format = \"{DATASET_FORMAT}\"\nconfiguration = \"{}\"\n", self.configuration.as_str());
+        let _ = writeln!(s, "format = \"{DATASET_FORMAT}\"");
+        if !self.mechanism.is_gough_stewart() {
+            let _ = writeln!(s, "mechanism = \"{}\"", self.mechanism.as_str());
+        }
+        let _ = writeln!(s, "configuration = \"{}\"\n", self.configuration.as_str());
         let _ = writeln!(s, "[camera]\nwidth = {}\nheight = {}\nfx = {:?}\nfy = {:?}\ncx = {:?}\ncy = {:?}", c.width, c.height, c.fx, c.fy, c.cx, c.cy);
         let _ = writeln!(s, "distortion = {}\n", list(&c.distortion));
         let p = &self.pattern;
@@ -252,7 +310,9 @@ impl Truth {
 
     pub fn load(path: &Path) -> Result<Self, SceneError> {
         let file = if path.is_dir() { path.join("truth.toml") } else { path.to_path_buf() };
-        let t: Truth = toml::from_str(&read_text(&file)?).map_err(|e| parse_err(&file, e))?;
+        let text = read_text(&file)?;
+        check_mechanism(&file, crate::scenario::mechanism_of(&text, &file)?, LEGS)?;
+        let t: Truth = toml::from_str(&text).map_err(|e| parse_err(&file, e))?;
         check_format(&file, &t.format, TRUTH_FORMAT)?;
         if t.legs.len() != LEGS {
             return Err(SceneError::invalid(&file, "leg", format!("expected {LEGS} legs, found {}", t.legs.len())));
@@ -423,7 +483,9 @@ pub struct Calibration {
 
 impl Calibration {
     pub fn load(path: &Path) -> Result<Self, SceneError> {
-        let c: Calibration = toml::from_str(&read_text(path)?).map_err(|e| parse_err(path, e))?;
+        let text = read_text(path)?;
+        check_mechanism(path, crate::scenario::mechanism_of(&text, path)?, LEGS)?;
+        let c: Calibration = toml::from_str(&text).map_err(|e| parse_err(path, e))?;
         check_format(path, &c.format, CALIB_FORMAT)?;
         if c.legs.len() != LEGS {
             return Err(SceneError::invalid(path, "leg", format!("expected {LEGS} legs, found {}", c.legs.len())));
@@ -503,6 +565,7 @@ mod tests {
     fn sample() -> Dataset {
         Dataset {
             root: PathBuf::from("/tmp/x"),
+            mechanism: Mechanism::GoughStewart,
             configuration: Configuration::EyeToHand,
             camera: Camera { width: 64, height: 48, fx: 100.0, fy: 101.0, cx: 31.5, cy: 23.5, distortion: [0.01, 0.0, 0.0, 0.0, 0.0] },
             pattern: Pattern::grid(3, 0.05, 0.01, 0.015, Polarity::Dark),
@@ -549,6 +612,35 @@ mod tests {
         let text = d.to_toml_string().expect("finite").replace("fy = 101.0", "fy = nan");
         let e = Dataset::from_toml_str(&text, Path::new("dataset.toml"), d.root.clone()).expect_err("must be refused").to_string();
         assert!(e.contains("camera.fy"), "{e}");
+    }
+
+    /// Mutation: `check_mechanism` accepting any mechanism lets the
+    /// hexapod reader refuse the Delta folder only by its legs' count
+    /// (`image[0].legs`), not by its mechanism: fails.
+    #[test]
+    fn a_delta_data_set_has_three_arms_and_is_not_read_as_a_hexapod_one() {
+        let d = sample();
+        let delta = Dataset::<3> {
+            mechanism: Mechanism::Delta,
+            images: vec![ImageEntry { file: "images/stops_00.png".into(), legs: [LegState::Max, LegState::Free, LegState::Free], joints: Some([0.9, 0.3, 0.4]) }],
+            root: d.root.clone(),
+            configuration: d.configuration,
+            camera: d.camera,
+            pattern: d.pattern.clone(),
+        };
+        let text = delta.to_toml_string().expect("finite");
+        assert!(text.starts_with("format = \"jointfree-dataset/1\"\nmechanism = \"delta\"\n"), "{text}");
+        assert_eq!(Dataset::<3>::parse(&text, Path::new("dataset.toml"), d.root.clone()).expect("parses"), delta);
+        let e = Dataset::<6>::parse(&text, Path::new("x/dataset.toml"), d.root.clone()).expect_err("a Delta's").to_string();
+        assert!(e.contains("mechanism") && e.contains("delta") && e.contains("x/dataset.toml"), "{e}");
+        // A hexapod folder (no `mechanism` key) is not a Delta's either.
+        let e = Dataset::<3>::parse(&d.to_toml_string().expect("finite"), Path::new("dataset.toml"), d.root.clone()).expect_err("a hexapod's").to_string();
+        assert!(e.contains("gough-stewart"), "{e}");
+        // Four arm states where a Delta has three: named by image and key.
+        let e = Dataset::<3>::parse(&text.replace("\"max\", ", "\"max\", \"min\", "), Path::new("dataset.toml"), d.root.clone()).expect_err("4 arms").to_string();
+        assert!(e.contains("image[0].legs") && e.contains("found 4"), "{e}");
+        let e = Dataset::<3>::parse(&text.replace("joints = [0.9, ", "joints = ["), Path::new("dataset.toml"), d.root.clone()).expect_err("2 joints").to_string();
+        assert!(e.contains("image[0].joints"), "{e}");
     }
 
     #[test]

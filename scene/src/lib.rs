@@ -34,6 +34,7 @@
 
 pub mod camera;
 pub mod dataset;
+pub mod delta;
 pub mod image;
 mod error;
 pub mod pattern;
@@ -43,7 +44,7 @@ pub use camera::{invert_information, Camera, PosePerturbation};
 pub use image::GrayImage;
 pub use error::SceneError;
 pub use pattern::{Dot, Face, Pattern, Polarity};
-pub use scenario::{Configuration, Scenario};
+pub use scenario::{AnyScenario, Configuration, Mechanism, Scenario};
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same folder,
 /// synced, then renamed over the target, so a reader never sees half a file.

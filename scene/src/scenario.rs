@@ -270,6 +270,10 @@ pub struct ServoSpec {
 #[serde(deny_unknown_fields)]
 pub struct Scenario {
     pub name: String,
+    /// Always the Gough-Stewart platform here (the key's default); a
+    /// `"delta"` file is a [`crate::delta::DeltaScenario`] ([`AnyScenario`] reads either).
+    #[serde(default, skip_serializing_if = "Mechanism::is_gough_stewart")]
+    pub mechanism: Mechanism,
     pub robot: RobotSpec,
     pub camera: CameraSpec,
     pub pattern: PatternSpec,
@@ -325,6 +329,9 @@ impl Scenario {
 
     /// Parses and validates; `path` only names the source in errors.
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, SceneError> {
+        if mechanism_of(text, path)? != Mechanism::GoughStewart {
+            return Err(SceneError::invalid(path, "mechanism", "is a Delta scenario: read it as one (`AnyScenario`), not as a Gough-Stewart scenario"));
+        }
         let s: Scenario = toml::from_str(text)
             .map_err(|e| SceneError::Parse { path: path.to_path_buf(), message: e.to_string() })?;
         s.validate(path)?;
@@ -339,29 +346,13 @@ impl Scenario {
     fn validate(&self, path: &Path) -> Result<(), SceneError> {
         let bad = |key: &str, reason: String| Err(SceneError::invalid(path, key, reason));
         let r = &self.robot;
-        let positive = [
-            ("robot.base_radius", r.base_radius),
-            ("robot.platform_radius", r.platform_radius),
-            ("robot.leg_min", r.leg_min),
-            ("robot.leg_max", r.leg_max),
-            ("servo.frame_rate", self.servo.frame_rate),
-            ("servo.sim_step", self.servo.sim_step),
-            ("servo.max_leg_speed", self.servo.max_leg_speed),
-            ("servo.timeout", self.servo.timeout),
-            ("pattern.plate_level", self.pattern.plate_level + 1e-300),
-        ];
+        let positive = [("robot.base_radius", r.base_radius), ("robot.platform_radius", r.platform_radius), ("robot.leg_min", r.leg_min), ("robot.leg_max", r.leg_max)];
         for (key, v) in positive {
             if !v.is_finite() || v <= 0.0 {
                 return bad(key, format!("must be finite and > 0, got {v}"));
             }
         }
-        let non_negative = [
-            ("robot.error_sigma", r.error_sigma),
-            ("robot.limit_error_sigma", r.limit_error_sigma),
-            ("encoders.offset_sigma", self.encoders.offset_sigma),
-            ("encoders.noise_sigma", self.encoders.noise_sigma),
-        ];
-        for (key, v) in non_negative {
+        for (key, v) in [("robot.error_sigma", r.error_sigma), ("robot.limit_error_sigma", r.limit_error_sigma)] {
             if !v.is_finite() || v < 0.0 {
                 return bad(key, format!("must be finite and >= 0, got {v}"));
             }
@@ -369,49 +360,18 @@ impl Scenario {
         if r.leg_max <= r.leg_min {
             return bad("robot.leg_max", format!("must exceed robot.leg_min ({} <= {})", r.leg_max, r.leg_min));
         }
-        self.image.validate().map_err(|e| e.in_file(path, "image."))?;
-        for (key, v) in [("pattern.plate_level", self.pattern.plate_level), ("pattern.dot_level", self.pattern.dot_level)] {
-            if !(0.0..=1.0).contains(&v) {
-                return bad(key, format!("must be in [0, 1], got {v}"));
-            }
-        }
-        self.camera_model().validate().map_err(|e| e.in_file(path, "camera."))?;
-        if let Err(e) = self.actuators.validate() {
-            return bad("actuators", e.to_string());
-        }
-        let pattern = self.pattern_model().map_err(|e| e.in_file(path, "pattern."))?;
-        pattern.validate().map_err(|e| e.in_file(path, "pattern."))
-
+        validate_sensing(path, &self.camera, &self.pattern, &self.actuators, &self.image, &self.encoders, &self.servo)
     }
 
     /// The camera model.
     pub fn camera_model(&self) -> Camera {
-        let c = &self.camera;
-        Camera { width: c.width, height: c.height, fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy, distortion: c.distortion }
+        self.camera.model()
     }
 
     /// The dot pattern; the error names the key of `[pattern]` when the
     /// layout is incomplete ([`SceneError::InvalidValue`]).
     pub fn pattern_model(&self) -> Result<Pattern, SceneError> {
-        let p = &self.pattern;
-        let required = |key: &str, layout: &str| SceneError::value(key, format!("required by layout = \"{layout}\""));
-        let mut pattern = match p.layout.as_str() {
-            "grid" => {
-                let need = |name: &str, v: Option<f64>| v.ok_or_else(|| required(name, "grid"));
-                let n = p.grid_size.ok_or_else(|| required("grid_size", "grid"))?;
-                if n < 2 {
-                    return Err(SceneError::value("grid_size", format!("must be >= 2, got {n}")));
-                }
-                Pattern::grid(n, need("spacing", p.spacing)?, need("radius", p.radius)?, need("marker_radius", p.marker_radius)?, p.polarity)
-            }
-            "explicit" => {
-                let dots = p.dots.clone().ok_or_else(|| required("dots", "explicit"))?;
-                Pattern { polarity: p.polarity, viewed_from: p.viewed_from, dots }
-            }
-            other => return Err(SceneError::value("layout", format!("unknown layout {other:?}: expected \"grid\" or \"explicit\""))),
-        };
-        pattern.viewed_from = p.viewed_from;
-        Ok(pattern)
+        self.pattern.model()
     }
 
     /// The pattern, for callers after validation (which checked it).
@@ -445,18 +405,12 @@ impl Scenario {
 
     /// fixed_from_base: where the sensor's fixed frame sits on the base.
     pub fn fixed_from_base(&self) -> Isometry3<f64> {
-        match self.camera.configuration {
-            Configuration::EyeToHand => self.camera.mount.isometry().inverse(),
-            Configuration::EyeInHand => self.pattern.mount.isometry().inverse(),
-        }
+        fixed_from_base(&self.camera, &self.pattern)
     }
 
     /// platform_from_mobile: where the sensor's mobile frame sits on the platform.
     pub fn platform_from_mobile(&self) -> Isometry3<f64> {
-        match self.camera.configuration {
-            Configuration::EyeToHand => self.pattern.mount.isometry(),
-            Configuration::EyeInHand => self.camera.mount.isometry(),
-        }
+        platform_from_mobile(&self.camera, &self.pattern)
     }
 
     /// fixed_from_mobile for a platform pose base_from_platform.
@@ -518,6 +472,206 @@ impl Scenario {
         let goal = self.fixed_from_mobile(&self.servo.goal.isometry());
         // fixed_from_m = fixed_from_m* · (m_from_m*)⁻¹
         (goal, goal * self.servo.initial_error.isometry().inverse())
+    }
+}
+
+
+/// Which parallel mechanism a file describes: the top-level `mechanism` key
+/// of scenarios, data sets, truth and calibration files; a file without it
+/// is a Gough-Stewart platform's (so every older file still reads).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum Mechanism {
+    /// Six prismatic legs (joints in metres).
+    #[default]
+    #[serde(rename = "gough-stewart")]
+    GoughStewart,
+    /// Clavel's Delta: three revolute arms, parallelogram forearms (joints in radians).
+    #[serde(rename = "delta")]
+    Delta,
+}
+
+impl Mechanism {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mechanism::GoughStewart => "gough-stewart",
+            Mechanism::Delta => "delta",
+        }
+    }
+
+    /// How many actuated joints it has.
+    pub fn joints(self) -> usize {
+        match self {
+            Mechanism::GoughStewart => LEGS,
+            Mechanism::Delta => jointfree_kinematics::DELTA_LEGS,
+        }
+    }
+
+    /// The joints' unit: "m" (prismatic) or "rad" (revolute).
+    pub fn joint_unit(self) -> &'static str {
+        match self {
+            Mechanism::GoughStewart => "m",
+            Mechanism::Delta => "rad",
+        }
+    }
+
+    pub fn is_gough_stewart(&self) -> bool {
+        *self == Mechanism::GoughStewart
+    }
+}
+
+/// The `mechanism` key of a TOML document (Gough-Stewart when absent); the
+/// error names `path` and the key when it is not a known mechanism.
+pub fn mechanism_of(text: &str, path: &Path) -> Result<Mechanism, SceneError> {
+    #[derive(Deserialize)]
+    struct Peek {
+        #[serde(default)]
+        mechanism: Option<toml::Value>,
+    }
+    let peek: Peek = toml::from_str(text).map_err(|e| SceneError::Parse { path: path.to_path_buf(), message: e.to_string() })?;
+    match peek.mechanism {
+        None => Ok(Mechanism::GoughStewart),
+        Some(v) => v.clone().try_into::<Mechanism>().map_err(|_| SceneError::invalid(path, "mechanism", format!("unknown mechanism {v}: expected \"gough-stewart\" or \"delta\""))),
+    }
+}
+
+impl CameraSpec {
+    /// The camera model.
+    pub fn model(&self) -> Camera {
+        Camera { width: self.width, height: self.height, fx: self.fx, fy: self.fy, cx: self.cx, cy: self.cy, distortion: self.distortion }
+    }
+}
+
+impl PatternSpec {
+    /// The dot pattern; the error names the key of `[pattern]` when the
+    /// layout is incomplete ([`SceneError::InvalidValue`]).
+    pub fn model(&self) -> Result<Pattern, SceneError> {
+        let p = self;
+        let required = |key: &str, layout: &str| SceneError::value(key, format!("required by layout = \"{layout}\""));
+        let mut pattern = match p.layout.as_str() {
+            "grid" => {
+                let need = |name: &str, v: Option<f64>| v.ok_or_else(|| required(name, "grid"));
+                let n = p.grid_size.ok_or_else(|| required("grid_size", "grid"))?;
+                if n < 2 {
+                    return Err(SceneError::value("grid_size", format!("must be >= 2, got {n}")));
+                }
+                Pattern::grid(n, need("spacing", p.spacing)?, need("radius", p.radius)?, need("marker_radius", p.marker_radius)?, p.polarity)
+            }
+            "explicit" => {
+                let dots = p.dots.clone().ok_or_else(|| required("dots", "explicit"))?;
+                Pattern { polarity: p.polarity, viewed_from: p.viewed_from, dots }
+            }
+            other => return Err(SceneError::value("layout", format!("unknown layout {other:?}: expected \"grid\" or \"explicit\""))),
+        };
+        pattern.viewed_from = p.viewed_from;
+        Ok(pattern)
+    }
+}
+
+/// fixed_from_base of a camera and pattern mount: eye-to-hand the camera is
+/// the fixed frame, eye-in-hand the pattern (on the base).
+pub fn fixed_from_base(camera: &CameraSpec, pattern: &PatternSpec) -> Isometry3<f64> {
+    match camera.configuration {
+        Configuration::EyeToHand => camera.mount.isometry().inverse(),
+        Configuration::EyeInHand => pattern.mount.isometry().inverse(),
+    }
+}
+
+/// platform_from_mobile of a camera and pattern mount (the platform being a
+/// hexapod's platform or a Delta's nacelle).
+pub fn platform_from_mobile(camera: &CameraSpec, pattern: &PatternSpec) -> Isometry3<f64> {
+    match camera.configuration {
+        Configuration::EyeToHand => pattern.mount.isometry(),
+        Configuration::EyeInHand => camera.mount.isometry(),
+    }
+}
+
+/// The checks every mechanism's scenario shares: camera, pattern,
+/// actuators, image, encoders and the servo timing.
+pub(crate) fn validate_sensing(
+    path: &Path,
+    camera: &CameraSpec,
+    pattern: &PatternSpec,
+    actuators: &ActuatorModel,
+    image: &ImageSpec,
+    encoders: &EncoderSpec,
+    servo: &ServoSpec,
+) -> Result<(), SceneError> {
+    let bad = |key: &str, reason: String| Err(SceneError::invalid(path, key, reason));
+    let positive = [
+        ("servo.frame_rate", servo.frame_rate),
+        ("servo.sim_step", servo.sim_step),
+        ("servo.max_leg_speed", servo.max_leg_speed),
+        ("servo.timeout", servo.timeout),
+        ("pattern.plate_level", pattern.plate_level + 1e-300),
+    ];
+    for (key, v) in positive {
+        if !v.is_finite() || v <= 0.0 {
+            return bad(key, format!("must be finite and > 0, got {v}"));
+        }
+    }
+    for (key, v) in [("encoders.offset_sigma", encoders.offset_sigma), ("encoders.noise_sigma", encoders.noise_sigma)] {
+        if !v.is_finite() || v < 0.0 {
+            return bad(key, format!("must be finite and >= 0, got {v}"));
+        }
+    }
+    image.validate().map_err(|e| e.in_file(path, "image."))?;
+    for (key, v) in [("pattern.plate_level", pattern.plate_level), ("pattern.dot_level", pattern.dot_level)] {
+        if !(0.0..=1.0).contains(&v) {
+            return bad(key, format!("must be in [0, 1], got {v}"));
+        }
+    }
+    camera.model().validate().map_err(|e| e.in_file(path, "camera."))?;
+    if let Err(e) = actuators.validate() {
+        return bad("actuators", e.to_string());
+    }
+    let p = pattern.model().map_err(|e| e.in_file(path, "pattern."))?;
+    p.validate().map_err(|e| e.in_file(path, "pattern."))
+}
+
+/// A scenario of either mechanism, as the command line reads it.
+#[derive(Debug, Clone, PartialEq)]
+pub enum AnyScenario {
+    GoughStewart(Scenario),
+    Delta(crate::delta::DeltaScenario),
+}
+
+impl AnyScenario {
+    /// Reads a scenario file of either mechanism (its `mechanism` key).
+    pub fn load(path: &Path) -> Result<Self, SceneError> {
+        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io { path: path.to_path_buf(), source })?;
+        Self::from_toml_str(&text, path)
+    }
+
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, SceneError> {
+        Ok(match mechanism_of(text, path)? {
+            Mechanism::GoughStewart => AnyScenario::GoughStewart(Scenario::from_toml_str(text, path)?),
+            Mechanism::Delta => AnyScenario::Delta(crate::delta::DeltaScenario::from_toml_str(text, path)?),
+        })
+    }
+
+    /// A built-in scenario by name: `default`, `dense`, `sharp` (hexapods) or `delta`.
+    pub fn builtin(name: &str) -> Option<Self> {
+        match name {
+            "delta" => Some(AnyScenario::Delta(crate::delta::DeltaScenario::delta_scenario())),
+            other => Scenario::builtin(other).map(AnyScenario::GoughStewart),
+        }
+    }
+
+    /// The built-in names, for messages.
+    pub const BUILTIN_NAMES: [&'static str; 4] = ["default", "dense", "sharp", "delta"];
+
+    pub fn mechanism(&self) -> Mechanism {
+        match self {
+            AnyScenario::GoughStewart(_) => Mechanism::GoughStewart,
+            AnyScenario::Delta(_) => Mechanism::Delta,
+        }
+    }
+
+    pub fn name(&self) -> &str {
+        match self {
+            AnyScenario::GoughStewart(s) => &s.name,
+            AnyScenario::Delta(s) => &s.name,
+        }
     }
 }
 

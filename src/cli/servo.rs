@@ -335,8 +335,9 @@ pub fn run(args: Args) -> Result<()> {
     let mcap = match (&args.mcap, &args.live) {
         (None, None) => None,
         (path, live) => {
-            let description = Dataset {
+            let description: Dataset = Dataset {
                 root: PathBuf::from("."),
+                mechanism: jointfree_scene::Mechanism::GoughStewart,
                 configuration: conf,
                 camera: scenario.camera_model(),
                 pattern: scenario.pattern(),
