@@ -21,20 +21,33 @@ use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 use jointfree_scene::dataset::Dataset;
-use jointfree_scene::{GrayImage, Scenario};
+use jointfree_scene::{AnyScenario, GrayImage, Scenario};
 
-/// A scenario from a file, or a built-in one by name (`default`, `dense`, `sharp`).
-pub fn load_scenario(spec: Option<&Path>) -> Result<Scenario> {
+/// A scenario of either mechanism from a file, or a built-in one by name
+/// (`default`, `dense`, `sharp`, `delta`); a file of that name wins.
+pub fn load_any_scenario(spec: Option<&Path>) -> Result<AnyScenario> {
     match spec {
-        None => Ok(Scenario::default_scenario()),
+        None => Ok(AnyScenario::GoughStewart(Scenario::default_scenario())),
         Some(p) => {
-            if let Some(s) = p.to_str().and_then(Scenario::builtin) {
+            if let Some(s) = p.to_str().and_then(AnyScenario::builtin) {
                 if !p.exists() {
                     return Ok(s);
                 }
             }
-            Scenario::load(p).with_context(|| format!("loading scenario {}", p.display()))
+            AnyScenario::load(p).with_context(|| format!("loading scenario {}", p.display()))
         }
+    }
+}
+
+/// A Gough-Stewart scenario (for the commands that have no Delta path),
+/// or a refusal that says so.
+pub fn load_scenario(spec: Option<&Path>) -> Result<Scenario> {
+    match load_any_scenario(spec)? {
+        AnyScenario::GoughStewart(s) => Ok(s),
+        AnyScenario::Delta(s) => bail!(
+            "scenario {:?} is a Delta robot's: this command drives Gough-Stewart platforms only (the Delta's are `dataset`, `calibrate` and `servo`)",
+            s.name
+        ),
     }
 }
 

@@ -5,8 +5,8 @@ use anyhow::{bail, Result};
 pub struct Args {
     /// Which built-in scenario: `default` (9-dot pattern, seen through a
     /// realistic camera: blur σ 0.7 px, shot and read noise, vignetting,
-    /// 8 bits), `dense` (7x7, same camera) or `sharp` (the default rig
-    /// through an ideal lens).
+    /// 8 bits), `dense` (7x7, same camera), `sharp` (the default rig
+    /// through an ideal lens) or `delta` (a Delta robot, same camera).
     #[arg(default_value = "default")]
     name: String,
 }
@@ -16,7 +16,8 @@ pub fn run(args: Args) -> Result<()> {
         "default" => jointfree_scene::scenario::DEFAULT_SCENARIO,
         "dense" => jointfree_scene::scenario::DENSE_SCENARIO,
         "sharp" => jointfree_scene::scenario::SHARP_SCENARIO,
-        other => bail!("unknown built-in scenario {other:?}: expected `default`, `dense` or `sharp`"),
+        "delta" => jointfree_scene::delta::DELTA_SCENARIO,
+        other => bail!("unknown built-in scenario {other:?}: expected `default`, `dense`, `sharp` or `delta`"),
     };
     print!("{text}");
     Ok(())
