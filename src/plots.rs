@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, Context, Result};
-use jointfree_kinematics::{LegLimits, LEGS};
+use jointfree_kinematics::LEGS;
 use plotters::prelude::*;
 
 use jointfree_rig::{ErrorNorms, ServoRun};
@@ -28,12 +28,30 @@ struct Series {
     dashed: bool,
 }
 
+/// How a mechanism's joints are named on the plots.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Joints {
+    /// One joint: "leg", "arm".
+    pub name: &'static str,
+    /// All of them as plotted: "leg lengths", "arm angles".
+    pub quantity: &'static str,
+    pub unit: &'static str,
+    /// The joint plot's file.
+    pub file: &'static str,
+}
+
+impl Joints {
+    pub const LEGS: Joints = Joints { name: "leg", quantity: "leg lengths", unit: "m", file: "leg_lengths.png" };
+    pub const DELTA_ARMS: Joints = Joints { name: "arm", quantity: "arm angles", unit: "rad", file: "arm_angles.png" };
+}
+
 /// Writes `translation_error.png`, `rotation_error.png` (and their
-/// `*_log10.png`), `joint_errors.png` and `leg_lengths.png` into `dir`
-/// (created if needed); returns their paths.
-/// `goal_leg_lengths` are the true leg lengths at the goal (joint errors are
-/// taken against them); `limits` are drawn on the leg-length plot.
-pub fn write_servo_plots(run: &ServoRun, dir: &Path, title: &str, goal_leg_lengths: Option<[f64; LEGS]>, limits: &LegLimits) -> Result<Vec<PathBuf>> {
+/// `*_log10.png`), `joint_errors.png` and the joints against their limits
+/// (`leg_lengths.png`, a Delta's `arm_angles.png`) into `dir` (created if
+/// needed); returns their paths. `goal_joints` are the true joint values at
+/// the goal (joint errors are taken against them); `min`, `max` are the
+/// limits drawn on the joint plot.
+pub fn write_servo_plots<const N: usize>(run: &ServoRun<N>, dir: &Path, title: &str, goal_joints: Option<[f64; N]>, (min, max): (&[f64; N], &[f64; N]), joints: Joints) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating the plot folder {}", dir.display()))?;
     let records: Vec<_> = run.records.iter().chain(run.final_frame.iter()).collect();
     let norms = |true_error: bool| -> Vec<(f64, ErrorNorms)> {
@@ -98,28 +116,28 @@ pub fn write_servo_plots(run: &ServoRun, dir: &Path, title: &str, goal_leg_lengt
         out.push(p);
     }
 
-    let legs = |f: &dyn Fn(usize, &[f64; LEGS]) -> f64| -> Vec<Series> {
-        (0..LEGS)
+    let legs = |f: &dyn Fn(usize, &[f64; N]) -> f64| -> Vec<Series> {
+        (0..N)
             .map(|i| Series {
-                name: format!("leg {}", i + 1),
-                color: LEG_COLORS[i],
+                name: format!("{} {}", joints.name, i + 1),
+                color: LEG_COLORS[i % LEGS],
                 points: records.iter().filter_map(|r| r.leg_lengths_true.map(|q| (r.time, f(i, &q)))).collect(),
                 dashed: false,
             })
             .collect()
     };
-    if let Some(goal_q) = goal_leg_lengths {
+    if let Some(goal_q) = goal_joints {
         let p = dir.join("joint_errors.png");
-        line_plot(&p, &format!("{title}: joint errors q − q*"), "m", &legs(&|i, q| q[i] - goal_q[i]), &[])?;
+        line_plot(&p, &format!("{title}: joint errors q − q*"), joints.unit, &legs(&|i, q| q[i] - goal_q[i]), &[])?;
         out.push(p);
     }
-    let p = dir.join("leg_lengths.png");
+    let p = dir.join(joints.file);
     let mut bounds = Vec::new();
-    let lo = limits.min.iter().copied().fold(f64::INFINITY, f64::min);
-    let hi = limits.max.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let lo = min.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = max.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     bounds.push(("min limit".to_string(), lo));
     bounds.push(("max limit".to_string(), hi));
-    line_plot(&p, &format!("{title}: leg lengths and their limits"), "m", &legs(&|i, q| q[i]), &bounds)?;
+    line_plot(&p, &format!("{title}: {} and their limits", joints.quantity), joints.unit, &legs(&|i, q| q[i]), &bounds)?;
     out.push(p);
     Ok(out)
 }
@@ -249,7 +267,7 @@ mod tests {
         let run = crate::servo_log::tests::sample_run();
         let dir = tempfile::tempdir().expect("temp dir");
         let goal_q = s.true_model().leg_lengths(&s.servo_poses().0);
-        let files = write_servo_plots(&run, dir.path(), "test", Some(goal_q), &s.true_limits()).expect("plots");
+        let files = write_servo_plots(&run, dir.path(), "test", Some(goal_q), (&s.true_limits().min, &s.true_limits().max), Joints::LEGS).expect("plots");
         assert_eq!(files.len(), 6);
         for f in files {
             let img = image::open(&f).expect("a PNG").to_rgb8();
@@ -260,7 +278,7 @@ mod tests {
         }
         // Nothing to plot is an error that names the file, not a blank image.
         let empty = ServoRun { records: vec![], final_frame: None, ..run };
-        let e = write_servo_plots(&empty, dir.path(), "x", None, &s.true_limits()).expect_err("empty").to_string();
+        let e = write_servo_plots(&empty, dir.path(), "x", None, (&s.true_limits().min, &s.true_limits().max), Joints::LEGS).expect_err("empty").to_string();
         assert!(e.contains("translation_error.png"), "{e}");
     }
 }

@@ -4,12 +4,14 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use jointfree_kinematics::{Isometry3, LEGS};
+use jointfree_kinematics::Isometry3;
 use jointfree_rig::{status_name, ErrorNorms, ServoRun};
 
 /// The per-frame log as CSV (one header line, one row per frame; the
 /// final rest frame last with status `rest`), written atomically.
-pub fn write_csv(run: &ServoRun, path: &Path) -> Result<()> {
+/// The joint columns (`qdot0..`, `q_true0..`, `q_model0..`) are the
+/// mechanism's: six legs (m), a Delta's three arms (rad).
+pub fn write_csv<const N: usize>(run: &ServoRun<N>, path: &Path) -> Result<()> {
     let mut out = String::new();
     out.push_str("frame,time_s,status,t_err_m,r_err_rad,t_err_true_m,r_err_true_rad,lambda,saturation,condition");
     for k in ["tx", "ty", "tz", "rx", "ry", "rz"] {
@@ -18,13 +20,13 @@ pub fn write_csv(run: &ServoRun, path: &Path) -> Result<()> {
     for k in ["tx", "ty", "tz", "rx", "ry", "rz"] {
         let _ = write!(out, ",true_{k}");
     }
-    for i in 0..LEGS {
+    for i in 0..N {
         let _ = write!(out, ",qdot{i}");
     }
-    for i in 0..LEGS {
+    for i in 0..N {
         let _ = write!(out, ",q_true{i}");
     }
-    for i in 0..LEGS {
+    for i in 0..N {
         let _ = write!(out, ",q_model{i}");
     }
     out.push_str(",reproj_rms_px,vision_ms,control_us,vision_failure\n");
@@ -57,8 +59,8 @@ pub fn write_csv(run: &ServoRun, path: &Path) -> Result<()> {
         cells.extend(pose6(r.measured).into_iter().map(num));
         cells.extend(pose6(r.truth).into_iter().map(num));
         cells.extend(r.q_dot.iter().map(|v| num(Some(*v))));
-        cells.extend((0..LEGS).map(|i| num(r.leg_lengths_true.map(|q| q[i]))));
-        cells.extend((0..LEGS).map(|i| num(r.leg_lengths_model.map(|q| q[i]))));
+        cells.extend((0..N).map(|i| num(r.leg_lengths_true.map(|q| q[i]))));
+        cells.extend((0..N).map(|i| num(r.leg_lengths_model.map(|q| q[i]))));
         cells.push(num(r.reprojection_rms_px));
         cells.push(format!("{:.4}", r.vision_seconds * 1e3));
         cells.push(format!("{:.2}", r.control_seconds * 1e6));

@@ -68,7 +68,7 @@ pub use remote::RemoteRig;
 pub use sensor::{Measurement, NoisyTruthSensor, PatternSearch, PoseSensor, VisionSensor};
 pub use server::{serve_rig, RigServer, ServeOptions, ServeSummary, ServedRig, SessionEnd};
 pub use servo::{run_servo, status_name, ErrorNorms, FrameRecord, Goal, LoopConfig, Outcome, ServoRun};
-pub use sim::SimulatedRig;
+pub use sim::{SimulatedDeltaRig, SimulatedRig};
 pub use source::{FolderSource, VideoSource};
 
 #[cfg(test)]

@@ -39,9 +39,10 @@ impl Measurement {
     }
 }
 
-/// Image (or frame) → pose.
-pub trait PoseSensor {
-    fn measure(&mut self, frame: &CameraFrame) -> Measurement;
+/// Image (or frame) → pose, for frames of a mechanism with `N` joints
+/// (the sensors here measure frames of any).
+pub trait PoseSensor<const N: usize = { jointfree_kinematics::LEGS }> {
+    fn measure(&mut self, frame: &CameraFrame<N>) -> Measurement;
 }
 
 /// How [`VisionSensor`] finds the pattern in each frame.
@@ -128,8 +129,8 @@ impl VisionSensor {
     }
 }
 
-impl PoseSensor for VisionSensor {
-    fn measure(&mut self, frame: &CameraFrame) -> Measurement {
+impl<const N: usize> PoseSensor<N> for VisionSensor {
+    fn measure(&mut self, frame: &CameraFrame<N>) -> Measurement {
         let Some(image) = &frame.image else {
             return Measurement::failed("frame has no image");
         };
@@ -200,8 +201,8 @@ impl NoisyTruthSensor {
     }
 }
 
-impl PoseSensor for NoisyTruthSensor {
-    fn measure(&mut self, frame: &CameraFrame) -> Measurement {
+impl<const N: usize> PoseSensor<N> for NoisyTruthSensor {
+    fn measure(&mut self, frame: &CameraFrame<N>) -> Measurement {
         let Some(truth) = frame.truth else {
             return Measurement::failed("frame has no ground truth");
         };

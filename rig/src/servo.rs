@@ -3,7 +3,7 @@
 
 use std::time::Instant;
 
-use jointfree_control::{rotation_part, servo_error, translation_part, Command, Controller, Status, StopReason};
+use jointfree_control::{rotation_part, servo_error, translation_part, Command, Controller, ServoModel, Status, StopReason};
 use jointfree_kinematics::{Isometry3, Matrix6, Vector6, LEGS};
 use jointfree_scene::Configuration;
 
@@ -40,7 +40,7 @@ pub struct LoopConfig {
 }
 
 /// Whether the measured error made no progress over the last `window` seconds.
-fn stalled(records: &[FrameRecord], window: f64) -> bool {
+fn stalled<const N: usize>(records: &[FrameRecord<N>], window: f64) -> bool {
     let Some(now) = records.last().map(|r| r.time) else { return false };
     if now < window {
         return false;
@@ -61,9 +61,9 @@ fn stalled(records: &[FrameRecord], window: f64) -> bool {
     before_t.is_finite() && recent_t.is_finite() && recent_t > 0.99 * before_t && recent_r > 0.99 * before_r
 }
 
-/// Everything about one frame.
+/// Everything about one frame, of a mechanism with `N` joints.
 #[derive(Debug, Clone, PartialEq)]
-pub struct FrameRecord {
+pub struct FrameRecord<const N: usize = LEGS> {
     pub index: u64,
     pub time: f64,
     /// `fixed_from_mobile` as measured, and as it truly was.
@@ -73,12 +73,14 @@ pub struct FrameRecord {
     pub s: Option<Vector6<f64>>,
     pub s_true: Option<Vector6<f64>>,
     pub lambda: f64,
-    pub q_dot: [f64; LEGS],
+    /// The commanded joint velocities (m/s for legs, rad/s for arms).
+    pub q_dot: [f64; N],
     pub saturation: f64,
     pub condition: f64,
-    /// True leg lengths, and what the controller's model gives at the measured pose.
-    pub leg_lengths_true: Option<[f64; LEGS]>,
-    pub leg_lengths_model: Option<[f64; LEGS]>,
+    /// True joint values (leg lengths, arm angles), and what the
+    /// controller's model gives at the measured pose.
+    pub leg_lengths_true: Option<[f64; N]>,
+    pub leg_lengths_model: Option<[f64; N]>,
     /// The controller's status; None on the final rest frame, where no controller ran.
     pub status: Option<Status>,
     pub vision_failure: Option<String>,
@@ -157,10 +159,10 @@ impl std::fmt::Display for Outcome {
 
 /// The outcome of a run: its frames and its summary.
 #[derive(Debug, Clone)]
-pub struct ServoRun {
-    pub records: Vec<FrameRecord>,
+pub struct ServoRun<const N: usize = LEGS> {
+    pub records: Vec<FrameRecord<N>>,
     /// The frame taken after the legs came to rest.
-    pub final_frame: Option<FrameRecord>,
+    pub final_frame: Option<FrameRecord<N>>,
     /// Whether the last controlled frame was within the tolerances.
     pub converged: bool,
     /// Why the run ended.
@@ -173,12 +175,12 @@ pub struct ServoRun {
     pub wall_s: f64,
 }
 
-impl ServoRun {
-    fn first_with<T>(&self, f: impl Fn(&FrameRecord) -> Option<T>) -> Option<T> {
+impl<const N: usize> ServoRun<N> {
+    fn first_with<T>(&self, f: impl Fn(&FrameRecord<N>) -> Option<T>) -> Option<T> {
         self.records.iter().find_map(&f)
     }
 
-    fn last_with<T>(&self, f: impl Fn(&FrameRecord) -> Option<T>) -> Option<T> {
+    fn last_with<T>(&self, f: impl Fn(&FrameRecord<N>) -> Option<T>) -> Option<T> {
         self.final_frame.iter().chain(self.records.iter().rev()).find_map(&f)
     }
 
@@ -217,11 +219,20 @@ impl ServoRun {
 /// of the rig. An error does not lose the frames: it ends the run with
 /// [`Outcome::Error`] and its message. `on_frame` sees every record with
 /// its camera frame as it is made (progress, live logs), the final rest
-/// frame included.
-pub fn run_servo<R, P>(rig: &mut R, sensor: &mut P, controller: &mut Controller, goal: &Goal, config: &LoopConfig, mut on_frame: impl FnMut(&FrameRecord, &CameraFrame)) -> ServoRun
+/// frame included. The same loop drives any mechanism the controller has
+/// a [`ServoModel`] of: six legs, a Delta's three arms.
+pub fn run_servo<R, P, M, const N: usize>(
+    rig: &mut R,
+    sensor: &mut P,
+    controller: &mut Controller<M, N>,
+    goal: &Goal,
+    config: &LoopConfig,
+    mut on_frame: impl FnMut(&FrameRecord<N>, &CameraFrame<N>),
+) -> ServoRun<N>
 where
-    R: CameraSource + LegActuators + ?Sized,
-    P: PoseSensor + ?Sized,
+    R: CameraSource<N> + LegActuators<N> + ?Sized,
+    P: PoseSensor<N> + ?Sized,
+    M: ServoModel<N>,
 {
     let wall = Instant::now();
     let mut run = ServoRun {
@@ -290,11 +301,11 @@ where
     // error one stop is still tried (a rig whose camera failed may still
     // take commands); its failure is expected and not reported.
     if matches!(run.outcome, Outcome::Error(_)) {
-        let _ = rig.send(&[0.0; LEGS]);
+        let _ = rig.send(&[0.0; N]);
     } else {
         let mut rest_ok = true;
         for _ in 0..config.rest_frames.max(1) {
-            if let Err(e) = rig.send(&[0.0; LEGS]) {
+            if let Err(e) = rig.send(&[0.0; N]) {
                 run.rest_error = Some(format!("stopping the legs: {e}"));
                 rest_ok = false;
                 break;
@@ -303,7 +314,7 @@ where
         if rest_ok {
             if let Ok(frame) = rig.capture() {
                 let time = frame.timestamp - t0.unwrap_or(frame.timestamp);
-                let (record, _) = frame_step(&frame, time, sensor, None, goal, config);
+                let (record, _) = frame_step(&frame, time, sensor, None::<&mut Controller<M, N>>, goal, config);
                 on_frame(&record, &frame);
                 run.final_frame = Some(record);
             }
@@ -313,20 +324,20 @@ where
     run
 }
 
-fn unreachable_command() -> Command {
+fn unreachable_command<const N: usize>() -> Command<N> {
     // frame_step always returns a command when given a controller.
     Command::rest(Status::PoseLost { missing: 0 })
 }
 
 /// One frame: measure, control (when a controller is given), record.
-fn frame_step<P: PoseSensor + ?Sized>(
-    frame: &CameraFrame,
+fn frame_step<P: PoseSensor<N> + ?Sized, M: ServoModel<N>, const N: usize>(
+    frame: &CameraFrame<N>,
     time: f64,
     sensor: &mut P,
-    controller: Option<&mut Controller>,
+    controller: Option<&mut Controller<M, N>>,
     goal: &Goal,
     config: &LoopConfig,
-) -> (FrameRecord, Option<Command>) {
+) -> (FrameRecord<N>, Option<Command<N>>) {
     let tv = Instant::now();
     let m = sensor.measure(frame);
     let vision_seconds = tv.elapsed().as_secs_f64();
@@ -348,7 +359,7 @@ fn frame_step<P: PoseSensor + ?Sized>(
         s: cmd.and_then(|c| c.s).or_else(|| measured.map(|p| servo_error(&p, &goal.fixed_from_goal))),
         s_true,
         lambda: cmd.map_or(0.0, |c| c.lambda),
-        q_dot: cmd.map_or([0.0; LEGS], |c| c.q_dot),
+        q_dot: cmd.map_or([0.0; N], |c| c.q_dot),
         saturation: cmd.map_or(1.0, |c| c.saturation),
         condition: cmd.map_or(f64::NAN, |c| c.condition),
         leg_lengths_true: frame.truth.map(|t| t.leg_lengths),
@@ -365,6 +376,6 @@ fn frame_step<P: PoseSensor + ?Sized>(
 }
 
 /// The record's status name; `rest` for the frame after the run.
-pub fn status_name(r: &FrameRecord) -> &'static str {
+pub fn status_name<const N: usize>(r: &FrameRecord<N>) -> &'static str {
     r.status.as_ref().map_or("rest", Status::as_str)
 }

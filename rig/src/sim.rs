@@ -1,12 +1,13 @@
-//! The simulated rig: the scenario's true robot, seen by the renderer.
+//! The simulated rigs: the scenario's true robot (a hexapod, a Delta), seen by the renderer.
 
 use std::collections::VecDeque;
 use std::time::Instant;
 
 use jointfree_kinematics::robot::{ActuatorModel, Drift, SimulatedRobot};
-use jointfree_kinematics::{Isometry3, LEGS};
+use jointfree_kinematics::{Isometry3, SimulatedDelta, DELTA_LEGS, LEGS};
 use jointfree_render::{PatternLook, Renderer, RobotLook};
 use jointfree_scene::scenario::ImageSpec;
+use jointfree_scene::delta::DeltaScenario;
 use jointfree_scene::{Configuration, Scenario};
 
 use crate::{CameraFrame, CameraSource, LegActuators, RigError, SimTruth};
@@ -128,6 +129,106 @@ impl LegActuators for SimulatedRig {
     fn send(&mut self, q_dot: &[f64; LEGS]) -> Result<(), RigError> {
         self.pending.push_back(*q_dot);
         let acting = if self.pending.len() > self.latency_frames { self.pending.pop_front().unwrap_or([0.0; LEGS]) } else { [0.0; LEGS] };
+        let time = self.robot.time();
+        self.robot.apply(&acting, self.period).map_err(|source| RigError::Robot { time, source })
+    }
+}
+
+/// The simulated Delta rig: a [`SimulatedDelta`] with the scenario's true
+/// robot and stops, seen by the renderer (or by none), one frame of command
+/// latency, as [`SimulatedRig`] is for the hexapod. Joint velocities are
+/// the arms' angular velocities, rad/s.
+pub struct SimulatedDeltaRig {
+    scenario: DeltaScenario,
+    robot: SimulatedDelta,
+    renderer: Option<Renderer>,
+    look: PatternLook,
+    /// Render the arms, forearms and nacelle too (forearms then hide dots).
+    robot_look: Option<RobotLook>,
+    period: f64,
+    pending: VecDeque<[f64; DELTA_LEGS]>,
+    latency_frames: usize,
+    frame_index: u64,
+    /// Time spent rendering, seconds.
+    pub render_seconds: f64,
+}
+
+impl std::fmt::Debug for SimulatedDeltaRig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimulatedDeltaRig").field("pose", &self.robot.pose()).field("period", &self.period).field("frame_index", &self.frame_index).finish_non_exhaustive()
+    }
+}
+
+impl SimulatedDeltaRig {
+    /// The scenario's true Delta at `fixed_from_mobile`, drives `actuators`.
+    pub fn new(scenario: &DeltaScenario, actuators: ActuatorModel, fixed_from_mobile: Isometry3<f64>, renderer: Option<Renderer>) -> Result<Self, RigError> {
+        let (truth, limits) = scenario.truth().map_err(|e| RigError::Unsupported(format!("scenario {:?}: {e}", scenario.name)))?;
+        let s = &scenario.servo;
+        let robot = SimulatedDelta::new(truth, limits, actuators, fixed_from_mobile, s.sim_step, scenario.delta.error_seed ^ 0x5E44)
+            .map_err(|source| RigError::Robot { time: 0.0, source })?;
+        let p = &scenario.pattern;
+        Ok(Self {
+            scenario: scenario.clone(),
+            robot,
+            renderer,
+            look: PatternLook { pattern: scenario.pattern(), plate_level: p.plate_level, dot_level: p.dot_level },
+            robot_look: None,
+            period: 1.0 / s.frame_rate,
+            pending: VecDeque::new(),
+            latency_frames: 1,
+            frame_index: 0,
+            render_seconds: 0.0,
+        })
+    }
+
+    /// The simulated Delta: its true pose, arm angles and clock.
+    pub fn robot(&self) -> &SimulatedDelta {
+        &self.robot
+    }
+
+    pub fn period(&self) -> f64 {
+        self.period
+    }
+
+    /// Renders the arms, forearm parallelograms and nacelle with the
+    /// pattern. Eye-to-hand only, as for the hexapod.
+    pub fn with_full_scene(mut self) -> Result<Self, RigError> {
+        if self.scenario.camera.configuration != Configuration::EyeToHand {
+            return Err(RigError::Unsupported("the full-scene render draws the robot from a fixed camera: eye-to-hand scenarios only".into()));
+        }
+        self.robot_look = Some(RobotLook::delta(self.robot.truth(), &self.look.pattern));
+        Ok(self)
+    }
+}
+
+impl CameraSource<DELTA_LEGS> for SimulatedDeltaRig {
+    fn capture(&mut self) -> Result<CameraFrame<DELTA_LEGS>, RigError> {
+        let fixed_from_mobile = self.robot.pose();
+        let truth = SimTruth { fixed_from_mobile, leg_lengths: self.robot.joint_angles() };
+        let index = self.frame_index;
+        self.frame_index += 1;
+        let image = match &mut self.renderer {
+            Some(r) => {
+                let t0 = Instant::now();
+                let camera_from_pattern = self.scenario.camera_from_pattern(&fixed_from_mobile);
+                let frame = match &self.robot_look {
+                    Some(robot) => r.render_scene(&self.look, robot, &camera_from_pattern, &self.scenario.image, index),
+                    None => r.render_pattern(&self.look, &camera_from_pattern, &self.scenario.image, index),
+                }
+                .map_err(|source| RigError::Render { index, source })?;
+                self.render_seconds += t0.elapsed().as_secs_f64();
+                Some(frame.image)
+            }
+            None => None,
+        };
+        Ok(CameraFrame { index, timestamp: self.robot.time(), image, truth: Some(truth) })
+    }
+}
+
+impl LegActuators<DELTA_LEGS> for SimulatedDeltaRig {
+    fn send(&mut self, q_dot: &[f64; DELTA_LEGS]) -> Result<(), RigError> {
+        self.pending.push_back(*q_dot);
+        let acting = if self.pending.len() > self.latency_frames { self.pending.pop_front().unwrap_or([0.0; DELTA_LEGS]) } else { [0.0; DELTA_LEGS] };
         let time = self.robot.time();
         self.robot.apply(&acting, self.period).map_err(|source| RigError::Robot { time, source })
     }

@@ -30,7 +30,7 @@ fn the_vision_sensor_gives_exactly_what_vision_gives() {
         sensor.mode = mode;
         let mut tracker = Tracker::new(cam, pat.clone(), VisionParams::default());
         for (k, img) in frames.iter().enumerate() {
-            let m = sensor.measure(&CameraFrame { index: k as u64, timestamp: k as f64 / 60.0, image: Some(img.clone()), truth: None });
+            let m = sensor.measure(&CameraFrame::<6> { index: k as u64, timestamp: k as f64 / 60.0, image: Some(img.clone()), truth: None });
             let want = match mode {
                 PatternSearch::Detect => locate_pattern(img, &cam, &pat, &VisionParams::default()),
                 PatternSearch::Track => tracker.update(img),
@@ -47,10 +47,10 @@ fn the_vision_sensor_gives_exactly_what_vision_gives() {
     }
     // What vision cannot measure, the sensor refuses and says why.
     let mut sensor = VisionSensor::new(&s);
-    let m = sensor.measure(&CameraFrame { index: 0, timestamp: 0.0, image: None, truth: None });
+    let m = sensor.measure(&CameraFrame::<6> { index: 0, timestamp: 0.0, image: None, truth: None });
     assert!(m.camera_from_pattern.is_none() && m.failure.as_deref().is_some_and(|f| f.contains("no image")), "{m:?}");
     // A fit worse than the reprojection gate is rejected, with its RMS.
     sensor.max_reprojection_px = 1e-6;
-    let m = sensor.measure(&CameraFrame { index: 1, timestamp: 0.0, image: Some(frames[0].clone()), truth: None });
+    let m = sensor.measure(&CameraFrame::<6> { index: 1, timestamp: 0.0, image: Some(frames[0].clone()), truth: None });
     assert!(m.camera_from_pattern.is_none() && m.failure.as_deref().is_some_and(|f| f.contains("pose rejected")) && m.reprojection_rms_px.is_some(), "{m:?}");
 }

@@ -16,6 +16,7 @@ pub mod report;
 pub mod rig_sim;
 pub mod scenario;
 pub mod servo;
+pub mod servo_delta;
 
 use std::path::Path;
 

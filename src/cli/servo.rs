@@ -26,11 +26,12 @@ Examples:
   jointfree servo --goal-image goal.png            teach by showing: servo to the pose seen in goal.png
   jointfree servo --sensor truth --pose-noise 1e-5,5e-5   no renderer: true pose plus noise")]
 pub struct Args {
-    /// Scenario file, or a built-in name (`default`, `dense`, `sharp`).
+    /// Scenario file, or a built-in name (`default`, `dense`, `sharp`, or
+    /// `delta`: a Delta robot, servoed in translation).
     #[arg(long)]
     pub scenario: Option<PathBuf>,
-    /// Calibration (calib.toml) whose A_i, B_i feed D_inv; without it the
-    /// scenario's nominal (CAD) model is used.
+    /// Calibration (calib.toml) whose A_i, B_i (a Delta's arms) feed D_inv;
+    /// without it the scenario's nominal (CAD) model is used.
     #[arg(long)]
     pub calib: Option<PathBuf>,
     /// Control gain: a number, `adaptive` (0.8 + 7.2 e^(-200‖s‖)), or
@@ -134,7 +135,7 @@ pub struct Tuning {
 }
 
 /// Where `--live` serves when given no address (Foxglove's default port).
-const DEFAULT_LIVE: &str = "127.0.0.1:8765";
+pub(crate) const DEFAULT_LIVE: &str = "127.0.0.1:8765";
 
 /// The kinematic model the controller uses, and where it came from.
 struct ModelChoice {
@@ -177,7 +178,7 @@ fn choose_model(args: &Args, scenario: &Scenario) -> Result<ModelChoice> {
     }
 }
 
-fn parse_numbers<const N: usize>(text: &str, what: &str) -> Result<[f64; N]> {
+pub(crate) fn parse_numbers<const N: usize>(text: &str, what: &str) -> Result<[f64; N]> {
     let v: Vec<f64> = text
         .split(',')
         .map(|x| x.trim().parse::<f64>())
@@ -190,7 +191,10 @@ fn parse_numbers<const N: usize>(text: &str, what: &str) -> Result<[f64; N]> {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let scenario = super::load_scenario(args.scenario.as_deref())?;
+    let scenario = match super::load_any_scenario(args.scenario.as_deref())? {
+        jointfree_scene::AnyScenario::GoughStewart(s) => s,
+        jointfree_scene::AnyScenario::Delta(s) => return super::servo_delta::run(args, s),
+    };
     if let Some(frames) = args.bench {
         let b = crate::loop_bench::bench_loop(&scenario, frames.max(2), false)?;
         let full = if scenario.camera.configuration == Configuration::EyeToHand {
@@ -371,7 +375,7 @@ pub fn run(args: Args) -> Result<()> {
             if let Some(legs) = &monitored {
                 log.log_monitor(r.time, legs);
             }
-            if let Err(e) = log.log_frame(&mcap_frame(r, frame, conf, &truth_model, &limits)) {
+            if let Err(e) = log.log_frame(&mcap_frame(r, frame, conf, hexapod_legs(r, conf, &truth_model), (&limits.min, &limits.max))) {
                 tracing::warn!("MCAP log and live view stopped: {e:#}");
                 mcap_error = Some(e);
             }
@@ -393,7 +397,7 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(dir) = &args.plots {
         let goal_q = goal.true_fixed_from_goal.map(|g| scenario.true_model().leg_lengths(&g));
         let title = format!("λ = {gain}, {} actuators", if args.ideal { "ideal" } else { "scenario" });
-        let mut files = crate::plots::write_servo_plots(&run, dir, &title, goal_q, &scenario.true_limits())?;
+        let mut files = crate::plots::write_servo_plots(&run, dir, &title, goal_q, (&limits.min, &limits.max), crate::plots::Joints::LEGS)?;
         if let Some(m) = &monitor {
             files.push(crate::plots::write_monitor_plot(&m.history, m.monitor.alarms(), dir, &title)?);
         }
@@ -451,13 +455,9 @@ fn rig_metadata(actuators: &ActuatorModel, model: &jointfree_kinematics::GoughSt
     Ok(meta)
 }
 
-/// One frame of the MCAP log.
-fn mcap_frame<'a>(r: &FrameRecord, frame: &'a CameraFrame, conf: Configuration, truth: &jointfree_kinematics::GoughStewart, limits: &LegLimits) -> McapFrame<'a> {
-    let camera_pose = |p: Option<Isometry3<f64>>| p.map(|p| conf.camera_from_pattern(&p));
-    let norms = |s: Option<jointfree_kinematics::Vector6<f64>>| s.map(|s| ErrorNorms::of(&s)).unwrap_or(ErrorNorms { translation: 0.0, rotation: 0.0 });
-    let (e, et) = (norms(r.s), norms(r.s_true));
-    // Legs drawn where they truly are, in the camera frame.
-    let legs = r.truth.map(|fixed_from_mobile| {
+/// The hexapod's legs A_i → B_i where they truly are, in the camera frame.
+fn hexapod_legs(r: &FrameRecord, conf: Configuration, truth: &jointfree_kinematics::GoughStewart) -> Option<[[nalgebra::Point3<f64>; 2]; LEGS]> {
+    r.truth.map(|fixed_from_mobile| {
         // The camera is the fixed frame eye-to-hand, the mobile one eye-in-hand.
         let camera_from_fixed = match conf {
             Configuration::EyeToHand => Isometry3::identity(),
@@ -465,7 +465,22 @@ fn mcap_frame<'a>(r: &FrameRecord, frame: &'a CameraFrame, conf: Configuration, 
         };
         let camera_from_mobile = camera_from_fixed * fixed_from_mobile;
         std::array::from_fn(|i| [camera_from_fixed * nalgebra::Point3::from(truth.a[i]), camera_from_mobile * nalgebra::Point3::from(truth.b[i])])
-    });
+    })
+}
+
+/// One frame of the MCAP log, for a mechanism of `N` joints with limits
+/// `min`, `max`; `legs`: six segments to draw in the camera frame (a
+/// hexapod's legs, a Delta's arms and forearms).
+pub fn mcap_frame<'a, const N: usize>(
+    r: &FrameRecord<N>,
+    frame: &'a CameraFrame<N>,
+    conf: Configuration,
+    legs: Option<[[nalgebra::Point3<f64>; 2]; LEGS]>,
+    (min, max): (&[f64; N], &[f64; N]),
+) -> McapFrame<'a> {
+    let camera_pose = |p: Option<Isometry3<f64>>| p.map(|p| conf.camera_from_pattern(&p));
+    let norms = |s: Option<jointfree_kinematics::Vector6<f64>>| s.map(|s| ErrorNorms::of(&s)).unwrap_or(ErrorNorms { translation: 0.0, rotation: 0.0 });
+    let (e, et) = (norms(r.s), norms(r.s_true));
     McapFrame {
         time_s: r.time,
         image: frame.image.as_ref(),
@@ -483,8 +498,8 @@ fn mcap_frame<'a>(r: &FrameRecord, frame: &'a CameraFrame, conf: Configuration, 
             lambda: r.lambda,
             q_dot: r.q_dot.to_vec(),
             leg_lengths: r.leg_lengths_true.or(r.leg_lengths_model).map(|q| q.to_vec()).unwrap_or_default(),
-            leg_min: limits.min.to_vec(),
-            leg_max: limits.max.to_vec(),
+            leg_min: min.to_vec(),
+            leg_max: max.to_vec(),
             status: jointfree_rig::status_name(r).to_string(),
             measured_pose: r.measured.map(|p| p.translation.vector.iter().chain(p.rotation.scaled_axis().iter()).copied().collect()).unwrap_or_default(),
             pose_covariance: r.measured_covariance.filter(|_| r.measured.is_some()).map(|c| c.transpose().iter().copied().collect()).unwrap_or_default(),
@@ -513,7 +528,7 @@ fn pose_json(fixed_from_mobile: Option<Isometry3<f64>>, configuration: Configura
 }
 
 /// The JSON summary of formats.md, with a few more keys.
-pub fn summary_json(run: &ServoRun, gain: &Gain, model: &str, goal_source: &str, ideal: bool, vision: bool, configuration: Configuration) -> serde_json::Value {
+pub fn summary_json<const N: usize>(run: &ServoRun<N>, gain: &Gain, model: &str, goal_source: &str, ideal: bool, vision: bool, configuration: Configuration) -> serde_json::Value {
     let without_pose = run.records.iter().filter(|r| r.measured.is_none()).count();
     let peak_saturation = run.records.iter().map(|r| r.saturation).fold(1.0, f64::min);
     json!({
@@ -539,7 +554,7 @@ pub fn summary_json(run: &ServoRun, gain: &Gain, model: &str, goal_source: &str,
     })
 }
 
-fn print_table(run: &ServoRun, gain: &Gain) {
+pub fn print_table<const N: usize>(run: &ServoRun<N>, gain: &Gain) {
     let f = |e: Option<ErrorNorms>| match e {
         Some(e) => format!("{:>12.6} mm {:>10.4} mrad", e.translation * 1e3, e.rotation * 1e3),
         None => format!("{:>15} {:>15}", "-", "-"),
