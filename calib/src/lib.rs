@@ -90,6 +90,7 @@ mod coupled;
 pub mod delta;
 pub mod differential;
 pub mod drive;
+pub mod mechanism;
 mod error;
 mod linear;
 mod model;
@@ -107,6 +108,7 @@ pub mod synth;
 
 pub use delta::{arm_through_elbows, calibrate_delta, ArmCalibration, ArmGeometry, DeltaCalibration, DeltaObservation, StopFit};
 pub use error::CalibError;
+pub use mechanism::{JointFreeCalibration, JointFreeResult, StopImage};
 pub use model::{
     CalibParams, CalibrationEstimate, Identifiability, ImageResidual, LegCalibration, Method, Observation, Param, Start, WeakDirection,
 };
