@@ -99,6 +99,8 @@ impl DeltaScenario {
     /// forearms, a 3 x 3 pattern on the nacelle's top face, watched
     /// eye-to-hand from the side and above through the default scenario's
     /// realistic camera.
+    // Named as the hexapod's `Scenario::default_scenario` is.
+    #[allow(clippy::self_named_constructors)]
     pub fn delta_scenario() -> Self {
         // The embedded file is tested; a failure here is a build defect.
         Self::from_toml_str(DELTA_SCENARIO, Path::new("<built-in delta>")).unwrap_or_else(|e| panic!("built-in scenario is invalid: {e}"))

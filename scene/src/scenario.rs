@@ -628,8 +628,10 @@ pub(crate) fn validate_sensing(
     p.validate().map_err(|e| e.in_file(path, "pattern."))
 }
 
-/// A scenario of either mechanism, as the command line reads it.
+/// A scenario of either mechanism, as the command line reads it (once per
+/// command: the variants' sizes do not matter).
 #[derive(Debug, Clone, PartialEq)]
+#[allow(clippy::large_enum_variant)]
 pub enum AnyScenario {
     GoughStewart(Scenario),
     Delta(crate::delta::DeltaScenario),
