@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 
 mod cli;
 mod synth;
+mod delta_synth;
 mod mcap_log;
 mod plots;
 mod loop_bench;

@@ -61,6 +61,30 @@ fn rig_seed(s: &Scenario) -> u64 {
     s.robot.error_seed ^ 0x5EED_0001
 }
 
+/// Simulated encoders of `N` joints: each reads the true joint plus a
+/// constant offset (drawn once) plus noise, seeded from the scenario.
+#[derive(Debug)]
+pub struct Encoders<const N: usize> {
+    offsets: [f64; N],
+    noise: Normal<f64>,
+    rng: ChaCha8Rng,
+}
+
+impl<const N: usize> Encoders<N> {
+    pub fn new(spec: &jointfree_scene::scenario::EncoderSpec) -> Result<Self> {
+        let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
+        let normal = |sigma: f64| Normal::new(0.0, sigma).map_err(|e| anyhow!("encoder noise sigma {sigma}: {e}"));
+        let offset_dist = normal(spec.offset_sigma)?;
+        let noise = normal(spec.noise_sigma)?;
+        let offsets = std::array::from_fn(|_| offset_dist.sample(&mut rng));
+        Ok(Self { offsets, noise, rng })
+    }
+
+    pub fn read(&mut self, q: &[f64; N]) -> [f64; N] {
+        std::array::from_fn(|i| q[i] + self.offsets[i] + self.noise.sample(&mut self.rng))
+    }
+}
+
 /// Drives the simulated rig (true geometry, true limits, the scenario's
 /// actuators) through the 64 joint-limit configurations in order, then to
 /// `free` random poses inside the stroke, and records where it got.
@@ -70,19 +94,13 @@ pub fn plan_images(s: &Scenario, free: usize) -> Result<Vec<PlannedImage>> {
     let mut robot = SimulatedRobot::new(s.true_model(), limits, s.actuators, s.home_pose(), dt, rig_seed(s))
         .context("the simulated rig cannot start at the home pose")?;
     let speed = s.actuators.max_speed.min(s.servo.max_leg_speed);
-    let enc = &s.encoders;
-    let mut enc_rng = ChaCha8Rng::seed_from_u64(enc.seed);
-    let normal = |sigma: f64| Normal::new(0.0, sigma).map_err(|e| anyhow!("encoder noise sigma {sigma}: {e}"));
-    let offset_dist = normal(enc.offset_sigma)?;
-    let noise_dist = normal(enc.noise_sigma)?;
-    let offsets: [f64; LEGS] = std::array::from_fn(|_| offset_dist.sample(&mut enc_rng));
-    let read = |q: &[f64; LEGS], rng: &mut ChaCha8Rng| -> [f64; LEGS] { std::array::from_fn(|i| q[i] + offsets[i] + noise_dist.sample(rng)) };
+    let mut encoders = Encoders::<LEGS>::new(&s.encoders)?;
     let mut out = Vec::with_capacity(64 + free);
     for index in 0..64usize {
         let at_max: [bool; LEGS] = std::array::from_fn(|i| index >> i & 1 == 1);
         let pose = robot.drive_to_limits(at_max, speed).with_context(|| format!("driving the rig to joint-limit configuration {index:02}"))?;
         let q = robot.leg_lengths();
-        out.push(PlannedImage { file: format!("images/limits_{index:02}.png"), legs: limit_states(index), fixed_from_mobile: pose, leg_lengths: q, joints: read(&q, &mut enc_rng) });
+        out.push(PlannedImage { file: format!("images/limits_{index:02}.png"), legs: limit_states(index), fixed_from_mobile: pose, leg_lengths: q, joints: encoders.read(&q) });
     }
     // Free poses: random leg lengths in the middle 70 % of each stroke,
     // reached by a proportional joint-space move.
@@ -106,9 +124,56 @@ pub fn plan_images(s: &Scenario, free: usize) -> Result<Vec<PlannedImage>> {
         // Let the actuators settle, commands off.
         robot.apply(&[0.0; LEGS], 0.1).with_context(|| format!("settling at free pose {k}"))?;
         let q = robot.leg_lengths();
-        out.push(PlannedImage { file: format!("images/free_{k:02}.png"), legs: [LegState::Free; LEGS], fixed_from_mobile: robot.pose(), leg_lengths: q, joints: read(&q, &mut enc_rng) });
+        out.push(PlannedImage { file: format!("images/free_{k:02}.png"), legs: [LegState::Free; LEGS], fixed_from_mobile: robot.pose(), leg_lengths: q, joints: encoders.read(&q) });
     }
     Ok(out)
+}
+
+/// Renders each `(file, camera_from_pattern)` of `frames` (the pattern
+/// only, frame index = its position, so the noise is seeded) and writes it
+/// as `root/file`, PNG encoding beside the rendering; `progress(done,
+/// total)` after each image. Returns how many images have a dot not fully
+/// in view. The first error names its image.
+pub fn render_images(
+    renderer: &mut Renderer,
+    look: &PatternLook,
+    image: &jointfree_scene::scenario::ImageSpec,
+    root: &Path,
+    frames: &[(String, Isometry3<f64>)],
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<usize> {
+    let (tx, rx) = mpsc::sync_channel::<(PathBuf, GrayImage)>(4);
+    let writer = std::thread::spawn(move || -> Result<()> {
+        for (path, image) in rx {
+            image.save_png(&path).with_context(|| format!("writing {}", path.display()))?;
+        }
+        Ok(())
+    });
+    let mut hidden = 0;
+    let mut render_err = None;
+    for (k, (file, camera_from_pattern)) in frames.iter().enumerate() {
+        let frame = match renderer.render_pattern(look, camera_from_pattern, image, k as u64) {
+            Ok(f) => f,
+            Err(e) => {
+                render_err = Some(anyhow!(e).context(format!("rendering {file}")));
+                break;
+            }
+        };
+        if frame.truth.dots.iter().any(|d| !d.visible) {
+            hidden += 1;
+        }
+        if tx.send((root.join(file), frame.image)).is_err() {
+            break; // the writer stopped: its error is reported below
+        }
+        progress(k + 1, frames.len());
+    }
+    drop(tx);
+    let written = writer.join().map_err(|_| anyhow!("the PNG writer thread panicked"))?;
+    if let Some(e) = render_err {
+        return Err(e);
+    }
+    written?;
+    Ok(hidden)
 }
 
 /// Writes the data set of scenario `s` into `root`: `images/*.png`,
@@ -128,41 +193,9 @@ pub fn write_dataset(s: &Scenario, root: &Path, options: &DatasetOptions, progre
     let simulate_ms = t_sim.elapsed().as_secs_f64() * 1e3;
     let look = PatternLook::from_scenario(s);
     let total = planned.len();
-
-    // PNG encoding runs beside the rendering.
-    let (tx, rx) = mpsc::sync_channel::<(PathBuf, GrayImage)>(4);
-    let writer = std::thread::spawn(move || -> Result<()> {
-        for (path, image) in rx {
-            image.save_png(&path).with_context(|| format!("writing {}", path.display()))?;
-        }
-        Ok(())
-    });
+    let frames: Vec<(String, Isometry3<f64>)> = planned.iter().map(|im| (im.file.clone(), s.camera_from_pattern(&im.fixed_from_mobile))).collect();
     let t_render = Instant::now();
-    let mut hidden = 0;
-    let mut render_err = None;
-    for (k, im) in planned.iter().enumerate() {
-        let camera_from_pattern = s.camera_from_pattern(&im.fixed_from_mobile);
-        let frame = match renderer.render_pattern(&look, &camera_from_pattern, &s.image, k as u64) {
-            Ok(f) => f,
-            Err(e) => {
-                render_err = Some(anyhow!(e).context(format!("rendering {}", im.file)));
-                break;
-            }
-        };
-        if frame.truth.dots.iter().any(|d| !d.visible) {
-            hidden += 1;
-        }
-        if tx.send((root.join(&im.file), frame.image)).is_err() {
-            break; // the writer stopped: its error is reported below
-        }
-        progress(k + 1, total);
-    }
-    drop(tx);
-    let written = writer.join().map_err(|_| anyhow!("the PNG writer thread panicked"))?;
-    if let Some(e) = render_err {
-        return Err(e);
-    }
-    written?;
+    let hidden = render_images(&mut renderer, &look, &s.image, root, &frames, progress)?;
     let render_ms = t_render.elapsed().as_secs_f64() * 1e3;
 
     let truth_model = s.true_model();
@@ -203,10 +236,10 @@ pub fn write_dataset(s: &Scenario, root: &Path, options: &DatasetOptions, progre
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn folder_bytes(root: &Path) -> Vec<(String, Vec<u8>)> {
+    pub(crate) fn folder_bytes(root: &Path) -> Vec<(String, Vec<u8>)> {
         let mut files = Vec::new();
         let mut stack = vec![root.to_path_buf()];
         while let Some(dir) = stack.pop() {

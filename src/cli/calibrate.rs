@@ -14,34 +14,39 @@ use serde_json::json;
 /// Arguments of `jointfree calibrate`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The data-set folder (holding dataset.toml and images/), or its dataset.toml.
-    dir: PathBuf,
+    /// The data-set folder (holding dataset.toml and images/), or its
+    /// dataset.toml. A Delta robot's (`mechanism = "delta"`) is calibrated
+    /// joint-free from its stop images, starting from --start or DIR/cad.toml.
+    pub(crate) dir: PathBuf,
     /// joint-free (eq. 30, no joint readings), joints (eq. 29, readings with
     /// unknown offsets), ikm (eq. 20, readings taken as exact) or
     /// differential (eq. 18-19: DIR is then a `jointfree servo --mcap` log,
     /// or a folder of them, whose commanded leg velocities are compared
     /// with the poses vision measured).
     #[arg(long, default_value = "joint-free")]
-    method: String,
+    pub(crate) method: String,
     /// Where to write the result (written atomically).
     #[arg(long, default_value = "calib.toml")]
-    out: PathBuf,
+    pub(crate) out: PathBuf,
     /// Print one JSON document on stdout instead of the report.
     #[arg(long)]
-    json: bool,
+    pub(crate) json: bool,
     /// After calibrating, compare with the folder's truth.toml (synthetic
     /// sets only; the calibration itself never reads it).
     #[arg(long)]
-    truth: bool,
+    pub(crate) truth: bool,
     /// Huber loss threshold, in robust residual σ (e.g. 1.345); default: plain least squares.
     #[arg(long)]
-    huber: Option<f64>,
+    pub(crate) huber: Option<f64>,
     /// Ignore the pose covariances that vision reports (unit weights).
     #[arg(long)]
-    no_covariances: bool,
-    /// Start from the CAD model of this calibration file instead of the closed form.
+    pub(crate) no_covariances: bool,
+    /// Start from the CAD model of this calibration file instead of the
+    /// closed form. For a Delta: its CAD model (a Delta calib.toml; default
+    /// DIR/cad.toml), which gives the arm lengths and the arm planes' tilt
+    /// that the stop images do not identify.
     #[arg(long)]
-    start: Option<PathBuf>,
+    pub(crate) start: Option<PathBuf>,
     /// The CAD model (a calib.toml with a, b, q_min and q_max on every leg;
     /// default: --start's file). An image that vision alone refuses (a
     /// hidden marker, the pattern partly hidden or out of view), with every
@@ -50,17 +55,17 @@ pub struct Args {
     /// much finer than a dot spacing), which tells apart the matches of the
     /// dots that remain. The calibration itself does not use it.
     #[arg(long)]
-    nominal: Option<PathBuf>,
+    pub(crate) nominal: Option<PathBuf>,
     /// The camera to use instead of dataset.toml's: a camera.toml written by
     /// `jointfree camera`; or `estimate`: the camera and the robot
     /// calibrated in one problem (joint-free, eye-to-hand), from
     /// dataset.toml's camera as a rough guess.
     #[arg(long)]
-    camera: Option<PathBuf>,
+    pub(crate) camera: Option<PathBuf>,
 }
 
 /// An image's `fixed_from_mobile`, its covariance and reprojection RMS (px), or why not.
-type PoseResult = Result<(nalgebra::Isometry3<f64>, nalgebra::Matrix6<f64>, f64), String>;
+pub(crate) type PoseResult = Result<(nalgebra::Isometry3<f64>, nalgebra::Matrix6<f64>, f64), String>;
 
 struct Posed {
     index: usize,
@@ -69,6 +74,16 @@ struct Posed {
 
 pub fn run(args: Args) -> Result<()> {
     let t0 = Instant::now();
+    // A Delta's data set (dataset.toml says `mechanism = "delta"`) has its
+    // own calibration; a folder without dataset.toml is left to the
+    // readers below, which say what is missing.
+    let file = if args.dir.is_dir() { args.dir.join("dataset.toml") } else { args.dir.clone() };
+    if file.is_file() && file.extension().is_some_and(|e| e == "toml") {
+        let mechanism = jointfree_scene::dataset::dataset_mechanism(&args.dir).with_context(|| format!("loading data set {}", args.dir.display()))?;
+        if mechanism == jointfree_scene::Mechanism::Delta {
+            return super::calibrate_delta::run(&args, t0);
+        }
+    }
     if args.method == "differential" {
         return super::differential::run(&args.dir, &args.out, args.json, args.truth, args.start.as_deref());
     }
@@ -78,18 +93,7 @@ pub fn run(args: Args) -> Result<()> {
         return run_joint(&args, &ds);
     }
     if let Some(p) = &args.camera {
-        let c = jointfree_scene::dataset::CameraCalibration::load(p).with_context(|| format!("--camera: loading {}", p.display()))?;
-        if (c.camera.width, c.camera.height) != (ds.camera.width, ds.camera.height) {
-            bail!(
-                "--camera {}: its camera is {}x{}, the data set's images are {}x{}",
-                p.display(),
-                c.camera.width,
-                c.camera.height,
-                ds.camera.width,
-                ds.camera.height
-            );
-        }
-        ds.camera = c.camera;
+        ds.camera = camera_file(p, &ds.camera)?;
     }
     if method != Method::JointFree && ds.images.iter().all(|i| i.joints.is_none()) {
         bail!("{}: method {method} needs joint readings (`joints` in [[image]]), and no image has them", args.dir.display());
@@ -114,30 +118,11 @@ pub fn run(args: Args) -> Result<()> {
     };
 
     // Vision on every image, in parallel.
-    let bar = if args.json { ProgressBar::hidden() } else { ProgressBar::new(ds.images.len() as u64) };
-    bar.set_style(ProgressStyle::with_template("{prefix} [{bar:40}] {pos}/{len} {elapsed_precise} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()));
-    bar.set_prefix("vision");
     let params = jointfree_vision::VisionParams::default();
     let t_vision = Instant::now();
-    let to_posed = |est: jointfree_vision::PoseEstimate| {
-        let o = jointfree_rig::SensorPose::from_estimate(ds.configuration, &est);
-        let cov = o.covariance.ok_or_else(|| "no pose: vision gave no covariance".to_string())?;
-        Ok((o.fixed_from_mobile, cov, est.reprojection_rms_px))
-    };
-    let mut posed: Vec<Posed> = ds
-        .images
-        .par_iter()
-        .enumerate()
-        .map(|(index, entry)| {
-            let path = ds.image_path(entry);
-            let pose = super::load_image(&path)
-                .and_then(|img| jointfree_vision::locate_pattern(&img, &ds.camera, &ds.pattern, &params).map_err(|e| format!("no pose: {e}")))
-                .and_then(to_posed);
-            bar.inc(1);
-            Posed { index, pose }
-        })
-        .collect();
-    bar.finish_and_clear();
+    let paths: Vec<PathBuf> = ds.images.iter().map(|e| ds.image_path(e)).collect();
+    let mut posed: Vec<Posed> =
+        pose_images(&paths, &ds.camera, &ds.pattern, ds.configuration, args.json).into_iter().enumerate().map(|(index, pose)| Posed { index, pose }).collect();
     // The refused images again, with the CAD model's prediction as the prior.
     let mut posed_with_model = 0usize;
     if let Some((model, limits)) = &nominal {
@@ -151,7 +136,7 @@ pub fn run(args: Args) -> Result<()> {
                 let camera_from_pattern = ds.configuration.camera_from_pattern(&prior);
                 let img = super::load_image(&ds.image_path(entry)).ok()?;
                 let est = jointfree_vision::locate_pattern_with_prior(&img, &ds.camera, &ds.pattern, &camera_from_pattern, &params).ok()?;
-                Some((p.index, to_posed(est)))
+                Some((p.index, to_posed(ds.configuration, est)))
             })
             .collect();
         for (index, pose) in retried {
@@ -315,6 +300,52 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// An image's pose from vision's estimate, in the sensor frames, with the
+/// covariance over the fixed-frame error (δt, δθ) that the calibrations take.
+fn to_posed(configuration: jointfree_scene::Configuration, est: jointfree_vision::PoseEstimate) -> PoseResult {
+    let o = jointfree_rig::SensorPose::from_estimate(configuration, &est);
+    let cov = o.covariance.ok_or_else(|| "no pose: vision gave no covariance".to_string())?;
+    Ok((o.fixed_from_mobile, cov, est.reprojection_rms_px))
+}
+
+/// Vision on every image of `paths`, in parallel (a progress bar on stderr
+/// unless `quiet`): per image its pose or why not, in the input's order.
+/// Both mechanisms' calibrations pose their images here.
+pub(crate) fn pose_images(
+    paths: &[PathBuf],
+    camera: &jointfree_scene::Camera,
+    pattern: &jointfree_scene::Pattern,
+    configuration: jointfree_scene::Configuration,
+    quiet: bool,
+) -> Vec<PoseResult> {
+    let bar = if quiet { ProgressBar::hidden() } else { ProgressBar::new(paths.len() as u64) };
+    bar.set_style(ProgressStyle::with_template("{prefix} [{bar:40}] {pos}/{len} {elapsed_precise} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()));
+    bar.set_prefix("vision");
+    let params = jointfree_vision::VisionParams::default();
+    let posed = paths
+        .par_iter()
+        .map(|path| {
+            let pose = super::load_image(path)
+                .and_then(|img| jointfree_vision::locate_pattern(&img, camera, pattern, &params).map_err(|e| format!("no pose: {e}")))
+                .and_then(|est| to_posed(configuration, est));
+            bar.inc(1);
+            pose
+        })
+        .collect();
+    bar.finish_and_clear();
+    posed
+}
+
+/// `--camera FILE`: the camera of a camera.toml, refused unless its image
+/// size is the data set's (`current`).
+pub(crate) fn camera_file(p: &std::path::Path, current: &jointfree_scene::Camera) -> Result<jointfree_scene::Camera> {
+    let c = jointfree_scene::dataset::CameraCalibration::load(p).with_context(|| format!("--camera: loading {}", p.display()))?;
+    if (c.camera.width, c.camera.height) != (current.width, current.height) {
+        bail!("--camera {}: its camera is {}x{}, the data set's images are {}x{}", p.display(), c.camera.width, c.camera.height, current.width, current.height);
+    }
+    Ok(c.camera)
 }
 
 /// fixed_from_mobile that the CAD model's forward kinematics gives for an

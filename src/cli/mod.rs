@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod calibrate;
+pub mod calibrate_delta;
 pub mod camera;
 pub mod dataset;
 pub mod demo;
@@ -54,6 +55,11 @@ pub fn load_scenario(spec: Option<&Path>) -> Result<Scenario> {
 /// dataset.toml with at least one image, or a refusal that names what is
 /// missing (before the reader's generic I/O error would).
 pub fn load_dataset(dir: &Path) -> Result<Dataset> {
+    load_dataset_of::<{ jointfree_kinematics::LEGS }>(dir)
+}
+
+/// [`load_dataset`] for a mechanism of `N` joints (a Delta's: 3).
+pub fn load_dataset_of<const N: usize>(dir: &Path) -> Result<Dataset<N>> {
     if !dir.exists() {
         bail!("{}: no such folder or file (expected a data-set folder holding dataset.toml, or its dataset.toml)", dir.display());
     }
@@ -65,7 +71,7 @@ pub fn load_dataset(dir: &Path) -> Result<Dataset> {
             if empty { "the folder is empty" } else { "no dataset.toml in this folder" }
         );
     }
-    let ds = Dataset::load(dir).with_context(|| format!("loading data set {}", dir.display()))?;
+    let ds = Dataset::<N>::read(dir).with_context(|| format!("loading data set {}", dir.display()))?;
     if ds.images.is_empty() {
         bail!("{}: the data set lists no images (no [[image]] in dataset.toml)", dir.display());
     }

@@ -1,0 +1,174 @@
+//! The Delta robot from rendered pixels through the binary: `jointfree
+//! dataset --scenario delta` renders the built-in Delta's stop images
+//! (GPU: lavapipe in CI; fails loudly without an adapter), `jointfree
+//! calibrate DIR --truth --json` poses them by vision and calibrates the
+//! arms joint-free from cad.toml; the result against the ground truth and
+//! against the true-pose floor (the same calibration on the same images'
+//! true poses), over several image-noise seeds. Printed figures: run with
+//! `cargo test --release -p jointfree --test delta_cli -- --nocapture`.
+
+use std::path::Path;
+use std::process::Command;
+
+use jointfree_calib::{calibrate_delta, DeltaObservation};
+use jointfree_kinematics::{ArmLimits, Delta, DELTA_LEGS};
+use jointfree_scene::dataset::Dataset;
+use jointfree_scene::delta::{stops_of, DeltaCalibrationFile, DeltaScenario, DeltaTruth};
+use nalgebra::SVector;
+
+type V7 = SVector<f64, 7>;
+
+fn jointfree(args: &[&str], dir: &Path) -> serde_json::Value {
+    let out = Command::new(env!("CARGO_BIN_EXE_jointfree")).args(args).current_dir(dir).output().expect("the binary runs");
+    assert!(out.status.success(), "jointfree {args:?} failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("jointfree {args:?}: not one JSON document ({e}):\n{}", String::from_utf8_lossy(&out.stdout)))
+}
+
+/// The gauge-free numbers of an arm (E^min − R0 B, E^max − R0 B, L).
+fn gauge_free(lo: nalgebra::Vector3<f64>, hi: nalgebra::Vector3<f64>, b: nalgebra::Vector3<f64>, l: f64, r0: &nalgebra::UnitQuaternion<f64>) -> V7 {
+    let (lo, hi) = (lo - r0 * b, hi - r0 * b);
+    V7::from_iterator(lo.iter().chain(hi.iter()).copied().chain([l]))
+}
+
+fn v3(v: &serde_json::Value) -> nalgebra::Vector3<f64> {
+    let a: Vec<f64> = v.as_array().expect("a 3-vector").iter().map(|x| x.as_f64().expect("a number")).collect();
+    nalgebra::Vector3::new(a[0], a[1], a[2])
+}
+
+/// D_inv's relative error (translation columns) of `model` against `truth` at `pose`.
+fn d_inv_rel(model: &Delta, truth: &Delta, pose: &nalgebra::Isometry3<f64>) -> f64 {
+    let dt = truth.d_inv(pose).expect("the truth is regular there").fixed_columns::<3>(0).into_owned();
+    let dm = model.d_inv(pose).expect("the calibrated model reaches the pose").fixed_columns::<3>(0).into_owned();
+    (dm - dt).norm() / dt.norm()
+}
+
+/// One seed's figures.
+struct Run {
+    /// Per arm: χ² of the from-pixels error against its reported covariance
+    /// (the CLI's `truth.legs[i].chi2`) and of the floor's.
+    chi2: Vec<f64>,
+    chi2_floor: Vec<f64>,
+    /// Sums of squares over the 18 centre coordinates, from pixels and at the floor; and of the 3 L_i.
+    centre_sq: f64,
+    floor_sq: f64,
+    forearm_sq: f64,
+    forearm_floor_sq: f64,
+    /// D_inv relative error at the home and goal poses: calibrated, and the CAD's δl/l RMS.
+    d_inv: [f64; 2],
+    dl_over_l: f64,
+    render_ms: f64,
+    vision_ms: f64,
+}
+
+fn run_seed(seed: u64, root: &Path) -> Run {
+    let mut s = DeltaScenario::delta_scenario();
+    s.image.seed = seed;
+    let dir = root.join(format!("seed{seed}"));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let scenario = dir.join("delta.toml");
+    std::fs::write(&scenario, s.to_toml_string()).expect("scenario file");
+    let ds_dir = dir.join("set");
+    let d = jointfree(&["dataset", "--scenario", scenario.to_str().expect("utf-8"), "--out", ds_dir.to_str().expect("utf-8"), "--free", "2", "--json"], &dir);
+    assert_eq!(d["mechanism"], "delta");
+    let stop_images = 6 * s.delta.stop_grid.pow(2) + 8;
+    assert_eq!(d["images"], stop_images + 2);
+    let out = dir.join("calib.toml");
+    let c = jointfree(&["calibrate", ds_dir.to_str().expect("utf-8"), "--truth", "--json", "--out", out.to_str().expect("utf-8")], &dir);
+    assert_eq!(c["mechanism"], "delta");
+    assert_eq!(c["images_unused"].as_array().map(Vec::len), Some(2), "the free images");
+    // The truth and the floor, from the folder's files.
+    let t = DeltaTruth::load(&ds_dir).expect("truth.toml");
+    // Vision refuses only images whose pattern is partly out of view
+    // (the built-in camera loses some dots at the far all-stop corners).
+    let rejected = c["images_rejected"].as_array().expect("images_rejected");
+    for r in rejected {
+        let f = r["file"].as_str().expect("file");
+        let ti = t.image(f).expect("in truth.toml");
+        let dots = jointfree_render::dot_truth(&s.camera_model(), &s.pattern(), &ti.camera_from_pattern());
+        assert!(dots.iter().any(|d| !d.visible), "{f} refused with every dot in view: {}", r["reason"]);
+    }
+    assert_eq!(c["images_used"], stop_images - rejected.len());
+    let (truth, limits) = t.model().expect("true model");
+    let ds = Dataset::<DELTA_LEGS>::read(&ds_dir).expect("dataset.toml");
+    let (cad, cad_limits): (Delta, ArmLimits) = DeltaCalibrationFile::load(&ds_dir.join("cad.toml")).expect("cad.toml").model().expect("cad model");
+    let true_poses: Vec<_> = t.images.iter().map(|i| ds.configuration.fixed_from_mobile(&i.camera_from_pattern())).collect();
+    let r0 = true_poses[0].rotation;
+    let obs: Vec<DeltaObservation> = ds
+        .images
+        .iter()
+        .zip(&true_poses)
+        .filter(|(im, _)| im.legs.iter().any(|l| *l != jointfree_kinematics::limits::LegState::Free))
+        .filter(|(im, _)| !rejected.iter().any(|r| r["file"] == im.file.as_str()))
+        .map(|(im, p)| DeltaObservation { fixed_from_mobile: *p, covariance: None, stops: stops_of(&im.legs) })
+        .collect();
+    let floor = calibrate_delta(&obs, &cad, &cad_limits).expect("the floor calibrates");
+    let file = DeltaCalibrationFile::load(&out).expect("calib.toml follows the contract");
+    assert_eq!(file.method, "joint-free");
+    let (model, _) = file.model().expect("calibrated model");
+
+    let mut r = Run { chi2: vec![], chi2_floor: vec![], centre_sq: 0.0, floor_sq: 0.0, forearm_sq: 0.0, forearm_floor_sq: 0.0, d_inv: [0.0; 2], dl_over_l: 0.0, render_ms: d["render_ms"].as_f64().expect("ms"), vision_ms: c["vision_ms"].as_f64().expect("ms") };
+    for i in 0..DELTA_LEGS {
+        let tv = gauge_free(truth.elbow(i, limits.min[i]), truth.elbow(i, limits.max[i]), truth.b[i], truth.forearm[i], &r0);
+        let leg = &c["legs"][i];
+        let got = gauge_free(v3(&leg["elbow_min"]), v3(&leg["elbow_max"]), cad.b[i], leg["forearm"].as_f64().expect("L"), &r0);
+        let e = got - tv;
+        // The CLI's own comparison says the same.
+        let cli = &c["truth"]["legs"][i];
+        assert!((v3(&cli["centre_min_error"]) - e.fixed_rows::<3>(0)).norm() < 1e-12 && (cli["forearm_error"].as_f64().expect("ΔL") - e[6]).abs() < 1e-12);
+        r.chi2.push(cli["chi2"].as_f64().expect("χ²"));
+        let f = &floor.arms[i];
+        let ef = gauge_free(f.lower.elbow, f.upper.elbow, cad.b[i], f.forearm, &r0) - tv;
+        r.chi2_floor.push((ef.transpose() * f.covariance.try_inverse().expect("regular") * ef)[0]);
+        r.centre_sq += e.fixed_rows::<6>(0).norm_squared();
+        r.floor_sq += ef.fixed_rows::<6>(0).norm_squared();
+        r.forearm_sq += e[6] * e[6];
+        r.forearm_floor_sq += ef[6] * ef[6];
+        // calib.toml's identified elbows are the JSON's.
+        // (serde_json's float parsing may differ in the last bit.)
+        let toml_elbow = nalgebra::Vector3::from(file.legs[i].elbow_min.expect("elbow_min in calib.toml"));
+        assert!((toml_elbow - v3(&leg["elbow_min"])).norm() < 1e-15, "arm {i}: calib.toml {toml_elbow} against the JSON's");
+    }
+    let (goal, _) = s.servo_poses();
+    r.d_inv = [d_inv_rel(&model, &truth, &s.home_pose()), d_inv_rel(&model, &truth, &goal)];
+    r.dl_over_l = ((0..DELTA_LEGS).map(|i| ((truth.arm[i] - cad.arm[i]) / cad.arm[i]).powi(2)).sum::<f64>() / 3.0).sqrt();
+    r
+}
+
+/// The 0.999 bound of an arm's χ² = eᵀ C⁻¹ e over its 7 unknowns, C
+/// carrying a variance component estimated from 26 − 7 = 19 degrees of
+/// freedom: 7·F(7, 19) (calib/tests/delta.rs's `CHI2_7_999`).
+const CHI2_7_999: f64 = 40.9;
+
+/// The built-in Delta rendered and calibrated from its pixels over image-noise seeds 1-4.
+#[test]
+fn delta_calibrates_from_rendered_pixels_near_its_floor() {
+    let root = tempfile::tempdir().expect("tempdir");
+    let seeds = [1u64, 2, 3, 4];
+    let runs: Vec<Run> = seeds.iter().map(|&k| run_seed(k, root.path())).collect();
+    let mut ratios = Vec::new();
+    for (k, r) in seeds.iter().zip(&runs) {
+        let ratio = (r.centre_sq / r.floor_sq).sqrt();
+        ratios.push(ratio);
+        println!(
+            "image seed {k}: stop centres RMS {:.2} µm vs floor {:.2} µm ({ratio:.2}x); L_i RMS {:.2} µm vs floor {:.2} µm; χ² per arm {:.1?} (floor {:.1?}); D_inv at home {:.3e}, goal {:.3e} (CAD δl/l {:.3e}); render {:.0} ms, vision {:.0} ms",
+            (r.centre_sq / 18.0).sqrt() * 1e6,
+            (r.floor_sq / 18.0).sqrt() * 1e6,
+            (r.forearm_sq / 3.0).sqrt() * 1e6,
+            (r.forearm_floor_sq / 3.0).sqrt() * 1e6,
+            r.chi2,
+            r.chi2_floor,
+            r.d_inv[0],
+            r.d_inv[1],
+            r.dl_over_l,
+            r.render_ms,
+            r.vision_ms
+        );
+    }
+    let pooled = (runs.iter().map(|r| r.centre_sq).sum::<f64>() / runs.iter().map(|r| r.floor_sq).sum::<f64>()).sqrt();
+    println!("pooled over {} seeds: {pooled:.3}x the floor; per seed {ratios:.2?}", seeds.len());
+    for r in &runs {
+        for (x, f) in r.chi2.iter().zip(&r.chi2_floor) {
+            assert!(*x <= CHI2_7_999 && *f <= CHI2_7_999, "χ² {x:.1}, floor {f:.1} (bound {CHI2_7_999})");
+        }
+    }
+}
