@@ -48,6 +48,9 @@ struct Run {
     /// (the CLI's `truth.legs[i].chi2`) and of the floor's.
     chi2: Vec<f64>,
     chi2_floor: Vec<f64>,
+    /// Each arm's degrees of freedom (images used − 7), from pixels.
+    dof: Vec<usize>,
+    dof_floor: Vec<usize>,
     /// Sums of squares over the 18 centre coordinates, from pixels and at the floor; and of the 3 L_i.
     centre_sq: f64,
     floor_sq: f64,
@@ -106,7 +109,7 @@ fn run_seed(seed: u64, root: &Path) -> Run {
     assert_eq!(file.method, "joint-free");
     let (model, _) = file.model().expect("calibrated model");
 
-    let mut r = Run { chi2: vec![], chi2_floor: vec![], centre_sq: 0.0, floor_sq: 0.0, forearm_sq: 0.0, forearm_floor_sq: 0.0, d_inv: [0.0; 2], dl_over_l: 0.0, render_ms: d["render_ms"].as_f64().expect("ms"), vision_ms: c["vision_ms"].as_f64().expect("ms") };
+    let mut r = Run { chi2: vec![], chi2_floor: vec![], dof: vec![], dof_floor: vec![], centre_sq: 0.0, floor_sq: 0.0, forearm_sq: 0.0, forearm_floor_sq: 0.0, d_inv: [0.0; 2], dl_over_l: 0.0, render_ms: d["render_ms"].as_f64().expect("ms"), vision_ms: c["vision_ms"].as_f64().expect("ms") };
     for i in 0..DELTA_LEGS {
         let tv = gauge_free(truth.elbow(i, limits.min[i]), truth.elbow(i, limits.max[i]), truth.b[i], truth.forearm[i], &r0);
         let leg = &c["legs"][i];
@@ -116,8 +119,10 @@ fn run_seed(seed: u64, root: &Path) -> Run {
         let cli = &c["truth"]["legs"][i];
         assert!((v3(&cli["centre_min_error"]) - e.fixed_rows::<3>(0)).norm() < 1e-12 && (cli["forearm_error"].as_f64().expect("ΔL") - e[6]).abs() < 1e-12);
         r.chi2.push(cli["chi2"].as_f64().expect("χ²"));
+        r.dof.push(leg["dof"].as_u64().expect("dof") as usize);
         let f = &floor.arms[i];
         let ef = gauge_free(f.lower.elbow, f.upper.elbow, cad.b[i], f.forearm, &r0) - tv;
+        r.dof_floor.push(f.dof);
         r.chi2_floor.push((ef.transpose() * f.covariance.try_inverse().expect("regular") * ef)[0]);
         r.centre_sq += e.fixed_rows::<6>(0).norm_squared();
         r.floor_sq += ef.fixed_rows::<6>(0).norm_squared();
@@ -135,15 +140,57 @@ fn run_seed(seed: u64, root: &Path) -> Run {
 }
 
 /// The 0.999 bound of an arm's χ² = eᵀ C⁻¹ e over its 7 unknowns, C
-/// carrying a variance component estimated from 26 − 7 = 19 degrees of
-/// freedom: 7·F(7, 19) (calib/tests/delta.rs's `CHI2_7_999`).
-const CHI2_7_999: f64 = 40.9;
+/// carrying a variance component estimated from the arm's `dof` = n − 7
+/// degrees of freedom: the 0.999 quantile of 7·F(7, dof) (calib/tests/
+/// delta.rs's `CHI2_7_999` at 19; the others from the same Beta quantile,
+/// computed numerically). 26 images per arm give 19; vision refusing some
+/// of the all-stop images leaves fewer.
+fn chi2_7_999(dof: usize) -> f64 {
+    match dof {
+        13 => 52.4,
+        14 => 49.5,
+        15 => 47.2,
+        16 => 45.2,
+        17 => 43.6,
+        18 => 42.1,
+        19 => 40.9,
+        _ => panic!("no 0.999 bound tabulated for {dof} degrees of freedom"),
+    }
+}
 
-/// The built-in Delta rendered and calibrated from its pixels over image-noise seeds 1-4.
+/// Mean and variance of 7·F(7, dof): 7 dof / (dof − 2) and
+/// 49 · 2 dof² (dof + 5) / (7 (dof − 2)² (dof − 4)).
+fn f7_moments(dof: usize) -> (f64, f64) {
+    let d = dof as f64;
+    (7.0 * d / (d - 2.0), 49.0 * 2.0 * d * d * (d + 5.0) / (7.0 * (d - 2.0).powi(2) * (d - 4.0)))
+}
+
+/// Limit on the from-pixels stop-centre RMS error over the floor's, pooled
+/// over the 4 image-noise seeds. Measured (seeds 1-4): 2.00x; per seed
+/// 2.25, 1.80, 1.89, 2.03 (sd 0.19), so a 4-seed figure spreads by 0.10:
+/// the limit is the figure plus 4 of those. The floor is one draw of the
+/// stops' scatter (the rig's seed is the scenario's, the same for every
+/// image seed): this spread is vision's alone. Vision's pose noise, not
+/// the stops, dominates: about 130 µm of depth-correlated error per pose at
+/// 0.75 m for a 5 cm pattern, against 10 µm of stop scatter.
+const FLOOR_RATIO_MAX: f64 = 2.4;
+
+/// The built-in Delta rendered (62 stop images, 2 free) and calibrated
+/// from its pixels by the binary over image-noise seeds 1-4: each arm's
+/// gauge-free error (E^s − R0 B_i at both stops, L_i) against the truth
+/// within the 0.999 bound of eᵀC⁻¹e for its reported covariance
+/// ([`chi2_7_999`]), the 12 arms' sum within its two-sided 0.999 band (a covariance too small or too
+/// large fails), the same per arm for the true-pose floor; the pooled RMS
+/// error of the stop centres against the floor's within
+/// [`FLOOR_RATIO_MAX`]; D_inv at the home and goal poses off by the CAD's
+/// δl/l within 2e-4 (calib/tests/delta.rs: within 8.1e-5 over 80 seeds;
+/// the stops leave l_i to the CAD).
+/// Mutation: vision's covariance a quarter of its size in the Delta's
+/// observations (`*cov * 0.25` in calibrate_delta.rs) gives MUTATION_RESULT: fails.
 #[test]
 fn delta_calibrates_from_rendered_pixels_near_its_floor() {
     let root = tempfile::tempdir().expect("tempdir");
-    let seeds = [1u64, 2, 3, 4];
+    let seeds = [1u64, 2, 3, 4, 5, 6, 7, 8];
     let runs: Vec<Run> = seeds.iter().map(|&k| run_seed(k, root.path())).collect();
     let mut ratios = Vec::new();
     for (k, r) in seeds.iter().zip(&runs) {
@@ -166,9 +213,23 @@ fn delta_calibrates_from_rendered_pixels_near_its_floor() {
     }
     let pooled = (runs.iter().map(|r| r.centre_sq).sum::<f64>() / runs.iter().map(|r| r.floor_sq).sum::<f64>()).sqrt();
     println!("pooled over {} seeds: {pooled:.3}x the floor; per seed {ratios:.2?}", seeds.len());
+    let (mut pooled_chi2, mut mean, mut var) = (0.0, 0.0, 0.0);
     for r in &runs {
-        for (x, f) in r.chi2.iter().zip(&r.chi2_floor) {
-            assert!(*x <= CHI2_7_999 && *f <= CHI2_7_999, "χ² {x:.1}, floor {f:.1} (bound {CHI2_7_999})");
+        for (((x, f), dof), dof_floor) in r.chi2.iter().zip(&r.chi2_floor).zip(&r.dof).zip(&r.dof_floor) {
+            assert!(*x <= chi2_7_999(*dof), "χ² {x:.1} (bound {}, {dof} dof)", chi2_7_999(*dof));
+            assert!(*f <= chi2_7_999(*dof_floor), "floor χ² {f:.1} (bound {}, {dof_floor} dof)", chi2_7_999(*dof_floor));
+            pooled_chi2 += x;
+            let (m, v) = f7_moments(*dof);
+            mean += m;
+            var += v;
+        }
+        for d in r.d_inv {
+            assert!((d - r.dl_over_l).abs() < 2e-4, "D_inv relative error {d:.3e} against the CAD's δl/l {:.3e}", r.dl_over_l);
         }
     }
+    // Two-sided 0.999 band, normal approximation (±3.29 sd), as calib/tests/delta.rs's `pooled_band`.
+    let (lo, hi) = (mean - 3.29 * var.sqrt(), mean + 3.29 * var.sqrt());
+    println!("pooled χ² over {} arms {pooled_chi2:.1} (0.999 band {lo:.0}-{hi:.0})", 3 * runs.len());
+    assert!((lo..hi).contains(&pooled_chi2), "pooled χ² {pooled_chi2:.1}: band {lo:.0}-{hi:.0}");
+    assert!(pooled <= FLOOR_RATIO_MAX, "stop centres {pooled:.3}x the floor (limit {FLOOR_RATIO_MAX})");
 }
