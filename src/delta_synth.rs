@@ -225,9 +225,8 @@ mod tests {
         for (im, tr) in d.images.iter().zip(&t.images) {
             assert_eq!(im.file, tr.file);
             let stops = stops_of(&im.legs);
-            for i in 0..DELTA_LEGS {
-                let q = tr.arm_angles[i];
-                match stops[i] {
+            for (i, (&q, stop)) in tr.arm_angles.iter().zip(stops).enumerate() {
+                match stop {
                     Some(at_max) => {
                         let stop = if at_max { lim.max[i] } else { lim.min[i] };
                         assert!((q - stop).abs() < 8.0 * s.actuators.limit_repeatability + 1e-9, "{} arm {i}: {q} against the stop {stop}", im.file);

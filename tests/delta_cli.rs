@@ -90,6 +90,7 @@ fn run_seed(seed: u64, root: &Path) -> Run {
         let dots = jointfree_render::dot_truth(&s.camera_model(), &s.pattern(), &ti.camera_from_pattern());
         assert!(dots.iter().any(|d| !d.visible), "{f} refused with every dot in view: {}", r["reason"]);
     }
+    // On clean data no stop image is an outlier.
     assert_eq!(c["images_used"], stop_images - rejected.len());
     let (truth, limits) = t.model().expect("true model");
     let ds = Dataset::<DELTA_LEGS>::read(&ds_dir).expect("dataset.toml");
@@ -166,27 +167,35 @@ fn f7_moments(dof: usize) -> (f64, f64) {
 }
 
 /// Limit on the from-pixels stop-centre RMS error over the floor's, pooled
-/// over the 4 image-noise seeds. Measured (seeds 1-4): 2.00x; per seed
-/// 2.25, 1.80, 1.89, 2.03 (sd 0.19), so a 4-seed figure spreads by 0.10:
-/// the limit is the figure plus 4 of those. The floor is one draw of the
-/// stops' scatter (the rig's seed is the scenario's, the same for every
-/// image seed): this spread is vision's alone. Vision's pose noise, not
-/// the stops, dominates: about 130 µm of depth-correlated error per pose at
-/// 0.75 m for a 5 cm pattern, against 10 µm of stop scatter.
-const FLOOR_RATIO_MAX: f64 = 2.4;
+/// over the 8 image-noise seeds. Measured (seeds 1-8): 1.79x; per seed
+/// 2.25, 1.80, 1.89, 2.03, 0.98, 1.56, 1.88, 1.68 (sd 0.38), so an 8-seed
+/// figure spreads by 0.13: the limit is the figure plus 4 of those. The
+/// floor is one draw of the stops' scatter (the rig's seed is the
+/// scenario's, the same for every image seed): this spread is vision's
+/// alone. The floor itself is 61 µm RMS for 10 µm of stop scatter (each
+/// stop's images span a small cap of the forearm's sphere: condition
+/// numbers ~4e4), and vision's pose noise (~0.1 mm along the camera's axis
+/// for a 5 cm pattern at 0.75 m) adds about as much again, within its
+/// reported covariance (the χ² checks).
+const FLOOR_RATIO_MAX: f64 = 2.35;
 
 /// The built-in Delta rendered (62 stop images, 2 free) and calibrated
-/// from its pixels by the binary over image-noise seeds 1-4: each arm's
+/// from its pixels by the binary over image-noise seeds 1-8: each arm's
 /// gauge-free error (E^s − R0 B_i at both stops, L_i) against the truth
 /// within the 0.999 bound of eᵀC⁻¹e for its reported covariance
-/// ([`chi2_7_999`]), the 12 arms' sum within its two-sided 0.999 band (a covariance too small or too
+/// ([`chi2_7_999`]), the 24 arms' sum within its two-sided 0.999 band (a covariance too small or too
 /// large fails), the same per arm for the true-pose floor; the pooled RMS
 /// error of the stop centres against the floor's within
 /// [`FLOOR_RATIO_MAX`]; D_inv at the home and goal poses off by the CAD's
 /// δl/l within 2e-4 (calib/tests/delta.rs: within 8.1e-5 over 80 seeds;
 /// the stops leave l_i to the CAD).
-/// Mutation: vision's covariance a quarter of its size in the Delta's
-/// observations (`*cov * 0.25` in calibrate_delta.rs) gives MUTATION_RESULT: fails.
+/// Mutation: vision's covariance with its translation and rotation blocks
+/// swapped (read as (δθ, δt)) in the Delta's observations
+/// (calibrate_delta.rs) flags a clean stop image of seed 1 as an outlier
+/// (57 of 58 used) and, past that check, gives a pooled χ² of 97.4 (band
+/// 100-288): fails. (The covariance scaled by 0.25 passes: the arm's
+/// stop-scatter variance component, estimated from the residuals, absorbs
+/// it; pooled χ² 226.8, 1.98x the floor.)
 #[test]
 fn delta_calibrates_from_rendered_pixels_near_its_floor() {
     let root = tempfile::tempdir().expect("tempdir");
