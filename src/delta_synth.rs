@@ -186,12 +186,9 @@ mod tests {
     /// (at its true stop within the repeatability), every free image has its
     /// arms inside the stops; the encoders read the truth plus a constant
     /// offset; the image shows the dots where the truth's pose puts them.
-    /// Mutation: the labels taken from the commanded stops of the sequence
-    /// with the upper and lower swapped (`Some(!at_max)` in
-    /// `stop_sequence`) drives the arms to the other stop and the rig labels
-    /// them there: the label-order assertion on stops_00 fails; the
-    /// recorded angles taken before the drive (`q` of the previous image)
-    /// fail the stop-position check.
+    /// Mutation: each image's labels flipped from the rig's `at_stop()`
+    /// (`s.map(|b| !b)` in `plan_delta_images`) labels stops_00 at arm 1's
+    /// upper stop ([Max, Free, Free]): fails.
     #[test]
     fn same_seed_same_folder_and_the_contract_reads_it() {
         let s = DeltaScenario::delta_scenario();
