@@ -242,3 +242,59 @@ fn delta_calibrates_from_rendered_pixels_near_its_floor() {
     assert!((lo..hi).contains(&pooled_chi2), "pooled χ² {pooled_chi2:.1}: band {lo:.0}-{hi:.0}");
     assert!(pooled <= FLOOR_RATIO_MAX, "stop centres {pooled:.3}x the floor (limit {FLOOR_RATIO_MAX})");
 }
+
+fn jointfree_fails(args: &[&str], dir: &Path) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_jointfree")).args(args).current_dir(dir).output().expect("the binary runs");
+    assert!(!out.status.success(), "jointfree {args:?} should refuse:\n{}", String::from_utf8_lossy(&out.stdout));
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// The Delta folder's refusals, each in words that say what to do: the
+/// other methods by name; no CAD model (why it is needed); too few images
+/// at a stop (arm counted from 1); and nothing written on a refusal.
+/// Mutation: the cad.toml fallback removed from `start_model` (only
+/// `--start`) refuses the plain run: fails at the first `jointfree`.
+#[test]
+fn delta_refusals_say_why() {
+    let root = tempfile::tempdir().expect("tempdir");
+    let dir = root.path();
+    let set = dir.join("set");
+    let set_s = set.to_str().expect("utf-8");
+    jointfree(&["dataset", "--scenario", "delta", "--out", set_s, "--free", "0", "--json"], dir);
+    let c = jointfree(&["calibrate", set_s, "--json", "--out", "calib.toml"], dir);
+    assert_eq!(c["start"], set.join("cad.toml").display().to_string());
+    for method in ["joints", "ikm", "differential"] {
+        let e = jointfree_fails(&["calibrate", set_s, "--method", method, "--out", "x.toml"], dir);
+        assert!(e.contains("joint-free only") && e.contains(&format!("--method {method}")), "{e}");
+    }
+    let e = jointfree_fails(&["calibrate", set_s, "--huber", "1.345", "--out", "x.toml"], dir);
+    assert!(e.contains("--huber"), "{e}");
+    // --start with a hexapod's calibration is refused by its mechanism.
+    let hexapod = dir.join("hexapod.toml");
+    std::fs::write(&hexapod, "format = \"jointfree-calib/1\"\nmethod = \"cad\"\nconfiguration = \"eye-to-hand\"\n").expect("write");
+    let e = jointfree_fails(&["calibrate", set_s, "--start", hexapod.to_str().expect("utf-8"), "--out", "x.toml"], dir);
+    assert!(e.contains("hexapod.toml") && e.contains("mechanism"), "{e}");
+    // Without cad.toml and --start: why the CAD model is needed.
+    std::fs::rename(set.join("cad.toml"), dir.join("cad.toml")).expect("move cad.toml");
+    let e = jointfree_fails(&["calibrate", set_s, "--out", "x.toml"], dir);
+    assert!(e.contains("no cad.toml") && e.contains("--start") && e.contains("arm lengths l_i"), "{e}");
+    jointfree(&["calibrate", set_s, "--start", "cad.toml", "--json", "--out", "calib2.toml"], dir);
+    // Arm 1's upper-stop images dropped from dataset.toml: too few left.
+    let text = std::fs::read_to_string(set.join("dataset.toml")).expect("dataset.toml");
+    let ds = Dataset::<DELTA_LEGS>::parse(&text, &set.join("dataset.toml"), set.clone()).expect("parses");
+    let mut kept = String::new();
+    let mut dropped = 0;
+    for (block, im) in text.split("[[image]]").skip(1).zip(&ds.images) {
+        if im.legs[0] == jointfree_kinematics::limits::LegState::Max && dropped < 10 {
+            dropped += 1;
+        } else {
+            kept.push_str("[[image]]");
+            kept.push_str(block);
+        }
+    }
+    let head = text.split("[[image]]").next().expect("header");
+    std::fs::write(set.join("dataset.toml"), format!("{head}{kept}")).expect("write");
+    let e = jointfree_fails(&["calibrate", set_s, "--start", "cad.toml", "--out", "x.toml"], dir);
+    assert!(e.contains("too few images at a stop: arm 1") && e.contains("upper stop") && e.contains("nothing written"), "{e}");
+    assert!(!dir.join("x.toml").exists(), "a refusal writes nothing");
+}
