@@ -160,3 +160,49 @@ fn options_the_delta_does_not_have_are_refused_by_name() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("calib.toml") && err.contains("mechanism"), "{err}");
 }
+
+/// The whole story on the command line: `dataset --scenario delta`, then
+/// `calibrate` on that folder from its pixels (with its `cad.toml`), then
+/// `servo --calib` from rendered pixels, ideal drives at λ = 3 and the
+/// scenario's drives under the adaptive gain.
+/// Mutation: `servo` reading the calibration's arms in the wrong order
+/// (`legs.reverse()` after `DeltaCalibrationFile::load`) puts arm 1's
+/// model on arm 3: the ideal run does not converge: fails.
+#[test]
+fn a_delta_calibrated_from_its_own_pixels_servos_to_its_goal() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let set = dir.path().join("set");
+    let calib = dir.path().join("calib.toml");
+    let run = |args: &[&std::ffi::OsStr]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_jointfree")).args(args).output().expect("jointfree runs");
+        assert!(out.status.success(), "jointfree {args:?} failed:\n{}", String::from_utf8_lossy(&out.stderr));
+        out
+    };
+    run(&["dataset".as_ref(), "--scenario".as_ref(), "delta".as_ref(), "--out".as_ref(), set.as_os_str()]);
+    let out = run(&["calibrate".as_ref(), set.as_os_str(), "--out".as_ref(), calib.as_os_str(), "--json".as_ref()]);
+    assert!(!out.stdout.is_empty());
+    let c = jointfree_scene::delta::DeltaCalibrationFile::load(&calib).expect("a Delta calibration");
+    assert_eq!(c.method, "joint-free");
+    let calib_arg = calib.to_str().expect("utf-8");
+    let mut worst = 0.0f64;
+    for (args, name) in [(&["--ideal", "--gain", "3"][..], "ideal drives, λ = 3"), (&["--gain", "adaptive"][..], "scenario drives, adaptive gain")] {
+        let mut all = vec!["--scenario", "delta", "--calib", calib_arg];
+        all.extend_from_slice(args);
+        let (v, _) = servo(dir.path(), &all);
+        assert!(v["model"].as_str().expect("model").starts_with("calibrated"), "{v:#}");
+        let why = v["stopped_because"].as_str().expect("reason");
+        assert!(["converged", "stalled", "timeout"].contains(&why), "{name}: {v:#}");
+        if args.contains(&"--ideal") {
+            assert_eq!(why, "converged", "{v:#}");
+        }
+        let tf = num(&v, &["final_true", "translation_error"]);
+        println!("Delta with its pixel-calibrated model, {name}: final true {:.4} mm ({why} after {:.2} s)", tf * 1e3, num(&v, &["simulated_s"]));
+        worst = worst.max(tf);
+    }
+    jointfree_figures::figure!("accuracy.servo.delta.calibrated.final_true", worst * 1e3)
+        .what("Delta robot: dataset → calibrate from its pixels → servo --calib from rendered pixels, true final ‖ᵐt_m*‖, worst of ideal drives at λ = 3 and the scenario's drives under the adaptive gain")
+        .unit("mm")
+        .digits(4)
+        .at_most(0.05, "the issue's goal, 0.05 mm")
+        .check();
+}
