@@ -240,7 +240,22 @@ fn delta_calibrates_from_rendered_pixels_near_its_floor() {
     let (lo, hi) = (mean - 3.29 * var.sqrt(), mean + 3.29 * var.sqrt());
     println!("pooled χ² over {} arms {pooled_chi2:.1} (0.999 band {lo:.0}-{hi:.0})", 3 * runs.len());
     assert!((lo..hi).contains(&pooled_chi2), "pooled χ² {pooled_chi2:.1}: band {lo:.0}-{hi:.0}");
-    assert!(pooled <= FLOOR_RATIO_MAX, "stop centres {pooled:.3}x the floor (limit {FLOOR_RATIO_MAX})");
+    let rms = |f: &dyn Fn(&Run) -> f64, n: f64| (runs.iter().map(f).sum::<f64>() / (n * runs.len() as f64)).sqrt() * 1e6;
+    let (lo_r, hi_r) = ratios.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), r| (l.min(*r), h.max(*r)));
+    jointfree_figures::figure!("accuracy.calib.delta.pixels.floor_ratio", pooled)
+        .what("Delta from rendered pixels (`jointfree dataset --scenario delta`, then `calibrate`): stop centres E^s − R0 B_i error RMS against the true-pose floor, pooled over 8 image-noise draws")
+        .unit("x")
+        .digits(3)
+        .spread(lo_r, hi_r)
+        .note(format!(
+            "{:.1} µm against a floor of {:.1} µm; L_i {:.1} µm (floor {:.1} µm); pooled χ² {pooled_chi2:.1} in its 0.999 band {lo:.0}-{hi:.0}",
+            rms(&|r| r.centre_sq, 18.0),
+            rms(&|r| r.floor_sq, 18.0),
+            rms(&|r| r.forearm_sq, 3.0),
+            rms(&|r| r.forearm_floor_sq, 3.0)
+        ))
+        .at_most(FLOOR_RATIO_MAX, "the 8-draw figure measured + 4 of its standard errors")
+        .check();
 }
 
 fn jointfree_fails(args: &[&str], dir: &Path) -> String {

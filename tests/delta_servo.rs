@@ -98,6 +98,7 @@ fn the_delta_servos_from_rendered_pixels_with_ideal_drives() {
         .unit("mm")
         .digits(4)
         .at_most(0.05, "the issue's goal, 0.05 mm")
+        .goal_at_most(0.05)
         .check();
     let (lo, hi) = rates.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), r| (l.min(*r), h.max(*r)));
     // The CAD model's D_inv is off by its 1.5e-3 relative gain error
@@ -141,6 +142,7 @@ fn the_delta_with_its_scenario_drives_reaches_the_goal_under_the_adaptive_gain()
         .unit("mm")
         .digits(4)
         .at_most(0.05, "the issue's goal, 0.05 mm")
+        .goal_at_most(0.05)
         .check();
 }
 
@@ -204,5 +206,6 @@ fn a_delta_calibrated_from_its_own_pixels_servos_to_its_goal() {
         .unit("mm")
         .digits(4)
         .at_most(0.05, "the issue's goal, 0.05 mm")
+        .goal_at_most(0.05)
         .check();
 }
