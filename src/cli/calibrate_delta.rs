@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use jointfree_calib::{calibrate_delta, CalibError, DeltaCalibration, DeltaObservation};
+use jointfree_calib::{CalibError, DeltaCalibration, JointFreeCalibration, StopImage};
 use jointfree_kinematics::{ArmLimits, Delta, Isometry3, Vector3, DELTA_LEGS};
 use jointfree_scene::dataset::{Dataset, CALIB_FORMAT};
 use jointfree_scene::delta::{stops_of, DeltaCalibrationFile, DeltaLeg, DeltaTruth};
@@ -192,14 +192,15 @@ pub fn run(args: &Args, t0: Instant) -> Result<()> {
             Ok(_) if stops.iter().all(Option::is_none) => unused.push(k),
             Ok((pose, cov, _)) => {
                 let cov_ok = cov.iter().all(|v| v.is_finite());
-                obs.push(DeltaObservation { fixed_from_mobile: *pose, covariance: (!args.no_covariances && cov_ok).then_some(*cov), stops });
+                obs.push(StopImage { fixed_from_mobile: *pose, covariance: (!args.no_covariances && cov_ok).then_some(*cov), stops });
                 obs_image.push(k);
             }
         }
     }
     let t_solve = Instant::now();
-    let cal = match calibrate_delta(&obs, &start, &start_limits) {
-        Ok(c) => c,
+    // Through the mechanisms' one calibration trait (calib/src/mechanism.rs).
+    let cal = match Delta::calibrate_joint_free(&obs, Some((&start, &start_limits))) {
+        Ok(r) => r.report,
         Err(e) => {
             let why = refusal(&e, ds.images.len(), obs.len() + unused.len(), rejected.len());
             if args.json {
