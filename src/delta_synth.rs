@@ -43,34 +43,11 @@ fn rig_seed(s: &DeltaScenario) -> u64 {
     s.delta.error_seed ^ 0x5EED_DE17
 }
 
-/// The stop sequence: per arm and stop, the other two arms' targets over a
-/// `stop_grid`² grid `stop_margin` inside the CAD stops (what the operator
-/// knows; the true stops are a few mrad off), then the 8 all-stop
-/// combinations (calib's `delta_observations` order).
+/// The stop sequence (kinematics', as calib's `delta_observations` takes its images),
+/// the free arms' targets `stop_margin` inside the CAD stops (what the
+/// operator knows; the true stops are a few mrad off).
 fn stop_sequence(s: &DeltaScenario) -> Vec<([Option<bool>; DELTA_LEGS], [f64; DELTA_LEGS])> {
-    let cad = s.nominal_limits();
-    let n = s.delta.stop_grid;
-    let margin = s.delta.stop_margin;
-    let mut sequence = Vec::new();
-    for arm in 0..DELTA_LEGS {
-        for at_max in [false, true] {
-            for g in 0..n * n {
-                let mut stops = [None; DELTA_LEGS];
-                stops[arm] = Some(at_max);
-                let mut target = [0.0; DELTA_LEGS];
-                for (o, k) in (0..DELTA_LEGS).filter(|k| *k != arm).enumerate() {
-                    let step = if o == 0 { g % n } else { g / n };
-                    let (lo, hi) = (cad.min[k] + margin, cad.max[k] - margin);
-                    target[k] = lo + (hi - lo) * step as f64 / (n - 1) as f64;
-                }
-                sequence.push((stops, target));
-            }
-        }
-    }
-    for bits in 0..8u8 {
-        sequence.push((std::array::from_fn(|i| Some(bits & (1 << i) != 0)), [0.0; DELTA_LEGS]));
-    }
-    sequence
+    jointfree_kinematics::delta::stop_sequence(&s.nominal_limits(), s.delta.stop_grid, s.delta.stop_margin)
 }
 
 /// Drives the simulated Delta through the stop sequence, then to `free`

@@ -244,37 +244,16 @@ impl DeltaSynthData {
 }
 
 /// The calibration sequence on `truth` (stops `limits`), by
-/// [`SimulatedDelta::drive_to_stops`] from `home`: for each arm and each of
-/// its stops, the other two arms driven over a `spec.grid`² grid of angles
-/// (commands from the truth's angles, open loop); then the 8 all-stop
-/// combinations. Labels are the rig's `at_stop`; measured poses are the
+/// [`SimulatedDelta::drive_to_stops`] from `home` through
+/// [`jointfree_kinematics::delta::stop_sequence`] over the true stops (commands from the truth's
+/// angles, open loop). Labels are the rig's `at_stop`; measured poses are the
 /// truth plus noise of `spec.pose_covariance`.
 pub fn delta_observations(truth: &Delta, limits: &ArmLimits, home: &Isometry3<f64>, spec: &DeltaSynthSpec) -> Result<DeltaSynthData, CalibError> {
     let model = ActuatorModel { limit_repeatability: spec.limit_repeatability, ..ActuatorModel::ideal() };
     let mut rig = SimulatedDelta::new(truth.clone(), *limits, model, *home, 2e-3, spec.seed)?;
     let mut rng = ChaCha8Rng::seed_from_u64(spec.seed ^ 0x5EED_DE17A);
     let chol = spec.pose_covariance.cholesky().map(|c| c.l()).unwrap_or_else(Matrix6::zeros);
-    let n = spec.grid.max(2);
-    let mut sequence = Vec::new();
-    for arm in 0..DELTA_LEGS {
-        for at_max in [false, true] {
-            for g in 0..n * n {
-                let mut stops = [None; DELTA_LEGS];
-                stops[arm] = Some(at_max);
-                let mut target = [0.0; DELTA_LEGS];
-                let others: Vec<usize> = (0..DELTA_LEGS).filter(|k| *k != arm).collect();
-                for (o, &k) in others.iter().enumerate() {
-                    let step = if o == 0 { g % n } else { g / n };
-                    let (lo, hi) = (limits.min[k] + spec.margin, limits.max[k] - spec.margin);
-                    target[k] = lo + (hi - lo) * step as f64 / (n - 1) as f64;
-                }
-                sequence.push((stops, target));
-            }
-        }
-    }
-    for bits in 0..8u8 {
-        sequence.push((std::array::from_fn(|i| Some(bits & (1 << i) != 0)), [0.0; DELTA_LEGS]));
-    }
+    let sequence = jointfree_kinematics::delta::stop_sequence(limits, spec.grid.max(2), spec.margin);
     let mut data = DeltaSynthData { observations: vec![], true_poses: vec![], true_angles: vec![] };
     for (stops, target) in sequence {
         let q = rig.joint_angles();

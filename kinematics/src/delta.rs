@@ -389,6 +389,33 @@ pub fn perturbed_delta(cad: &Delta, cad_limits: &ArmLimits, errors: &DeltaErrors
     Ok((t, limits))
 }
 
+/// The Delta's joint-free calibration images, as a sequence: for each arm and each of its stops, the
+/// other two arms' target angles over an `n` x `n` grid `margin` inside
+/// `limits`; then the 8 all-stop combinations (targets unused). Each entry
+/// is (the stops to press, the targets of the free arms).
+pub fn stop_sequence(limits: &ArmLimits, n: usize, margin: f64) -> Vec<([Option<bool>; DELTA_LEGS], [f64; DELTA_LEGS])> {
+    let mut sequence = Vec::new();
+    for arm in 0..DELTA_LEGS {
+        for at_max in [false, true] {
+            for g in 0..n * n {
+                let mut stops = [None; DELTA_LEGS];
+                stops[arm] = Some(at_max);
+                let mut target = [0.0; DELTA_LEGS];
+                for (o, k) in (0..DELTA_LEGS).filter(|k| *k != arm).enumerate() {
+                    let step = if o == 0 { g % n } else { g / n };
+                    let (lo, hi) = (limits.min[k] + margin, limits.max[k] - margin);
+                    target[k] = lo + (hi - lo) * step as f64 / (n - 1) as f64;
+                }
+                sequence.push((stops, target));
+            }
+        }
+    }
+    for bits in 0..8u8 {
+        sequence.push((std::array::from_fn(|i| Some(bits & (1 << i) != 0)), [0.0; DELTA_LEGS]));
+    }
+    sequence
+}
+
 /// Joint limits of the three arms, radians.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ArmLimits {
