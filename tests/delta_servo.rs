@@ -65,7 +65,7 @@ fn log_slope(points: &[(f64, f64)]) -> f64 {
 /// hold at 100 Hz: −ln z / T = 3.1447, z the dominant root of
 /// z² − z + λT) and the run converges within the goal's 0.05 mm.
 /// Mutation: two frames of command latency in the Delta's rig
-/// (`latency_frames: 2`, rig/src/sim.rs) fits a rate of 3.257 against 3.145
+/// (`CommandDelay::new(2)`, rig/src/sim.rs) fits a rate of 3.257 against 3.145
 /// (bound 1 %): fails. (Declaring the Delta's task `Task::Full` is not
 /// caught here, the goal facing the nacelle's own orientation; control's
 /// delta_tests turn the goal and catch it.)

@@ -65,7 +65,7 @@ fn gains() -> [(&'static str, Gain); 3] {
 }
 
 /// Mutation: two frames of command latency in the rig for one (sim.rs
-/// `latency_frames: 2`) leaves λ = 8 moving 2.19e-6 m after converging
+/// `CommandDelay::new(2)`) leaves λ = 8 moving 2.19e-6 m after converging
 /// (bound 2e-6): fails.
 #[test]
 fn table1_with_ideal_actuators_reaches_the_goal() {
@@ -113,7 +113,7 @@ fn friction_leaves_a_residual_that_the_higher_and_adaptive_gains_reduce() {
     assert!(l3.translation > 0.05e-3, "λ = 3 with friction {l3:?}");
 }
 
-/// Mutation: two frames of latency (sim.rs `latency_frames: 2`) leaves
+/// Mutation: two frames of latency (sim.rs `CommandDelay::new(2)`) leaves
 /// leg 0 where it was after the second command: fails.
 #[test]
 fn commands_act_one_frame_late() {

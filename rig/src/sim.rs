@@ -12,6 +12,40 @@ use jointfree_scene::{Configuration, Scenario};
 
 use crate::{CameraFrame, CameraSource, LegActuators, RigError, SimTruth};
 
+/// Commands sent but not yet acting: the frame(s) of latency between a
+/// command's arrival and the drives, shared by the simulated rigs.
+#[derive(Debug, Clone)]
+struct CommandDelay<const N: usize> {
+    pending: VecDeque<[f64; N]>,
+    frames: usize,
+}
+
+impl<const N: usize> CommandDelay<N> {
+    fn new(frames: usize) -> Self {
+        Self { pending: VecDeque::new(), frames }
+    }
+
+    /// Queues `q_dot` and gives the command acting now (zero until the
+    /// latency has passed).
+    fn push(&mut self, q_dot: &[f64; N]) -> [f64; N] {
+        self.pending.push_back(*q_dot);
+        if self.pending.len() > self.frames { self.pending.pop_front().unwrap_or([0.0; N]) } else { [0.0; N] }
+    }
+}
+
+/// The pattern (and the robot, when `robot` is given) rendered at
+/// `camera_from_pattern`, its time added to `render_seconds`.
+fn render_frame(renderer: &mut Renderer, look: &PatternLook, robot: Option<&RobotLook>, camera_from_pattern: &Isometry3<f64>, image: &ImageSpec, index: u64, render_seconds: &mut f64) -> Result<jointfree_scene::GrayImage, RigError> {
+    let t0 = Instant::now();
+    let frame = match robot {
+        Some(robot) => renderer.render_scene(look, robot, camera_from_pattern, image, index),
+        None => renderer.render_pattern(look, camera_from_pattern, image, index),
+    }
+    .map_err(|source| RigError::Render { index, source })?;
+    *render_seconds += t0.elapsed().as_secs_f64();
+    Ok(frame.image)
+}
+
 /// The simulated rig: a [`SimulatedRobot`] with the scenario's true
 /// geometry and limits, seen by the renderer (or by no renderer: frames
 /// then carry only the truth, for a [`NoisyTruthSensor`]).
@@ -25,8 +59,7 @@ pub struct SimulatedRig {
     image: ImageSpec,
     period: f64,
     /// Commands sent but not yet acting (the frame of latency).
-    pending: VecDeque<[f64; LEGS]>,
-    latency_frames: usize,
+    delay: CommandDelay<LEGS>,
     frame_index: u64,
     /// Time spent rendering, seconds, for the benchmark.
     pub render_seconds: f64,
@@ -57,8 +90,7 @@ impl SimulatedRig {
             robot_look: None,
             image: scenario.image.clone(),
             period: 1.0 / s.frame_rate,
-            pending: VecDeque::new(),
-            latency_frames: 1,
+            delay: CommandDelay::new(1),
             frame_index: 0,
             render_seconds: 0.0,
         })
@@ -109,15 +141,8 @@ impl CameraSource for SimulatedRig {
         self.frame_index += 1;
         let image = match &mut self.renderer {
             Some(r) => {
-                let t0 = Instant::now();
                 let camera_from_pattern = self.scenario.camera_from_pattern(&fixed_from_mobile);
-                let frame = match &self.robot_look {
-                    Some(robot) => r.render_scene(&self.look, robot, &camera_from_pattern, &self.image, index),
-                    None => r.render_pattern(&self.look, &camera_from_pattern, &self.image, index),
-                }
-                .map_err(|source| RigError::Render { index, source })?;
-                self.render_seconds += t0.elapsed().as_secs_f64();
-                Some(frame.image)
+                Some(render_frame(r, &self.look, self.robot_look.as_ref(), &camera_from_pattern, &self.image, index, &mut self.render_seconds)?)
             }
             None => None,
         };
@@ -127,8 +152,7 @@ impl CameraSource for SimulatedRig {
 
 impl LegActuators for SimulatedRig {
     fn send(&mut self, q_dot: &[f64; LEGS]) -> Result<(), RigError> {
-        self.pending.push_back(*q_dot);
-        let acting = if self.pending.len() > self.latency_frames { self.pending.pop_front().unwrap_or([0.0; LEGS]) } else { [0.0; LEGS] };
+        let acting = self.delay.push(q_dot);
         let time = self.robot.time();
         self.robot.apply(&acting, self.period).map_err(|source| RigError::Robot { time, source })
     }
@@ -146,8 +170,7 @@ pub struct SimulatedDeltaRig {
     /// Render the arms, forearms and nacelle too (forearms then hide dots).
     robot_look: Option<RobotLook>,
     period: f64,
-    pending: VecDeque<[f64; DELTA_LEGS]>,
-    latency_frames: usize,
+    delay: CommandDelay<DELTA_LEGS>,
     frame_index: u64,
     /// Time spent rendering, seconds.
     pub render_seconds: f64,
@@ -174,8 +197,7 @@ impl SimulatedDeltaRig {
             look: PatternLook { pattern: scenario.pattern(), plate_level: p.plate_level, dot_level: p.dot_level },
             robot_look: None,
             period: 1.0 / s.frame_rate,
-            pending: VecDeque::new(),
-            latency_frames: 1,
+            delay: CommandDelay::new(1),
             frame_index: 0,
             render_seconds: 0.0,
         })
@@ -209,15 +231,8 @@ impl CameraSource<DELTA_LEGS> for SimulatedDeltaRig {
         self.frame_index += 1;
         let image = match &mut self.renderer {
             Some(r) => {
-                let t0 = Instant::now();
                 let camera_from_pattern = self.scenario.camera_from_pattern(&fixed_from_mobile);
-                let frame = match &self.robot_look {
-                    Some(robot) => r.render_scene(&self.look, robot, &camera_from_pattern, &self.scenario.image, index),
-                    None => r.render_pattern(&self.look, &camera_from_pattern, &self.scenario.image, index),
-                }
-                .map_err(|source| RigError::Render { index, source })?;
-                self.render_seconds += t0.elapsed().as_secs_f64();
-                Some(frame.image)
+                Some(render_frame(r, &self.look, self.robot_look.as_ref(), &camera_from_pattern, &self.scenario.image, index, &mut self.render_seconds)?)
             }
             None => None,
         };
@@ -227,8 +242,7 @@ impl CameraSource<DELTA_LEGS> for SimulatedDeltaRig {
 
 impl LegActuators<DELTA_LEGS> for SimulatedDeltaRig {
     fn send(&mut self, q_dot: &[f64; DELTA_LEGS]) -> Result<(), RigError> {
-        self.pending.push_back(*q_dot);
-        let acting = if self.pending.len() > self.latency_frames { self.pending.pop_front().unwrap_or([0.0; DELTA_LEGS]) } else { [0.0; DELTA_LEGS] };
+        let acting = self.delay.push(q_dot);
         let time = self.robot.time();
         self.robot.apply(&acting, self.period).map_err(|source| RigError::Robot { time, source })
     }
