@@ -190,6 +190,67 @@ pub(crate) fn parse_numbers<const N: usize>(text: &str, what: &str) -> Result<[f
     Ok(std::array::from_fn(|i| v[i]))
 }
 
+impl Args {
+    /// `--sensor`: whether vision measures the pose (else the truth plus `--pose-noise`).
+    pub(crate) fn use_vision(&self) -> Result<bool> {
+        match self.sensor.as_str() {
+            "vision" => Ok(true),
+            "truth" => Ok(false),
+            other => bail!("--sensor {other:?}: expected `vision` or `truth`"),
+        }
+    }
+
+    /// The loop's settings from the tuning, at the camera's `period`;
+    /// `default_timeout` is the scenario's.
+    pub(crate) fn loop_config(&self, configuration: Configuration, period: f64, default_timeout: f64) -> Result<LoopConfig> {
+        let config = LoopConfig {
+            configuration,
+            period,
+            timeout: self.tuning.timeout.unwrap_or(default_timeout),
+            stop_when_converged: true,
+            rest_frames: 3,
+            stall_seconds: Some(self.tuning.stall_after).filter(|&w| w > 0.0),
+        };
+        if !(config.timeout.is_finite() && config.timeout > 0.0) {
+            bail!("--timeout must be finite and > 0, got {}", config.timeout);
+        }
+        Ok(config)
+    }
+
+    /// Both pose sensors: vision on `camera` and `pattern` with `--vision`
+    /// and its gate, and the truth plus `--pose-noise` (seeded with `seed`).
+    pub(crate) fn sensors(&self, camera: jointfree_scene::Camera, pattern: jointfree_scene::Pattern, configuration: Configuration, seed: u64) -> Result<(VisionSensor, NoisyTruthSensor)> {
+        let mut vision = VisionSensor::for_camera(camera, pattern);
+        vision.max_reprojection_px = self.tuning.max_reprojection_px;
+        vision.mode = match self.tuning.vision.as_str() {
+            "track" => PatternSearch::Track,
+            "detect" => PatternSearch::Detect,
+            other => bail!("--vision {other:?}: expected `track` or `detect`"),
+        };
+        let [st, sr]: [f64; 2] = parse_numbers(&self.pose_noise, "--pose-noise")?;
+        if st < 0.0 || sr < 0.0 {
+            bail!("--pose-noise must be >= 0, got {}", self.pose_noise);
+        }
+        Ok((vision, NoisyTruthSensor::new(st, sr, configuration, seed)))
+    }
+}
+
+/// Closes the MCAP log and live view, and writes `--log`'s CSV.
+pub(crate) fn finish_logs<const N: usize>(mcap: Option<RunLog>, csv: Option<&std::path::Path>, run: &ServoRun<N>) -> Result<()> {
+    if let Some(log) = mcap {
+        let path = log.path().map(|p| p.to_path_buf());
+        log.finish()?;
+        if let Some(path) = path {
+            tracing::info!("MCAP log written to {}", path.display());
+        }
+    }
+    if let Some(path) = csv {
+        crate::servo_log::write_csv(run, path)?;
+        tracing::info!("per-frame log written to {}", path.display());
+    }
+    Ok(())
+}
+
 pub fn run(args: Args) -> Result<()> {
     let scenario = match super::load_any_scenario(args.scenario.as_deref())? {
         jointfree_scene::AnyScenario::GoughStewart(s) => s,
@@ -231,16 +292,7 @@ pub fn run(args: Args) -> Result<()> {
     let conf = scenario.camera.configuration;
     let (scenario_goal, start) = scenario.servo_poses();
 
-    let use_vision = match args.sensor.as_str() {
-        "vision" => true,
-        "truth" => false,
-        other => bail!("--sensor {other:?}: expected `vision` or `truth`"),
-    };
-    let vision_mode = match args.tuning.vision.as_str() {
-        "track" => PatternSearch::Track,
-        "detect" => PatternSearch::Detect,
-        other => bail!("--vision {other:?}: expected `track` or `detect`"),
-    };
+    let use_vision = args.use_vision()?;
     let renderer = if use_vision && args.rig.is_none() {
         let r = Renderer::new(&scenario.camera_model()).map_err(|e| anyhow!("no GPU adapter for rendering the camera images: {e}"))?;
         tracing::info!("rendering on {}", r.adapter_name());
@@ -311,25 +363,8 @@ pub fn run(args: Args) -> Result<()> {
             (Box::new(sim), period)
         }
     };
-    let loop_config = LoopConfig {
-        configuration: conf,
-        period,
-        timeout: args.tuning.timeout.unwrap_or(scenario.servo.timeout),
-        stop_when_converged: true,
-        rest_frames: 3,
-        stall_seconds: Some(args.tuning.stall_after).filter(|&w| w > 0.0),
-    };
-    if !(loop_config.timeout.is_finite() && loop_config.timeout > 0.0) {
-        bail!("--timeout must be finite and > 0, got {}", loop_config.timeout);
-    }
-    let mut vision = VisionSensor::new(&scenario);
-    vision.max_reprojection_px = args.tuning.max_reprojection_px;
-    vision.mode = vision_mode;
-    let [st, sr]: [f64; 2] = parse_numbers(&args.pose_noise, "--pose-noise")?;
-    if st < 0.0 || sr < 0.0 {
-        bail!("--pose-noise must be >= 0, got {}", args.pose_noise);
-    }
-    let mut truth_sensor = NoisyTruthSensor::new(st, sr, conf, scenario.image.seed);
+    let loop_config = args.loop_config(conf, period, scenario.servo.timeout)?;
+    let (mut vision, mut truth_sensor) = args.sensors(scenario.camera_model(), scenario.pattern(), conf, scenario.image.seed)?;
     let sensor: &mut dyn PoseSensor = if use_vision { &mut vision } else { &mut truth_sensor };
     tracing::info!(
         "servoing with λ = {gain}, {} actuators, model {}, goal from {goal_source}",
@@ -381,19 +416,8 @@ pub fn run(args: Args) -> Result<()> {
             }
         }
     });
-    if let Some(log) = mcap {
-        let path = log.path().map(|p| p.to_path_buf());
-        log.finish()?;
-        if let Some(path) = path {
-            tracing::info!("MCAP log written to {}", path.display());
-        }
-    }
-
     // Write what was produced before judging the run.
-    if let Some(path) = &args.log {
-        crate::servo_log::write_csv(&run, path)?;
-        tracing::info!("per-frame log written to {}", path.display());
-    }
+    finish_logs(mcap, args.log.as_deref(), &run)?;
     if let Some(dir) = &args.plots {
         let goal_q = goal.true_fixed_from_goal.map(|g| scenario.true_model().leg_lengths(&g));
         let title = format!("λ = {gain}, {} actuators", if args.ideal { "ideal" } else { "scenario" });

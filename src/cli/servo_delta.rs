@@ -12,7 +12,7 @@ use jointfree_kinematics::robot::ActuatorModel;
 use jointfree_kinematics::se3::pose_from_vectors;
 use jointfree_kinematics::{ArmLimits, Delta, Isometry3, Vector3, DELTA_LEGS};
 use jointfree_render::Renderer;
-use jointfree_rig::{ErrorNorms, Goal, LoopConfig, NoisyTruthSensor, PatternSearch, PoseSensor, SimulatedDeltaRig, VisionSensor};
+use jointfree_rig::{ErrorNorms, Goal, PoseSensor, SimulatedDeltaRig};
 use jointfree_scene::dataset::Dataset;
 use jointfree_scene::delta::{DeltaCalibrationFile, DeltaScenario};
 use jointfree_scene::{GrayImage, Mechanism};
@@ -66,16 +66,7 @@ pub fn run(args: Args, s: DeltaScenario) -> Result<()> {
     };
     let actuators = if args.ideal { ActuatorModel::ideal() } else { s.actuators };
     let (scenario_goal, start) = s.servo_poses();
-    let use_vision = match args.sensor.as_str() {
-        "vision" => true,
-        "truth" => false,
-        other => bail!("--sensor {other:?}: expected `vision` or `truth`"),
-    };
-    let vision_mode = match args.tuning.vision.as_str() {
-        "track" => PatternSearch::Track,
-        "detect" => PatternSearch::Detect,
-        other => bail!("--vision {other:?}: expected `track` or `detect`"),
-    };
+    let use_vision = args.use_vision()?;
     let renderer = if use_vision {
         let r = Renderer::new(&s.camera_model()).map_err(|e| anyhow!("no GPU adapter for rendering the camera images: {e}"))?;
         tracing::info!("rendering on {}", r.adapter_name());
@@ -121,25 +112,8 @@ pub fn run(args: Args, s: DeltaScenario) -> Result<()> {
         }
         rig = rig.with_full_scene()?;
     }
-    let loop_config = LoopConfig {
-        configuration: conf,
-        period: rig.period(),
-        timeout: args.tuning.timeout.unwrap_or(s.servo.timeout),
-        stop_when_converged: true,
-        rest_frames: 3,
-        stall_seconds: Some(args.tuning.stall_after).filter(|&w| w > 0.0),
-    };
-    if !(loop_config.timeout.is_finite() && loop_config.timeout > 0.0) {
-        bail!("--timeout must be finite and > 0, got {}", loop_config.timeout);
-    }
-    let mut vision = VisionSensor::for_camera(s.camera_model(), s.pattern());
-    vision.max_reprojection_px = args.tuning.max_reprojection_px;
-    vision.mode = vision_mode;
-    let [st, sr]: [f64; 2] = super::servo::parse_numbers(&args.pose_noise, "--pose-noise")?;
-    if st < 0.0 || sr < 0.0 {
-        bail!("--pose-noise must be >= 0, got {}", args.pose_noise);
-    }
-    let mut truth_sensor = NoisyTruthSensor::new(st, sr, conf, s.image.seed);
+    let loop_config = args.loop_config(conf, rig.period(), s.servo.timeout)?;
+    let (mut vision, mut truth_sensor) = args.sensors(s.camera_model(), s.pattern(), conf, s.image.seed)?;
     let sensor: &mut dyn PoseSensor<DELTA_LEGS> = if use_vision { &mut vision } else { &mut truth_sensor };
     tracing::info!("servoing the Delta with λ = {gain}, {} actuators, model {source}, goal from {goal_source}", if args.ideal { "ideal" } else { "the scenario's" });
     let mcap = match (&args.mcap, &args.live) {
@@ -171,17 +145,7 @@ pub fn run(args: Args, s: DeltaScenario) -> Result<()> {
             }
         }
     });
-    if let Some(log) = mcap {
-        let path = log.path().map(|p| p.to_path_buf());
-        log.finish()?;
-        if let Some(path) = path {
-            tracing::info!("MCAP log written to {}", path.display());
-        }
-    }
-    if let Some(path) = &args.log {
-        crate::servo_log::write_csv(&run, path)?;
-        tracing::info!("per-frame log written to {}", path.display());
-    }
+    super::servo::finish_logs(mcap, args.log.as_deref(), &run)?;
     if let Some(dir) = &args.plots {
         let goal_q = goal.true_fixed_from_goal.and_then(|g| truth.joint_angles(&g).ok());
         let title = format!("Delta, λ = {gain}, {} actuators", if args.ideal { "ideal" } else { "scenario" });
