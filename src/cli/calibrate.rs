@@ -72,6 +72,24 @@ struct Posed {
     pose: PoseResult,
 }
 
+/// A calibration that cannot be made: `doc` (with the rejected images
+/// added) on stdout under `--json`, else the rejected images on stderr;
+/// the error to return names the folder and `why`.
+pub(crate) fn refused(json: bool, mut doc: serde_json::Value, rejected: &[(usize, String)], file: &dyn Fn(usize) -> String, dir: &std::path::Path, why: &str) -> anyhow::Error {
+    if json {
+        doc["images_rejected"] = rejected.iter().map(|(k, r)| json!({"file": file(*k), "reason": r})).collect();
+        match serde_json::to_string_pretty(&doc) {
+            Ok(text) => println!("{text}"),
+            Err(e) => return anyhow::anyhow!("{}: cannot calibrate: {why}; nothing written (and no JSON: {e})", dir.display()),
+        }
+    } else {
+        for (k, r) in rejected {
+            eprintln!("rejected {}: {r}", file(*k));
+        }
+    }
+    anyhow::anyhow!("{}: cannot calibrate: {why}; nothing written", dir.display())
+}
+
 pub fn run(args: Args) -> Result<()> {
     let t0 = Instant::now();
     // A Delta's data set (dataset.toml says `mechanism = "delta"`) has its
@@ -175,18 +193,7 @@ pub fn run(args: Args) -> Result<()> {
         Err(e) => {
             // Refuse, saying why, and which images were left out on the way.
             let why = refusal(&e, method, ds.images.len(), obs.len(), rejected.len());
-            if args.json {
-                let doc = json!({
-                    "method": method.as_str(), "error": why, "images_posed": obs.len(),
-                    "images_rejected": rejected.iter().map(|(k, r)| json!({"file": file(*k), "reason": r})).collect::<Vec<_>>(),
-                });
-                println!("{}", serde_json::to_string_pretty(&doc)?);
-            } else {
-                for (k, r) in &rejected {
-                    eprintln!("rejected {}: {r}", file(*k));
-                }
-            }
-            bail!("{}: cannot calibrate: {why}; nothing written", args.dir.display());
+            return Err(refused(args.json, json!({"method": method.as_str(), "error": why, "images_posed": obs.len()}), &rejected, &file, &args.dir, &why));
         }
     };
     let used: Vec<usize> = cal.images_used().iter().map(|&k| obs_image[k]).collect();

@@ -203,18 +203,8 @@ pub fn run(args: &Args, t0: Instant) -> Result<()> {
         Ok(r) => r.report,
         Err(e) => {
             let why = refusal(&e, ds.images.len(), obs.len() + unused.len(), rejected.len());
-            if args.json {
-                let doc = json!({
-                    "mechanism": "delta", "method": "joint-free", "error": why, "images_posed": obs.len() + unused.len(),
-                    "images_rejected": rejected.iter().map(|(k, r)| json!({"file": file(*k), "reason": r})).collect::<Vec<_>>(),
-                });
-                println!("{}", serde_json::to_string_pretty(&doc)?);
-            } else {
-                for (k, r) in &rejected {
-                    eprintln!("rejected {}: {r}", file(*k));
-                }
-            }
-            bail!("{}: cannot calibrate: {why}; nothing written", args.dir.display());
+            let doc = json!({"mechanism": "delta", "method": "joint-free", "error": why, "images_posed": obs.len() + unused.len()});
+            return Err(super::calibrate::refused(args.json, doc, &rejected, &file, &args.dir, &why));
         }
     };
     let solve_ms = t_solve.elapsed().as_secs_f64() * 1e3;
