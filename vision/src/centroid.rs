@@ -250,6 +250,13 @@ pub(crate) fn median_psf(psfs: impl Iterator<Item = FittedPsf>) -> Option<Fitted
 /// An error says why the pixels do not give a centroid there (too little
 /// contrast, a broken background ring, a dot cut by the image border, ...).
 pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_uncertainty_px: f64, params: &CentroidParams) -> Result<RefinedDot, DotRefusal> {
+    refine_dot_with(image, init, polarity, init_uncertainty_px, params, true)
+}
+
+/// [`refine_dot`]; without `edge_model_fit` an `EdgeModel` dot stops at its
+/// edge-band centroid (the caller measures it again, e.g. once the frame's
+/// brightness is known, and only that measurement needs the edge fit).
+pub(crate) fn refine_dot_with(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_uncertainty_px: f64, params: &CentroidParams, edge_model_fit: bool) -> Result<RefinedDot, DotRefusal> {
     let pol = match polarity {
         Polarity::Bright => 1.0,
         Polarity::Dark => -1.0,
@@ -379,7 +386,9 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
     }
     // (The first pass always measures the dot or refuses it.)
     let mut r = result.ok_or(DotRefusal::NonFinite)?;
-    if params.method == CentroidMethod::EdgeModel && extra < 0.25 && band_clipped_any {
+    if !edge_model_fit {
+        // (The edge-band centroid, as measured.)
+    } else if params.method == CentroidMethod::EdgeModel && extra < 0.25 && band_clipped_any {
         // Clipped all round (checked above): the censored fit.
         if let Some((c, cov)) = clipped_edge_fit(image, &Ellipse { center: r.centroid, moments: r.moments }, &levels) {
             if (c - r.centroid).norm() < 0.5 {

@@ -5,7 +5,7 @@
 use jointfree_scene::{GrayImage, Polarity};
 use nalgebra::{Matrix2, Point2};
 
-use crate::centroid::{refine_dot, CentroidParams, DotRefusal, Ellipse, RefinedDot, MAX_EDGE_SPREAD_PX};
+use crate::centroid::{CentroidParams, DotRefusal, Ellipse, RefinedDot, MAX_EDGE_SPREAD_PX};
 use crate::VisionError;
 
 /// Parameters of [`detect_dots`].
@@ -209,6 +209,12 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
     // each fit several times cheaper).
     let mut local = params.clone();
     let mut psfs = Vec::new();
+    // Once the PSF is known, a frame whose brightness field is still to be
+    // fitted measures its dots again with it (below): their first pass
+    // stops at the edge-band centroid, and the edge fit runs once a dot.
+    let second_pass_possible = params.centroid.method == crate::CentroidMethod::EdgeModel && params.centroid.illumination.is_none();
+    // The dots whose first pass stopped there.
+    let mut unfinished = Vec::new();
     for c in &comps {
         let n = c.n as f64;
         if n < min_area || n > max_area {
@@ -235,13 +241,17 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
             center: Point2::new(mx * df + (df - 1.0) / 2.0, my * df + row_off as f64),
             moments: mom * (df * df),
         };
-        match refine_candidate(image, &init, df + 1.0, &local) {
+        let defer = second_pass_possible && local.centroid.psf.is_some();
+        match refine_candidate_with(image, &init, df + 1.0, &local, !defer) {
             Ok(r) => {
                 if local.centroid.psf.is_none() {
                     psfs.extend(r.psf);
                     if psfs.len() == PSF_DOTS {
                         local.centroid.psf = crate::centroid::median_psf(psfs.drain(..));
                     }
+                }
+                if defer {
+                    unfinished.push(r.centroid);
                 }
                 dots.push(r)
             }
@@ -258,21 +268,20 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
     }
     // The frame's brightness from every dot's ring; where it varies (a
     // vignetted or unevenly lit plate), the dots are measured again with
-    // their slopes from it (`centroid/illumination.rs`).
-    if params.centroid.method == crate::CentroidMethod::EdgeModel && params.centroid.illumination.is_none() {
+    // their slopes from it (`centroid/illumination.rs`); where it does not,
+    // only the dots whose first pass stopped short are.
+    if second_pass_possible {
         let plates: Vec<_> = kept.iter().filter_map(|k| k.plate).collect();
-        if let Some(field) = crate::Illumination::fit(&plates) {
-            local.centroid.illumination = Some(field);
-            for k in kept.iter_mut() {
-                // From where the first pass left it, with its edge width
-                // (as tracking does): the passes that found them are not
-                // repeated.
-                let mut one = local.clone();
-                one.centroid.edge_extra_px = one.centroid.edge_extra_px.or(Some(k.edge_extra_px));
-                let init = Ellipse { center: k.centroid, moments: k.moments };
-                if let Ok(r) = refine_candidate(image, &init, 1.0, &one) {
-                    *k = r;
-                }
+        let field = crate::Illumination::fit(&plates);
+        local.centroid.illumination = field;
+        for k in kept.iter_mut().filter(|k| field.is_some() || unfinished.contains(&k.centroid)) {
+            // From where the first pass left it, with its edge width (as
+            // tracking does): the passes that found them are not repeated.
+            let mut one = local.clone();
+            one.centroid.edge_extra_px = one.centroid.edge_extra_px.or(Some(k.edge_extra_px));
+            let init = Ellipse { center: k.centroid, moments: k.moments };
+            if let Ok(r) = refine_candidate(image, &init, 1.0, &one) {
+                *k = r;
             }
         }
     }
@@ -294,12 +303,19 @@ fn coarse_row(row: &[u16], out: &mut Vec<u32>, d: usize) {
     }
 }
 
-/// Dots of a frame that fit the point-spread function before the rest hold it.
-const PSF_DOTS: usize = 2;
+/// Dots of a frame that fit the point-spread function before the rest hold
+/// it: one (its centre is insensitive to how the PSF splits between its
+/// parts, and a free fit costs as much as several held ones).
+const PSF_DOTS: usize = 1;
 
 /// One candidate refined at full resolution and judged: its dot, or why not.
 fn refine_candidate(image: &GrayImage, init: &Ellipse, init_uncertainty_px: f64, params: &DotParams) -> Result<RefinedDot, DotRefusal> {
-    let r = refine_dot(image, init, params.polarity, init_uncertainty_px, &params.centroid)?;
+    refine_candidate_with(image, init, init_uncertainty_px, params, true)
+}
+
+/// [`refine_candidate`]; `edge_model_fit` as in `refine_dot_with`.
+fn refine_candidate_with(image: &GrayImage, init: &Ellipse, init_uncertainty_px: f64, params: &DotParams, edge_model_fit: bool) -> Result<RefinedDot, DotRefusal> {
+    let r = crate::centroid::refine_dot_with(image, init, params.polarity, init_uncertainty_px, &params.centroid, edge_model_fit)?;
     // Its edge profile never settled: no centroid model holds, so no
     // centroid (a pose from it was off by many σ).
     if r.edge_extra_px >= MAX_EDGE_SPREAD_PX {

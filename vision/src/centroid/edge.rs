@@ -410,7 +410,14 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     };
     let flat_max = 0.72 + 4.0 * sigma_max;
     // The likelihood's pixels: within reach of the edge (the taps add one).
-    let reach = 1.72 + 3.0 * total + MARGIN;
+    // With the PSF held its parts are known: the taps reach one pixel and
+    // no further, so 3σ of the Gaussian beyond the pixel box and the taps
+    // (past it the dot's edge leaves 0.1 % of its information); a fitted
+    // PSF's parts are not known yet.
+    let reach = match held {
+        Some(p) => 1.72 + 3.0 * p.gaussian_sigma + MARGIN,
+        None => 1.72 + 3.0 * total + MARGIN,
+    };
     // Pixels whose coverage can change during the fit: the centre moves by
     // MARGIN at most, the size by as much, the taps reach one further.
     let band = flat_max + 2.0 * MARGIN + 1.0;
@@ -435,7 +442,10 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     // from the edge-band centroid: the distance is carried to first order
     // (t + n·δ; the error, δ²/2r, is below 1e-5 px), which makes the model
     // exactly linear in the centre and spares every step its square roots.
-    let mut band_px: Vec<(usize, f64, f64, f64)> = Vec::with_capacity(2048);
+    let mut band_px: Vec<(usize, f64, f64, f64, usize, f64)> = Vec::with_capacity(2048);
+    // A held PSF's profile comes from its table (the q node of each band
+    // pixel's normal is fixed during the fit).
+    let table = held.filter(|p| p.gaussian_sigma >= TABLE_MIN_SIGMA).map(|p| profile_table(p.gaussian_sigma));
     // The likelihood's pixels: window index, plate, contrast, grey level.
     let mut obs: Vec<(usize, f64, f64, f64)> = Vec::with_capacity(2048);
     let mut needs_h = vec![false; nw * nh];
@@ -472,7 +482,9 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
             if dist < -band {
                 cov_img[idx][0] = 1.0;
             } else if dist <= band && gn > 0.0 {
-                band_px.push((idx, -dist, gx / gn, gy / gn));
+                let (nx, ny) = (gx / gn, gy / gn);
+                let (qj, qw) = ProfileTable::q_node(nx, ny);
+                band_px.push((idx, -dist, nx, ny, qj, qw));
             }
             if dist.abs() <= reach && yy > 0 && yy + 1 < nh && xx > 0 && xx + 1 < nw {
                 let bgv = levels.plate(x as f64, y as f64);
@@ -508,18 +520,25 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         psf: psf_of(t),
         moments: own(psf_of(t).variance()),
     };
+    // Each likelihood pixel's weight, 1 / its noise variance at the model.
+    let mut weights = vec![0.0f64; obs.len()];
+    let mut weights_set = false;
     // Cost, JᵀWJ and JᵀWr at θ.
     let mut eval = |theta: &Vector6<f64>| -> (f64, Matrix6<f64>, Vector6<f64>) {
         let (ox, oy, off, sg, wt, gain) = (theta[0], theta[1], theta[2], theta[3], theta[4], theta[5]);
         let flat = 0.72 + 4.0 * sg;
-        for &(idx, t0, nx, ny) in &band_px {
+        let tab = table.as_deref().filter(|tb| tb.sigma.to_bits() == sg.to_bits());
+        for &(idx, t0, nx, ny, qj, qw) in &band_px {
             let t = off + t0 + nx * ox + ny * oy;
             cov_img[idx] = if t > flat {
                 [1.0, 0.0, 0.0, 0.0, 0.0]
             } else if t < -flat {
                 [0.0; 5]
             } else {
-                let (f, ft, fs) = blurred_coverage_fast(t, nx.abs(), ny.abs(), sg);
+                let (f, ft, fs) = match tab {
+                    Some(tb) => tb.eval(t, qj, qw),
+                    None => blurred_coverage_fast(t, nx.abs(), ny.abs(), sg),
+                };
                 // Moving the centre by δ moves the edge by n·δ towards the pixel.
                 [f, ft * nx, ft * ny, ft, fs]
             };
@@ -537,7 +556,8 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         let mut cost = 0.0;
         let mut jtj = Matrix6::zeros();
         let mut jtr = Vector6::zeros();
-        for &(idx, bgv, k, v) in &obs {
+        let reuse = weights_set;
+        for (o, &(idx, bgv, k, v)) in obs.iter().enumerate() {
             let (u, c, d) = (&horiz[idx - nw], &horiz[idx], &horiz[idx + nw]);
             let mut m = [0.0f64; 5];
             for ch in 0..5 {
@@ -547,12 +567,22 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
             let dw = wt * (u[5] + d[5]) + tap_c * c[5] + (u[0] + d[0] - 2.0 * c[0]);
             let kk = k * (1.0 + gain);
             let r = v - (bgv + kk * m[0]);
-            let wgt = 1.0 / (var_plate + (var_dot - var_plate) * m[0].clamp(0.0, 1.0));
+            let wgt = if reuse {
+                weights[o]
+            } else {
+                let w = 1.0 / (var_plate + (var_dot - var_plate) * m[0].clamp(0.0, 1.0));
+                weights[o] = w;
+                w
+            };
             cost += wgt * r * r;
             let j = Vector6::new(kk * m[1], kk * m[2], kk * m[3], kk * m[4], kk * dw, k * m[0]);
             jtj.syger(wgt, &j, &j, 1.0);
             jtr += j * (r * wgt);
         }
+        // With the PSF held the centre moves by thousandths of a pixel: each
+        // pixel's noise stays that of the first evaluation's model (and the
+        // steps' costs stay comparable), which spares a division a pixel.
+        weights_set = held.is_some();
         // syger wrote the lower triangle only.
         jtj.fill_upper_triangle_with_lower_triangle();
         (cost, jtj, jtr)
@@ -585,9 +615,11 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
             if theta[0].hypot(theta[1]) > MARGIN {
                 return None;
             }
-            // Converged (1e-4 px, a twentieth of the centre's σ): the
-            // information at the previous point serves.
-            if step[0].hypot(step[1]) < 1e-4 {
+            // Converged: a step under 5e-4 px (an eighth of the centre's σ)
+            // leaves an error tens of times smaller (each step takes 95-99 %
+            // of what is left), and the information at the previous point
+            // serves.
+            if step[0].hypot(step[1]) < 5e-4 {
                 break;
             }
             let (c2, j2, r2) = eval(&theta);
@@ -728,6 +760,111 @@ pub(crate) fn blurred_coverage_fast(t: f64, a: f64, b: f64, sigma: f64) -> (f64,
     (f * sigma * sigma * k, ft * sigma * k, fs * sigma * k)
 }
 
+/// [`blurred_coverage_fast`] tabulated for one held σ: what the fit
+/// evaluates when the PSF is held (tracking, and all but the first dot of
+/// a frame), in place of the four Φ a pixel otherwise costs. The profile
+/// depends on the edge's direction only through the pixel box's
+/// projection, whose variance is the same in every direction (1/12) and
+/// whose 4th and 6th cumulants are linear in q = a²b²: at large σ it is
+/// almost linear in q, at small σ (the box's corners barely blurred) less
+/// so, hence linear interpolation between 33 q nodes. Along t, cubic
+/// Hermite interpolation from the value and its derivative at each node
+/// (∂²/∂t² from the heat equation, fs/σ), on [-flat, flat] with flat =
+/// 0.72 + 4σ, where the fit's profile is not constant. Checked against
+/// the closed form in the tests.
+#[derive(Debug, Clone)]
+pub(crate) struct ProfileTable {
+    sigma: f64,
+    t0: f64,
+    inv_h: f64,
+    h: f64,
+    nt: usize,
+    /// (f, ∂f/∂t, ∂f/∂σ) at q node j, t node i: `nodes[j * nt + i]`.
+    nodes: Vec<[f64; 3]>,
+}
+
+/// q nodes over [0, 1/4] (b = 0 to the diagonal): at small σ the
+/// profile's dependence on q is no longer linear.
+const TABLE_Q_NODES: usize = 33;
+/// The t step: the profile's corners (the pixel box's) sharpen as σ falls.
+fn table_step(sigma: f64) -> f64 {
+    (1.0 / 16.0f64).min(sigma / 8.0)
+}
+/// Below this σ the table would need too many nodes: the closed form is
+/// evaluated.
+pub(crate) const TABLE_MIN_SIGMA: f64 = 0.2;
+
+impl ProfileTable {
+    pub(crate) fn new(sigma: f64) -> Self {
+        let flat = 0.72 + 4.0 * sigma;
+        let h = table_step(sigma);
+        let nt = (2.0 * flat / h).ceil() as usize + 2;
+        let mut nodes = Vec::with_capacity(TABLE_Q_NODES * nt);
+        for j in 0..TABLE_Q_NODES {
+            let q = 0.25 * j as f64 / (TABLE_Q_NODES - 1) as f64;
+            // a² + b² = 1, a²b² = q, a ≥ b.
+            let root = (1.0 - 4.0 * q).max(0.0).sqrt();
+            let (a, b) = ((0.5 * (1.0 + root)).sqrt(), (0.5 * (1.0 - root)).sqrt());
+            for i in 0..nt {
+                let (f, ft, fs) = blurred_coverage_fast(-flat + i as f64 * h, a, b, sigma);
+                nodes.push([f, ft, fs]);
+            }
+        }
+        Self { sigma, t0: -flat, inv_h: 1.0 / h, h, nt, nodes }
+    }
+
+    /// The q node below a unit normal (nx, ny) and the weight of the one above.
+    #[inline]
+    pub(crate) fn q_node(nx: f64, ny: f64) -> (usize, f64) {
+        let q = (nx * nx * ny * ny).clamp(0.0, 0.25) * (4.0 * (TABLE_Q_NODES - 1) as f64);
+        let j = (q.floor() as usize).min(TABLE_Q_NODES - 2);
+        (j, q - j as f64)
+    }
+
+    /// (f, ∂f/∂t, ∂f/∂σ) at t (within [-flat, flat]) between q nodes j and j + 1.
+    #[inline]
+    pub(crate) fn eval(&self, t: f64, j: usize, wq: f64) -> (f64, f64, f64) {
+        let x = ((t - self.t0) * self.inv_h).max(0.0);
+        let i = (x as usize).min(self.nt - 2);
+        let u = x - i as f64;
+        let (u2, u3) = (u * u, u * u * u);
+        let (h00, h10, h01, h11) = (2.0 * u3 - 3.0 * u2 + 1.0, u3 - 2.0 * u2 + u, 3.0 * u2 - 2.0 * u3, u3 - u2);
+        let inv_sigma = 1.0 / self.sigma;
+        let at = |j: usize| {
+            let (p, n) = (&self.nodes[j * self.nt + i], &self.nodes[j * self.nt + i + 1]);
+            // ∂²f/∂t² = (∂f/∂σ)/σ (the heat equation).
+            let (pt2, nt2) = (p[2] * inv_sigma, n[2] * inv_sigma);
+            let f = h00 * p[0] + h10 * self.h * p[1] + h01 * n[0] + h11 * self.h * n[1];
+            // ∂f/∂t from its own Hermite (its derivative known), more exact than f's slope.
+            let ft = h00 * p[1] + h10 * self.h * pt2 + h01 * n[1] + h11 * self.h * nt2;
+            let fs = p[2] + u * (n[2] - p[2]);
+            (f, ft, fs)
+        };
+        let (lo, hi) = (at(j), at(j + 1));
+        (lo.0 + wq * (hi.0 - lo.0), lo.1 + wq * (hi.1 - lo.1), lo.2 + wq * (hi.2 - lo.2))
+    }
+}
+
+thread_local! {
+    /// The last held σ's table: a camera's PSF is the same frame after frame.
+    static PROFILE_TABLE: std::cell::RefCell<Option<std::rc::Rc<ProfileTable>>> = const { std::cell::RefCell::new(None) };
+}
+
+/// The table of a held σ, from this thread's cache or built.
+fn profile_table(sigma: f64) -> std::rc::Rc<ProfileTable> {
+    PROFILE_TABLE.with(|c| {
+        let mut c = c.borrow_mut();
+        match &*c {
+            Some(t) if t.sigma.to_bits() == sigma.to_bits() => t.clone(),
+            _ => {
+                let t = std::rc::Rc::new(ProfileTable::new(sigma));
+                *c = Some(t.clone());
+                t
+            }
+        }
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -760,6 +897,28 @@ mod tests {
             let num_t = (blurred_coverage(t + h, nx.abs(), ny.abs(), s).0 - blurred_coverage(t - h, nx.abs(), ny.abs(), s).0) / (2.0 * h);
             let num_s = (blurred_coverage(t, nx.abs(), ny.abs(), s + h).0 - blurred_coverage(t, nx.abs(), ny.abs(), s - h).0) / (2.0 * h);
             assert!((ft - num_t).abs() < 1e-6 && (fs - num_s).abs() < 1e-6, "t {t} angle {ang} σ {s}: d/dt {ft} vs {num_t}, d/dσ {fs} vs {num_s}");
+        }
+        // The held σ's table (used from TABLE_MIN_SIGMA): what it tabulates
+        // (the fast closed form, checked above) to 1e-6 (1 + σ) of the
+        // contrast, a ten-thousandth of a grey level's noise. Mutation: 5 q nodes instead
+        // of 9 gives 2.9e-6 at σ 0.3: fails.
+        for s in [TABLE_MIN_SIGMA, 0.25, 0.3, 0.4, 0.6, 1.0, 1.5, 2.2] {
+            let tb = ProfileTable::new(s);
+            let flat = 0.72 + 4.0 * s;
+            let (mut worst_f, mut worst_t, mut worst_s) = (0.0f64, 0.0f64, 0.0f64);
+            for k in 0..4000 {
+                let t = -flat + 2.0 * flat * (k as f64 * 0.618_033_988_75).fract();
+                let ang = std::f64::consts::FRAC_PI_2 * (k as f64 * 0.414_213_562_37).fract();
+                let (nx, ny) = (ang.cos(), ang.sin());
+                let (j, w) = ProfileTable::q_node(nx, ny);
+                let got = tb.eval(t, j, w);
+                let want = blurred_coverage_fast(t, nx.abs(), ny.abs(), s);
+                worst_f = worst_f.max((got.0 - want.0).abs());
+                worst_t = worst_t.max((got.1 - want.1).abs() * s);
+                worst_s = worst_s.max((got.2 - want.2).abs() * s);
+            }
+            eprintln!("σ {s}: table off by {worst_f:.2e} (f), {worst_t:.2e} (σ ∂f/∂t), {worst_s:.2e} (σ ∂f/∂σ)");
+            assert!(worst_f < 1e-6 * (1.0 + s) && worst_t < 1e-5 && worst_s < 2e-3, "σ {s}: table off by {worst_f:.2e} (f), {worst_t:.2e} (σ ∂f/∂t), {worst_s:.2e} (σ ∂f/∂σ)");
         }
         // As σ vanishes it is the sharp edge's exact pixel area.
         for &(d, a, b) in &[(0.1, 0.9, 0.43589), (-0.3, 0.8, 0.6), (0.6, 1.0, 0.0)] {

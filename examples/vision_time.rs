@@ -1,0 +1,51 @@
+//! Vision's latency on the frames `jointfree bench` times (the servo path
+//! of the default scenario, 40 frames, one core), for profiling:
+//! `cargo run --release --example vision_time [track|detect] [PASSES]`,
+//! e.g. under `perf record`. Prints the median per frame; asserts nothing.
+// A measurement script on our own renders: a failure is the answer.
+#![allow(clippy::unwrap_used)]
+
+use jointfree_kinematics::se3::{exp_twist, log_pose, pose_distance};
+use jointfree_render::{PatternLook, Renderer};
+use jointfree_scene::Scenario;
+use jointfree_vision::{locate_pattern, PoseSource, Tracker, VisionParams};
+
+fn main() {
+    let mode = std::env::args().nth(1).unwrap_or_else(|| "track".into());
+    let passes: usize = std::env::args().nth(2).and_then(|s| s.parse().ok()).unwrap_or(20);
+    let sharp = std::env::var("VT_SHARP").is_ok();
+    let _ = opencv::core::set_num_threads(1);
+    let mut s = Scenario::default_scenario();
+    if sharp {
+        s.image = jointfree_scene::scenario::ImageSpec { blur_sigma: 0.0, vignetting: 0.0, full_well: 0.0, ..s.image.clone() };
+    }
+    let camera = s.camera_model();
+    let pattern = s.pattern();
+    let look = PatternLook::from_scenario(&s);
+    let mut renderer = Renderer::new(&camera).unwrap();
+    let (goal, start) = s.servo_poses();
+    let step = log_pose(&(start.inverse() * goal)) / 200.0;
+    let (mut images, mut truth) = (Vec::new(), Vec::new());
+    for k in 0..40u64 {
+        let cp = s.camera_from_pattern(&(start * exp_twist(&(step * k as f64))));
+        images.push(renderer.render_pattern(&look, &cp, &s.image, k).unwrap().image);
+        truth.push(cp);
+    }
+    let params = VisionParams::default();
+    let mut times = Vec::new();
+    let mut err = 0.0f64;
+    for _ in 0..passes {
+        let mut tracker = Tracker::new(camera, pattern.clone(), params.clone());
+        for (img, t) in images.iter().zip(&truth) {
+            let t0 = std::time::Instant::now();
+            let e = if mode == "detect" { locate_pattern(img, &camera, &pattern, &params).unwrap() } else { tracker.update(img).unwrap() };
+            let dt = t0.elapsed().as_secs_f64() * 1e3;
+            if mode == "detect" || e.mode == PoseSource::Tracking {
+                times.push(dt);
+                err = err.max(pose_distance(&e.camera_from_pattern, t).0);
+            }
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    println!("{mode}{}: median {:.3} ms a frame over {} frames; worst translation error {:.2} µm", if sharp { " (ideal lens)" } else { "" }, times[times.len() / 2], times.len(), err * 1e6);
+}
