@@ -501,7 +501,10 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     }
     let h_idx: Vec<usize> = (0..nw * nh).filter(|&i| needs_h[i] && i % nw > 0 && i % nw + 1 < nw).collect();
     drop(needs_h);
-    let mut horiz = vec![[0.0f64; 6]; nw * nh];
+    // Every entry the fit reads (h_idx) it writes first: the buffer is this
+    // thread's, reused unzeroed from one dot to the next.
+    let mut horiz_scratch = HorizScratch::take(nw * nh);
+    let horiz = &mut horiz_scratch.0;
     // θ = (cx, cy, edge offset, σ, w, contrast gain): start with the
     // guess's variance shared between the two parts.
     let (s_start, w_start) = match held {
@@ -845,7 +848,31 @@ impl ProfileTable {
     }
 }
 
+/// [`blur_fit`]'s horizontal-tap buffer (over 100 kB for a dot's
+/// window), taken from this thread's and given back when the fit ends (a
+/// fit inside a fit gets a fresh one): allocating it afresh for each dot
+/// cost a page fault or a memset.
+struct HorizScratch(Vec<[f64; 6]>);
+
+impl HorizScratch {
+    fn take(len: usize) -> Self {
+        let mut v = HORIZ_SCRATCH.with(|s| std::mem::take(&mut *s.borrow_mut()));
+        if v.len() < len {
+            v.resize(len, [0.0; 6]);
+        }
+        Self(v)
+    }
+}
+
+impl Drop for HorizScratch {
+    fn drop(&mut self) {
+        let v = std::mem::take(&mut self.0);
+        HORIZ_SCRATCH.with(|s| *s.borrow_mut() = v);
+    }
+}
+
 thread_local! {
+    static HORIZ_SCRATCH: std::cell::RefCell<Vec<[f64; 6]>> = const { std::cell::RefCell::new(Vec::new()) };
     /// The last held σ's table: a camera's PSF is the same frame after frame.
     static PROFILE_TABLE: std::cell::RefCell<Option<std::rc::Rc<ProfileTable>>> = const { std::cell::RefCell::new(None) };
 }
