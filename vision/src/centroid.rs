@@ -108,8 +108,12 @@ pub struct Ellipse {
 impl Ellipse {
     /// Semi-axes (major, minor), px.
     pub fn semi_axes(&self) -> (f64, f64) {
-        let e = self.moments.symmetric_eigenvalues();
-        let (a, b) = if e[0] > e[1] { (e[0], e[1]) } else { (e[1], e[0]) };
+        // The 2x2 symmetric eigenvalues in closed form (nalgebra's general
+        // solver was a visible share of detection).
+        let m = &self.moments;
+        let (mean, half) = (0.5 * (m[(0, 0)] + m[(1, 1)]), 0.5 * (m[(0, 0)] - m[(1, 1)]));
+        let r = half.hypot(0.5 * (m[(0, 1)] + m[(1, 0)]));
+        let (a, b) = (mean + r, mean - r);
         (2.0 * a.max(0.0).sqrt(), 2.0 * b.max(0.0).sqrt())
     }
     pub fn area(&self) -> f64 {
@@ -246,6 +250,11 @@ pub(crate) fn median_psf(psfs: impl Iterator<Item = FittedPsf>) -> Option<Fitted
     Some(FittedPsf { gaussian_sigma: med(v.iter().map(|p| p.gaussian_sigma).collect()), grid_weight: med(v.iter().map(|p| p.grid_weight).collect()) })
 }
 
+/// The initial uncertainty that says the initial ellipse is the dot's own
+/// measurement in the same image (measured again with new levels, say):
+/// a first pass that barely moves it is final.
+pub(crate) const REMEASURE_PX: f64 = 0.25;
+
 /// Refines one dot from an initial ellipse known to `init_uncertainty_px`.
 /// An error says why the pixels do not give a centroid there (too little
 /// contrast, a broken background ring, a dot cut by the image border, ...).
@@ -379,7 +388,9 @@ pub(crate) fn refine_dot_with(image: &GrayImage, init: &Ellipse, polarity: Polar
         let tol = if params.method == CentroidMethod::EdgeModel { 2e-2 } else { 1e-5 };
         // With the edge width given (tracking), a sharp dot whose first pass
         // barely moved needs no second: the edge fit takes it from there.
-        let settled = if params.edge_extra_px.is_none() { it >= 2 } else { it >= 1 || sharp_model };
+        // So does a dot started from its own measurement in this image
+        // (detection's second pass, `REMEASURE_PX`).
+        let settled = if params.edge_extra_px.is_none() { it >= 2 } else { it >= 1 || sharp_model || init_uncertainty_px <= REMEASURE_PX };
         if settled && shift < tol {
             break;
         }

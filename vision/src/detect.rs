@@ -280,7 +280,7 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
             let mut one = local.clone();
             one.centroid.edge_extra_px = one.centroid.edge_extra_px.or(Some(k.edge_extra_px));
             let init = Ellipse { center: k.centroid, moments: k.moments };
-            if let Ok(r) = refine_candidate(image, &init, 1.0, &one) {
+            if let Ok(r) = refine_candidate(image, &init, crate::centroid::REMEASURE_PX, &one) {
                 *k = r;
             }
         }
