@@ -250,11 +250,6 @@ pub(crate) fn median_psf(psfs: impl Iterator<Item = FittedPsf>) -> Option<Fitted
     Some(FittedPsf { gaussian_sigma: med(v.iter().map(|p| p.gaussian_sigma).collect()), grid_weight: med(v.iter().map(|p| p.grid_weight).collect()) })
 }
 
-/// The initial uncertainty that says the initial ellipse is the dot's own
-/// measurement in the same image (measured again with new levels, say):
-/// a first pass that barely moves it is final.
-pub(crate) const REMEASURE_PX: f64 = 0.25;
-
 /// Refines one dot from an initial ellipse known to `init_uncertainty_px`.
 /// An error says why the pixels do not give a centroid there (too little
 /// contrast, a broken background ring, a dot cut by the image border, ...).
@@ -388,9 +383,7 @@ pub(crate) fn refine_dot_with(image: &GrayImage, init: &Ellipse, polarity: Polar
         let tol = if params.method == CentroidMethod::EdgeModel { 2e-2 } else { 1e-5 };
         // With the edge width given (tracking), a sharp dot whose first pass
         // barely moved needs no second: the edge fit takes it from there.
-        // So does a dot started from its own measurement in this image
-        // (detection's second pass, `REMEASURE_PX`).
-        let settled = if params.edge_extra_px.is_none() { it >= 2 } else { it >= 1 || sharp_model || init_uncertainty_px <= REMEASURE_PX };
+        let settled = if params.edge_extra_px.is_none() { it >= 2 } else { it >= 1 || sharp_model };
         if settled && shift < tol {
             break;
         }

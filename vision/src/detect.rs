@@ -280,7 +280,7 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
             let mut one = local.clone();
             one.centroid.edge_extra_px = one.centroid.edge_extra_px.or(Some(k.edge_extra_px));
             let init = Ellipse { center: k.centroid, moments: k.moments };
-            if let Ok(r) = refine_candidate(image, &init, crate::centroid::REMEASURE_PX, &one) {
+            if let Ok(r) = refine_candidate(image, &init, 1.0, &one) {
                 *k = r;
             }
         }
@@ -304,9 +304,9 @@ fn coarse_row(row: &[u16], out: &mut Vec<u32>, d: usize) {
 }
 
 /// Dots of a frame that fit the point-spread function before the rest hold
-/// it: one (its centre is insensitive to how the PSF splits between its
-/// parts, and a free fit costs as much as several held ones).
-const PSF_DOTS: usize = 1;
+/// it. (One would save a tenth of detection's time, but moved foreign-b's
+/// calibration past its figures.)
+const PSF_DOTS: usize = 2;
 
 /// One candidate refined at full resolution and judged: its dot, or why not.
 fn refine_candidate(image: &GrayImage, init: &Ellipse, init_uncertainty_px: f64, params: &DotParams) -> Result<RefinedDot, DotRefusal> {
