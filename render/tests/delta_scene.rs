@@ -122,8 +122,8 @@ fn arms_and_forearms_are_where_the_kinematics_puts_them() {
     // line of sight, the radius plus 3 pixels' worth.
     let beside = |x: &Vector3<f64>, axis: &Vector3<f64>, radius: f64, side: f64| x + axis.cross(x).normalize() * side * (radius + 3.0 * x.z / cam.fx);
     // Legs 0 and 1 face the camera; the base hides leg 2's elbow.
-    for i in 0..2 {
-        let c = delta.elbow(i, q[i]);
+    for (i, &qi) in q.iter().enumerate().take(2) {
+        let c = delta.elbow(i, qi);
         let (v, px) = grey_at(&f.image, &cam, &c);
         eprintln!("leg {i}: elbow C at {px:?}, grey {v:.4}");
         assert!(on_rod(v, arm_level), "leg {i}: the elbow's pixel {px:?} is {v:.4}, not the arm's (level {arm_level})");

@@ -68,9 +68,12 @@ pub struct RunMonitor {
     pub history: Vec<(f64, [MonitorLeg; LEGS])>,
 }
 
+/// A calibration's 1σ on each leg's A_i and B_i, metres: (sigma_a, sigma_b).
+pub type LegSigmas = ([[f64; 3]; LEGS], [[f64; 3]; LEGS]);
+
 impl RunMonitor {
     /// `sigmas`: the calibration's (sigma_a, sigma_b) where it gives them.
-    pub fn new(args: &MonitorArgs, model: &GoughStewart, sigmas: Option<([[f64; 3]; LEGS], [[f64; 3]; LEGS])>, manufacturing_sigma: f64, actuators: ActuatorModel, period: f64) -> Result<Self> {
+    pub fn new(args: &MonitorArgs, model: &GoughStewart, sigmas: Option<LegSigmas>, manufacturing_sigma: f64, actuators: ActuatorModel, period: f64) -> Result<Self> {
         if !(args.monitor_window.is_finite() && args.monitor_window > 0.0) {
             bail!("--monitor-window must be > 0 s, got {}", args.monitor_window);
         }

@@ -143,7 +143,7 @@ struct ModelChoice {
     limits: LegLimits,
     source: String,
     /// The calibration's 1σ on A_i and B_i, where it gives them all.
-    sigmas: Option<([[f64; 3]; LEGS], [[f64; 3]; LEGS])>,
+    sigmas: Option<super::monitor::LegSigmas>,
 }
 
 fn choose_model(args: &Args, scenario: &Scenario) -> Result<ModelChoice> {

@@ -19,6 +19,9 @@ pub(crate) use occlusion::occluded_by;
 use crate::RenderError;
 
 /// The mechanism between the base and the platform (or nacelle).
+// One per look, built once: the Delta variant's size costs nothing, and
+// boxing it would only add an allocation to every construction site.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Linkage {
     /// The Gough-Stewart platform: six straight legs A_i → B_i, from
@@ -235,8 +238,8 @@ pub(crate) fn solids(robot: &RobotLook, camera_from_pattern: &Isometry3<f64>) ->
             })?;
             let [base, platform] = slabs(robot, &m.a, &m.b, camera_from_pattern);
             let mut rods = Vec::with_capacity(3 * DELTA_LEGS);
-            for i in 0..DELTA_LEGS {
-                let c = m.elbow(i, q[i]);
+            for (i, &qi) in q.iter().enumerate() {
+                let c = m.elbow(i, qi);
                 let b = (camera_from_pattern * Point3::from(m.b[i])).coords;
                 let n = m.x[i].cross(&m.y[i]) * d.forearm_half_width;
                 rods.push(Rod { a: m.a[i], b: c, radius: d.arm_radius, level: d.arm_level });
