@@ -42,13 +42,12 @@ fn a_still_pattern_tracked_for_120_frames_stays_on_the_truth() {
     assert!(tracked as u64 >= frames - 2, "only {tracked} frames tracked");
     assert!(rt < 1.3 * rd, "tracking RMS {:.2} µm vs detection {:.2} µm", rt * 1e6, rd * 1e6);
     // And it measures each frame: tracking and detection see the same
-    // image noise, so they agree closer than either is to the truth. On the
-    // realistic default they differ by what tracking carries from the
-    // previous frame (its PSF and brightness field; detection fits its own):
-    // 1.68-1.85 µm, 0.23-0.26 of detection's RMS, over the estimator's
-    // variants of stop 27 (1.71 µm before them; on the sharp images this
-    // bound was set on, 0.25 µm, 0.06). A tracker that kept its first pose
-    // passes the two bounds above (1.20 µm RMS) at 7.38 µm here (1.02 of
-    // detection's RMS). The bound is the two's geometric mean, 0.5.
-    assert!(apart < 0.5 * rd, "tracking and detection of the same frames {:.2} µm apart (RMS), detection {:.2} µm from the truth", apart * 1e6, rd * 1e6);
+    // image noise, so they agree closer than either is to the truth
+    // (measured 0.25 µm, 0.06 of detection's RMS, on the sharp images this
+    // bound was set on; on the realistic default, where tracking carries
+    // the previous frame's PSF and brightness field and detection fits its
+    // own, 1.68 µm, 0.23, and 1.71 µm before the speed-up of stop 27: the
+    // margin is thin there). A tracker that kept its first pose passes the
+    // two bounds above (1.20 µm RMS) at 7.38 µm here (1.02 of detection's).
+    assert!(apart < 0.25 * rd, "tracking and detection of the same frames {:.2} µm apart (RMS), detection {:.2} µm from the truth", apart * 1e6, rd * 1e6);
 }

@@ -414,10 +414,7 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     // no further, so 3σ of the Gaussian beyond the pixel box and the taps
     // (past it the dot's edge leaves 0.1 % of its information); a fitted
     // PSF's parts are not known yet.
-    let reach = match held {
-        Some(p) => 1.72 + 3.0 * p.gaussian_sigma + MARGIN,
-        None => 1.72 + 3.0 * total + MARGIN,
-    };
+    let reach = 1.72 + 3.0 * held.map_or(total, |p| p.gaussian_sigma) + MARGIN;
     // Pixels whose coverage can change during the fit: the centre moves by
     // MARGIN at most, the size by as much, the taps reach one further.
     let band = flat_max + 2.0 * MARGIN + 1.0;
@@ -764,8 +761,8 @@ pub(crate) fn blurred_coverage_fast(t: f64, a: f64, b: f64, sigma: f64) -> (f64,
 }
 
 /// [`blurred_coverage_fast`] tabulated for one held σ: what the fit
-/// evaluates when the PSF is held (tracking, and all but the first dot of
-/// a frame), in place of the four Φ a pixel otherwise costs. The profile
+/// evaluates when the PSF is held (tracking, and all but the first 2 dots
+/// of a detected frame), in place of the four Φ a pixel otherwise costs. The profile
 /// depends on the edge's direction only through the pixel box's
 /// projection, whose variance is the same in every direction (1/12) and
 /// whose 4th and 6th cumulants are linear in q = a²b²: at large σ it is
@@ -927,8 +924,8 @@ mod tests {
         }
         // The held σ's table (used from TABLE_MIN_SIGMA): what it tabulates
         // (the fast closed form, checked above) to 1e-6 (1 + σ) of the
-        // contrast, a ten-thousandth of a grey level's noise. Mutation: 5 q nodes instead
-        // of 9 gives 2.9e-6 at σ 0.3: fails.
+        // contrast, a ten-thousandth of a grey level's noise. Mutation: 17 q
+        // nodes instead of 33 gives 1.8e-6 at σ 0.2: fails.
         for s in [TABLE_MIN_SIGMA, 0.25, 0.3, 0.4, 0.6, 1.0, 1.5, 2.2] {
             let tb = ProfileTable::new(s);
             let flat = 0.72 + 4.0 * s;
@@ -944,7 +941,6 @@ mod tests {
                 worst_t = worst_t.max((got.1 - want.1).abs() * s);
                 worst_s = worst_s.max((got.2 - want.2).abs() * s);
             }
-            eprintln!("σ {s}: table off by {worst_f:.2e} (f), {worst_t:.2e} (σ ∂f/∂t), {worst_s:.2e} (σ ∂f/∂σ)");
             assert!(worst_f < 1e-6 * (1.0 + s) && worst_t < 1e-5 && worst_s < 2e-3, "σ {s}: table off by {worst_f:.2e} (f), {worst_t:.2e} (σ ∂f/∂t), {worst_s:.2e} (σ ∂f/∂σ)");
         }
         // As σ vanishes it is the sharp edge's exact pixel area.
