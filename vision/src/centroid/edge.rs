@@ -4,7 +4,7 @@
 //! point-spread function, [`FittedPsf`], fitted or held).
 
 use jointfree_scene::GrayImage;
-use nalgebra::{Matrix2, Matrix6, Point2, Vector6};
+use nalgebra::{Matrix2, Matrix4, Matrix6, Point2, Vector4, Vector6};
 
 use super::ring::{iceil, ifloor, span, Levels, RingWindow};
 use super::Ellipse;
@@ -432,8 +432,11 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     }
     let (var_plate, var_dot) = (levels.var_plate.max(1e-6), levels.var_dot.max(1e-6));
     // Window pixels: coverage (and its derivatives in cx, cy, offset, σ),
-    // constant inside and outside the band, recomputed in it.
-    let mut cov_img = vec![[0.0f64; 5]; nw * nh];
+    // constant inside and outside the band, recomputed in it. With the PSF
+    // held, σ's channel is not needed (`cov_held`; the other stays empty).
+    let n_win = if held.is_some() { 0 } else { nw * nh };
+    let mut cov_img = vec![[0.0f64; 5]; n_win];
+    let mut cov_held = vec![[0.0f64; 4]; nw * nh - n_win];
     // Band pixels: window index, distance inside the start's edge, the
     // edge's unit normal there. The centre moves by hundredths of a pixel
     // from the edge-band centroid: the distance is carried to first order
@@ -467,7 +470,11 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         for xx in xa..=xb as usize {
             let idx = yy * nw + xx;
             if (xx as i64) >= ia && (xx as i64) <= ib {
-                cov_img[idx][0] = 1.0;
+                if held.is_some() {
+                    cov_held[idx][0] = 1.0;
+                } else {
+                    cov_img[idx][0] = 1.0;
+                }
                 continue;
             }
             let x = x0 + xx as i64;
@@ -477,7 +484,11 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
             let sm = (dx * gx + dy * gy).max(0.0).sqrt();
             let dist = if gn > 0.0 { sm * (sm - 2.0) / gn } else { -1e3 };
             if dist < -band {
-                cov_img[idx][0] = 1.0;
+                if held.is_some() {
+                    cov_held[idx][0] = 1.0;
+                } else {
+                    cov_img[idx][0] = 1.0;
+                }
             } else if dist <= band && gn > 0.0 {
                 let (nx, ny) = (gx / gn, gy / gn);
                 let (qj, qw) = ProfileTable::q_node(nx, ny);
@@ -496,12 +507,17 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     if obs.len() < 16 {
         return None;
     }
-    let h_idx: Vec<usize> = (0..nw * nh).filter(|&i| needs_h[i] && i % nw > 0 && i % nw + 1 < nw).collect();
+    let mut h_idx: Vec<usize> = Vec::with_capacity(3 * obs.len());
+    for yy in 0..nh {
+        h_idx.extend((yy * nw + 1..(yy + 1) * nw - 1).filter(|&i| needs_h[i]));
+    }
     drop(needs_h);
-    // Every entry the fit reads (h_idx) it writes first: the buffer is this
-    // thread's, reused unzeroed from one dot to the next.
-    let mut horiz_scratch = HorizScratch::take(nw * nh);
+    // Every entry the fit reads (h_idx) it writes first: the buffers are
+    // this thread's, reused unzeroed from one dot to the next.
+    let mut horiz_scratch = HorizScratch::<[f64; 6]>::take(n_win);
     let horiz = &mut horiz_scratch.0;
+    let mut horiz_held_scratch = HorizScratch::<[f64; 4]>::take(nw * nh - n_win);
+    let horiz_held = &mut horiz_held_scratch.0;
     // θ = (cx, cy, edge offset, σ, w, contrast gain): start with the
     // guess's variance shared between the two parts.
     let (s_start, w_start) = match held {
@@ -528,6 +544,12 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         let (ox, oy, off, sg, wt, gain) = (theta[0], theta[1], theta[2], theta[3], theta[4], theta[5]);
         let flat = 0.72 + 4.0 * sg;
         let tab = table.as_deref().filter(|tb| tb.sigma.to_bits() == sg.to_bits());
+        if held.is_some() {
+            let view = HeldView { band_px: &band_px, h_idx: &h_idx, obs: &obs, nw, tab, var: (var_plate, var_dot) };
+            let out = held_eval(theta, &view, &mut cov_held, horiz_held, &mut weights, weights_set);
+            weights_set = true;
+            return out;
+        }
         for &(idx, t0, nx, ny, qj, qw) in &band_px {
             let t = off + t0 + nx * ox + ny * oy;
             cov_img[idx] = if t > flat {
@@ -699,6 +721,88 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     Some(result(&theta, &inverse_information(&jtj)?))
 }
 
+/// What [`held_eval`] reads: the band's pixels (window index, distance
+/// inside the start's edge, unit normal, q node and weight), the
+/// pixels the horizontal taps are needed at, the likelihood's pixels
+/// (window index, plate, contrast, grey level), the window's width, the
+/// held σ's table and the noise variances on the plate and on the dot.
+struct HeldView<'a> {
+    band_px: &'a [(usize, f64, f64, f64, usize, f64)],
+    h_idx: &'a [usize],
+    obs: &'a [(usize, f64, f64, f64)],
+    nw: usize,
+    tab: Option<&'a ProfileTable>,
+    var: (f64, f64),
+}
+
+/// [`blur_fit`]'s cost, JᵀWJ and JᵀWr at θ with the PSF held: the same
+/// model on four channels (coverage and its derivatives in cx, cy and the
+/// offset) instead of six, and a 4x4 information (the fit's per-pixel
+/// work in tracking and on all but 2 dots of a detected frame). Returned
+/// as the six-parameter system with σ's and w's rows and columns zero.
+/// The weights are those of the first evaluation's model (`weights_set`
+/// false: computed here).
+fn held_eval(theta: &Vector6<f64>, v: &HeldView<'_>, cov: &mut [[f64; 4]], horiz: &mut [[f64; 4]], weights: &mut [f64], weights_set: bool) -> (f64, Matrix6<f64>, Vector6<f64>) {
+    let (ox, oy, off, sg, wt, gain) = (theta[0], theta[1], theta[2], theta[3], theta[4], theta[5]);
+    let flat = 0.72 + 4.0 * sg;
+    for &(idx, t0, nx, ny, qj, qw) in v.band_px {
+        let t = off + t0 + nx * ox + ny * oy;
+        cov[idx] = if t > flat {
+            [1.0, 0.0, 0.0, 0.0]
+        } else if t < -flat {
+            [0.0; 4]
+        } else {
+            let (f, ft) = match v.tab {
+                Some(tb) => tb.eval_value_slope(t, qj, qw),
+                None => {
+                    let (f, ft, _) = blurred_coverage_fast(t, nx.abs(), ny.abs(), sg);
+                    (f, ft)
+                }
+            };
+            [f, ft * nx, ft * ny, ft]
+        };
+    }
+    let tap_c = 1.0 - 2.0 * wt;
+    for &idx in v.h_idx {
+        let (l, c, r) = (&cov[idx - 1], &cov[idx], &cov[idx + 1]);
+        horiz[idx] = std::array::from_fn(|ch| wt * (l[ch] + r[ch]) + tap_c * c[ch]);
+    }
+    let (var_plate, var_dot) = v.var;
+    let nw = v.nw;
+    let mut cost = 0.0;
+    let mut jtj = Matrix4::zeros();
+    let mut jtr = Vector4::zeros();
+    for (o, &(idx, bgv, k, val)) in v.obs.iter().enumerate() {
+        let (u, c, d) = (&horiz[idx - nw], &horiz[idx], &horiz[idx + nw]);
+        let m: [f64; 4] = std::array::from_fn(|ch| wt * (u[ch] + d[ch]) + tap_c * c[ch]);
+        let kk = k * (1.0 + gain);
+        let r = val - (bgv + kk * m[0]);
+        let wgt = if weights_set {
+            weights[o]
+        } else {
+            let w = 1.0 / (var_plate + (var_dot - var_plate) * m[0].clamp(0.0, 1.0));
+            weights[o] = w;
+            w
+        };
+        cost += wgt * r * r;
+        let j = Vector4::new(kk * m[1], kk * m[2], kk * m[3], k * m[0]);
+        jtj.syger(wgt, &j, &j, 1.0);
+        jtr += j * (r * wgt);
+    }
+    // θ's indices of the four: cx, cy, offset, gain.
+    const FREE: [usize; 4] = [0, 1, 2, 5];
+    let mut a = Matrix6::zeros();
+    let mut g = Vector6::zeros();
+    for (i, &fi) in FREE.iter().enumerate() {
+        g[fi] = jtr[i];
+        for (k, &fk) in FREE.iter().enumerate() {
+            // syger wrote the lower triangle only.
+            a[(fi, fk)] = if i >= k { jtj[(i, k)] } else { jtj[(k, i)] };
+        }
+    }
+    (cost, a, g)
+}
+
 /// The inverse of a fit's information JᵀWJ (symmetric, positive
 /// semi-definite): by Cholesky, or where σ and w are confounded (singular)
 /// the pseudo-inverse from its symmetric eigen-decomposition, below 1e-12
@@ -813,11 +917,33 @@ impl ProfileTable {
         Self { sigma, t0: -flat, inv_h: 1.0 / h, h, nt, nodes }
     }
 
+    /// [`ProfileTable::eval`]'s value and slope only (the PSF held: σ's
+    /// derivative is not needed).
+    #[inline]
+    pub(crate) fn eval_value_slope(&self, t: f64, j: usize, wq: f64) -> (f64, f64) {
+        let x = ((t - self.t0) * self.inv_h).max(0.0);
+        let i = (x as usize).min(self.nt - 2);
+        let u = x - i as f64;
+        let (u2, u3) = (u * u, u * u * u);
+        let (h00, h10, h01, h11) = (2.0 * u3 - 3.0 * u2 + 1.0, u3 - 2.0 * u2 + u, 3.0 * u2 - 2.0 * u3, u3 - u2);
+        let (hh10, hh11) = (h10 * self.h, h11 * self.h);
+        let inv_sigma = 1.0 / self.sigma;
+        let at = |j: usize| {
+            let (p, n) = (&self.nodes[j * self.nt + i], &self.nodes[j * self.nt + i + 1]);
+            let f = h00 * p[0] + hh10 * p[1] + h01 * n[0] + hh11 * n[1];
+            let ft = h00 * p[1] + hh10 * (p[2] * inv_sigma) + h01 * n[1] + hh11 * (n[2] * inv_sigma);
+            (f, ft)
+        };
+        let (lo, hi) = (at(j), at(j + 1));
+        (lo.0 + wq * (hi.0 - lo.0), lo.1 + wq * (hi.1 - lo.1))
+    }
+
     /// The q node below a unit normal (nx, ny) and the weight of the one above.
     #[inline]
     pub(crate) fn q_node(nx: f64, ny: f64) -> (usize, f64) {
         let q = (nx * nx * ny * ny).clamp(0.0, 0.25) * (4.0 * (TABLE_Q_NODES - 1) as f64);
-        let j = (q.floor() as usize).min(TABLE_Q_NODES - 2);
+        // (q ≥ 0: truncation is the floor, without libm's call.)
+        let j = (q as usize).min(TABLE_Q_NODES - 2);
         (j, q - j as f64)
     }
 
@@ -845,31 +971,49 @@ impl ProfileTable {
     }
 }
 
-/// [`blur_fit`]'s horizontal-tap buffer (over 100 kB for a dot's
+/// [`blur_fit`]'s horizontal-tap buffers (over 100 kB for a dot's
 /// window), taken from this thread's and given back when the fit ends (a
-/// fit inside a fit gets a fresh one): allocating it afresh for each dot
-/// cost a page fault or a memset.
-struct HorizScratch(Vec<[f64; 6]>);
+/// fit inside a fit gets a fresh one): allocating one afresh for each dot
+/// cost a page fault or a memset. Six channels for the free fit, four
+/// with the PSF held.
+struct HorizScratch<T: ScratchSlot>(Vec<T>);
 
-impl HorizScratch {
+trait ScratchSlot: Copy + Default + 'static {
+    fn slot() -> &'static std::thread::LocalKey<std::cell::RefCell<Vec<Self>>>;
+}
+
+impl ScratchSlot for [f64; 6] {
+    fn slot() -> &'static std::thread::LocalKey<std::cell::RefCell<Vec<Self>>> {
+        &HORIZ_SCRATCH
+    }
+}
+
+impl ScratchSlot for [f64; 4] {
+    fn slot() -> &'static std::thread::LocalKey<std::cell::RefCell<Vec<Self>>> {
+        &HORIZ_SCRATCH_HELD
+    }
+}
+
+impl<T: ScratchSlot> HorizScratch<T> {
     fn take(len: usize) -> Self {
-        let mut v = HORIZ_SCRATCH.with(|s| std::mem::take(&mut *s.borrow_mut()));
+        let mut v = T::slot().with(|s| std::mem::take(&mut *s.borrow_mut()));
         if v.len() < len {
-            v.resize(len, [0.0; 6]);
+            v.resize(len, T::default());
         }
         Self(v)
     }
 }
 
-impl Drop for HorizScratch {
+impl<T: ScratchSlot> Drop for HorizScratch<T> {
     fn drop(&mut self) {
         let v = std::mem::take(&mut self.0);
-        HORIZ_SCRATCH.with(|s| *s.borrow_mut() = v);
+        T::slot().with(|s| *s.borrow_mut() = v);
     }
 }
 
 thread_local! {
     static HORIZ_SCRATCH: std::cell::RefCell<Vec<[f64; 6]>> = const { std::cell::RefCell::new(Vec::new()) };
+    static HORIZ_SCRATCH_HELD: std::cell::RefCell<Vec<[f64; 4]>> = const { std::cell::RefCell::new(Vec::new()) };
     /// The last held σ's table: a camera's PSF is the same frame after frame.
     static PROFILE_TABLE: std::cell::RefCell<Option<std::rc::Rc<ProfileTable>>> = const { std::cell::RefCell::new(None) };
 }
