@@ -2,6 +2,8 @@
 //! of the default scenario, 40 frames, one core), for profiling:
 //! `cargo run --release --example vision_time [track|detect] [PASSES]`,
 //! e.g. under `perf record`. Prints the median per frame; asserts nothing.
+//! `VT_SHARP=1`: through an ideal lens; `VT_WIDE=1`: the bench's 30-dot
+//! pattern through a 1600x1200 camera (`Scenario::with_30_dots`).
 // A measurement script on our own renders: a failure is the answer.
 #![allow(clippy::unwrap_used)]
 
@@ -14,10 +16,14 @@ fn main() {
     let mode = std::env::args().nth(1).unwrap_or_else(|| "track".into());
     let passes: usize = std::env::args().nth(2).and_then(|s| s.parse().ok()).unwrap_or(20);
     let sharp = std::env::var("VT_SHARP").is_ok();
+    let wide = std::env::var("VT_WIDE").is_ok();
     let _ = opencv::core::set_num_threads(1);
     let mut s = Scenario::default_scenario();
     if sharp {
         s.image = jointfree_scene::scenario::ImageSpec { blur_sigma: 0.0, vignetting: 0.0, full_well: 0.0, ..s.image.clone() };
+    }
+    if wide {
+        s = s.with_30_dots().unwrap();
     }
     let camera = s.camera_model();
     let pattern = s.pattern();
@@ -47,5 +53,8 @@ fn main() {
         }
     }
     times.sort_by(f64::total_cmp);
+    if wide {
+        print!("30 dots at 1600x1200: ");
+    }
     println!("{mode}{}: median {:.3} ms a frame over {} frames; worst translation error {:.2} µm", if sharp { " (ideal lens)" } else { "" }, times[times.len() / 2], times.len(), err * 1e6);
 }

@@ -8,7 +8,7 @@ use jointfree_kinematics::se3::pose_from_vectors;
 use jointfree_kinematics::{GoughStewart, Isometry3, LegLimits, Vector3, LEGS};
 use serde::{Deserialize, Serialize};
 
-use crate::{Camera, Pattern, Polarity, SceneError};
+use crate::{Camera, Dot, Pattern, Polarity, SceneError};
 
 /// The built-in default scenario, embedded in the binary: the desktop rig
 /// through a realistic camera (blur σ 0.7 px, shot and read noise,
@@ -363,6 +363,33 @@ impl Scenario {
         validate_sensing(path, &self.camera, &self.pattern, &self.actuators, &self.image, &self.encoders, &self.servo)
     }
 
+    /// This rig with a 30-dot pattern (6 x 5 at 30 mm or wider, the corner
+    /// dot the marker, this pattern's dot and marker radii) seen by a
+    /// 1600x1200 camera of the same focal length and mount, its principal
+    /// point as far off centre: vision's larger speed case (`jointfree
+    /// bench`). The error names the pattern key when the radii do not give
+    /// a valid pattern.
+    pub fn with_30_dots(&self) -> Result<Self, SceneError> {
+        let mut w = self.clone();
+        let p = &self.pattern;
+        let r = p.radius.or_else(|| p.dots.as_ref().and_then(|d| d.iter().map(|d| d.r).reduce(f64::min))).unwrap_or(0.008);
+        let marker = p.marker_radius.unwrap_or(1.5 * r);
+        let spacing = 0.03f64.max(r + marker + 0.006);
+        let dots = (0..30)
+            .map(|i| {
+                let (row, col) = (i / 6, i % 6);
+                Dot { x: (col as f64 - 2.5) * spacing, y: (row as f64 - 2.0) * spacing, r: if i == 0 { marker } else { r } }
+            })
+            .collect();
+        w.pattern.layout = "explicit".into();
+        w.pattern.dots = Some(dots);
+        w.camera.cx += (1600.0 - self.camera.width as f64) / 2.0;
+        w.camera.cy += (1200.0 - self.camera.height as f64) / 2.0;
+        (w.camera.width, w.camera.height) = (1600, 1200);
+        w.pattern.model()?.validate()?;
+        Ok(w)
+    }
+
     /// The camera model.
     pub fn camera_model(&self) -> Camera {
         self.camera.model()
@@ -686,6 +713,26 @@ mod tests {
 
     fn err_of(text: &str) -> String {
         Scenario::from_toml_str(text, Path::new("s.toml")).expect_err("must be refused").to_string()
+    }
+
+    /// The 30-dot variant keeps the rig and the camera's offset from the
+    /// image centre, and its pattern has one marker and stays valid; a
+    /// radius too large for any spacing is refused by name.
+    #[test]
+    fn the_30_dot_variant_is_the_same_rig_through_a_1600x1200_camera() {
+        let s = Scenario::default_scenario();
+        let w = s.with_30_dots().expect("valid");
+        let p = w.pattern();
+        assert_eq!(p.dots.len(), 30);
+        assert_eq!(p.dots.iter().filter(|d| d.r == s.pattern.marker_radius.unwrap()).count(), 1);
+        assert_eq!((w.camera.width, w.camera.height), (1600, 1200));
+        assert!((w.camera.cx - 799.5 - (s.camera.cx - 639.5)).abs() < 1e-12 && (w.camera.cy - 599.5 - (s.camera.cy - 511.5)).abs() < 1e-12);
+        assert_eq!((w.robot.base_radius, w.camera.fx, w.camera.mount.translation), (s.robot.base_radius, s.camera.fx, s.camera.mount.translation));
+        let cx: f64 = p.dots.iter().map(|d| d.x).sum();
+        assert!(cx.abs() < 1e-12);
+        let mut bad = s.clone();
+        bad.pattern.radius = Some(-0.01);
+        assert!(bad.with_30_dots().expect_err("refused").to_string().contains("dots["));
     }
 
     #[test]

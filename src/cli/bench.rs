@@ -144,6 +144,32 @@ pub fn run(args: Args) -> Result<()> {
         .note(format!("{:.2}x the scenario's frames' tracking; pose error {:.2} µm RMS", vs.track_ms / v.track_ms, vs.detect_translation_rms_m * 1e6))
         .record();
 
+    // The goal's second size: 30 dots (6 x 5, one marker) through a
+    // 1600x1200 camera on the same rig, path and image effects.
+    let wide = s.with_30_dots()?;
+    let wcamera = wide.camera_model();
+    let wlook = PatternLook::from_scenario(&wide);
+    let mut wrenderer = Renderer::new(&wcamera).map_err(|e| anyhow!("bench needs a wgpu adapter: {e}"))?;
+    let (mut wimages, mut wtruth) = (Vec::new(), Vec::new());
+    for k in 0..args.images.max(2) {
+        let cp = wide.camera_from_pattern(&(start * exp_twist(&(step * k as f64))));
+        wimages.push(wrenderer.render_pattern(&wlook, &cp, &wide.image, k as u64)?.image);
+        wtruth.push(cp);
+    }
+    let vw = jointfree_vision::bench::bench_figures(&wimages, &wtruth, &wcamera, &wide.pattern(), 3);
+    put(&mut out, "vision_30_detect_ms", vw.detect_ms);
+    put(&mut out, "vision_30_track_ms", vw.track_ms);
+    put(&mut out, "baseline_vision_30_ms", vw.baseline_ms);
+    put(&mut out, "vision_30_translation_rms_m", vw.detect_translation_rms_m);
+    rows.push(("vision", format!("30 dots, {}x{}: detection mode ({} of {} posed)", wcamera.width, wcamera.height, vw.detect_posed, vw.frames), vw.detect_ms, "ms"));
+    rows.push(("vision", format!("30 dots, {}x{}: tracking mode ({} posed)", wcamera.width, wcamera.height, vw.track_posed), vw.track_ms, "ms"));
+    rows.push(("vision", format!("30 dots, {}x{}: baseline ({} posed)", wcamera.width, wcamera.height, vw.baseline_posed), vw.baseline_ms, "ms"));
+    speed("vision.detect_30", &format!("vision: detection mode, 30 dots at {}x{}, one core, the same path and image effects", wcamera.width, wcamera.height), vw.detect_ms, "ms")
+        .baseline(base, vw.baseline_ms)
+        .goal_at_most(2.0)
+        .note(format!("{} of {} frames posed; tracking {:.3} ms; pose error {:.2} µm RMS", vw.detect_posed, vw.frames, vw.track_ms, vw.detect_translation_rms_m * 1e6))
+        .record();
+
     tracing::info!("calibration benchmark");
     let c = jointfree_calib::bench::run(7)?;
     for (k, val) in c.entries() {

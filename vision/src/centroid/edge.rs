@@ -448,7 +448,9 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     let table = held.filter(|p| p.gaussian_sigma >= TABLE_MIN_SIGMA).map(|p| profile_table(p.gaussian_sigma));
     // The likelihood's pixels: window index, plate, contrast, grey level.
     let mut obs: Vec<(usize, f64, f64, f64)> = Vec::with_capacity(2048);
+    // The pixels whose horizontal taps the likelihood's read, once each.
     let mut needs_h = vec![false; nw * nh];
+    let mut h_idx: Vec<usize> = Vec::with_capacity(4096);
     // Only the rows' spans near the edge need the distance: |dist| is at
     // least the minor semi-axis times |s - 1| (s the Mahalanobis radius,
     // 1 on the boundary), so pixels inside radius 1 - d/b are wholly in and
@@ -481,8 +483,9 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
             let dx = x as f64 - c0.x;
             let (gx, gy) = (inv[(0, 0)] * dx + inv[(0, 1)] * dy, inv[(1, 0)] * dx + inv[(1, 1)] * dy);
             let gn = (gx * gx + gy * gy).sqrt();
+            let inv_gn = 1.0 / gn;
             let sm = (dx * gx + dy * gy).max(0.0).sqrt();
-            let dist = if gn > 0.0 { sm * (sm - 2.0) / gn } else { -1e3 };
+            let dist = if gn > 0.0 { sm * (sm - 2.0) * inv_gn } else { -1e3 };
             if dist < -band {
                 if held.is_some() {
                     cov_held[idx][0] = 1.0;
@@ -490,7 +493,7 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
                     cov_img[idx][0] = 1.0;
                 }
             } else if dist <= band && gn > 0.0 {
-                let (nx, ny) = (gx / gn, gy / gn);
+                let (nx, ny) = (gx * inv_gn, gy * inv_gn);
                 let (qj, qw) = ProfileTable::q_node(nx, ny);
                 band_px.push((idx, -dist, nx, ny, qj, qw));
             }
@@ -498,18 +501,18 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
                 let bgv = levels.plate(x as f64, y as f64);
                 let k = levels.dot(x as f64, y as f64) - bgv;
                 obs.push((idx, bgv, k, image.data[(y * w_img + x) as usize] as f64));
+                // (Not in the window's first or last column: neither are these.)
                 for n in [idx - nw, idx, idx + nw] {
-                    needs_h[n] = true;
+                    if !needs_h[n] {
+                        needs_h[n] = true;
+                        h_idx.push(n);
+                    }
                 }
             }
         }
     }
     if obs.len() < 16 {
         return None;
-    }
-    let mut h_idx: Vec<usize> = Vec::with_capacity(3 * obs.len());
-    for yy in 0..nh {
-        h_idx.extend((yy * nw + 1..(yy + 1) * nw - 1).filter(|&i| needs_h[i]));
     }
     drop(needs_h);
     // Every entry the fit reads (h_idx) it writes first: the buffers are
