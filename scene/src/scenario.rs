@@ -724,7 +724,7 @@ mod tests {
         let w = s.with_30_dots().expect("valid");
         let p = w.pattern();
         assert_eq!(p.dots.len(), 30);
-        assert_eq!(p.dots.iter().filter(|d| d.r == s.pattern.marker_radius.unwrap()).count(), 1);
+        assert_eq!(p.dots.iter().filter(|d| Some(d.r) == s.pattern.marker_radius).count(), 1);
         assert_eq!((w.camera.width, w.camera.height), (1600, 1200));
         assert!((w.camera.cx - 799.5 - (s.camera.cx - 639.5)).abs() < 1e-12 && (w.camera.cy - 599.5 - (s.camera.cy - 511.5)).abs() < 1e-12);
         assert_eq!((w.robot.base_radius, w.camera.fx, w.camera.mount.translation), (s.robot.base_radius, s.camera.fx, s.camera.mount.translation));
