@@ -75,6 +75,10 @@ pub struct CentroidParams {
     /// frame's other dots, the previous frame): the blurred-edge fit then
     /// holds it instead of fitting it. `None`: fitted per dot.
     pub psf: Option<FittedPsf>,
+    /// Where a fitted PSF starts (the frame's dot fitted before this one:
+    /// the same camera, so the free fit starts near its end). `None`: from
+    /// the dot's edge width.
+    pub psf_start: Option<FittedPsf>,
     /// The plate's brightness over the frame, when known (the frame's other
     /// dots): each dot's plate and dot slopes then follow it (see
     /// `illumination.rs`). `None`: each dot's own.
@@ -92,6 +96,7 @@ impl Default for CentroidParams {
             max_ring_residual: 0.2,
             max_iterations: 5,
             psf: None,
+            psf_start: None,
             illumination: None,
         }
     }
@@ -412,7 +417,7 @@ pub(crate) fn refine_dot_with(image: &GrayImage, init: &Ellipse, polarity: Polar
         // sharp edge's half-pixel: the PSF's σ to start from.
         let sigma_eff = (extra + 0.85) / 2.33;
         let guess = (sigma_eff * sigma_eff - 1.0 / 12.0).max(0.04).sqrt();
-        if let Some(fit) = blur_fit(image, &Ellipse { center: r.centroid, moments: r.moments }, &levels, guess, params.psf) {
+        if let Some(fit) = blur_fit(image, &Ellipse { center: r.centroid, moments: r.moments }, &levels, guess, params.psf, params.psf_start) {
             let c = fit.covariance;
             let positive = c.iter().all(|v| v.is_finite()) && c[(0, 0)] > 0.0 && c.determinant() > 0.0;
             if (fit.center - r.centroid).norm() < 0.5 && positive && fit.moments.determinant() > 0.0 {

@@ -245,6 +245,7 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
         match refine_candidate_with(image, &init, df + 1.0, &local, !defer) {
             Ok(r) => {
                 if local.centroid.psf.is_none() {
+                    local.centroid.psf_start = r.psf.or(local.centroid.psf_start);
                     psfs.extend(r.psf);
                     if psfs.len() == PSF_DOTS {
                         local.centroid.psf = crate::centroid::median_psf(psfs.drain(..));

@@ -320,8 +320,10 @@ impl FittedPsf {
     }
 }
 
-/// The PSF parameters of [`blur_fit`]'s θ = (cx, cy, offset, σ, w, gain).
+/// The PSF parameters of [`blur_fit`]'s θ = (cx, cy, offset, σ², w, gain).
 const PSF_PARAMS: [usize; 2] = [3, 4];
+/// The free fit's smallest Gaussian σ, px.
+const SIGMA_MIN: f64 = 0.05;
 
 /// Holds parameter `i` of a Gauss-Newton system: its row and column out,
 /// its step zero.
@@ -386,9 +388,10 @@ pub(crate) fn blurred_coverage(t: f64, a: f64, b: f64, sigma: f64) -> (f64, f64,
 /// the coverage moments' less the PSF's variance. Pixels are weighted by
 /// their noise, which may differ between plate and dot (shot noise).
 /// With `held` the PSF is not fitted but taken from it (the frame's other
-/// dots, or the previous frame: it is the camera's). `None` when the fit
-/// does not converge near the start.
-pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_guess: f64, held: Option<FittedPsf>) -> Option<BlurFit> {
+/// dots, or the previous frame: it is the camera's); a fitted one starts
+/// from `start` where given (another dot's), else from `sigma_guess`'s
+/// variance. `None` when the fit does not converge near the start.
+pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_guess: f64, held: Option<FittedPsf>, start: Option<FittedPsf>) -> Option<BlurFit> {
     let (w_img, h_img) = (image.width as i64, image.height as i64);
     let c0 = ell.center;
     let total = held.map(|p| p.sigma()).unwrap_or(sigma_guess).clamp(0.2, 4.0);
@@ -521,17 +524,24 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     let horiz = &mut horiz_scratch.0;
     let mut horiz_held_scratch = HorizScratch::<[f64; 4]>::take(nw * nh - n_win);
     let horiz_held = &mut horiz_held_scratch.0;
-    // θ = (cx, cy, edge offset, σ, w, contrast gain): start with the
-    // guess's variance shared between the two parts.
-    let (s_start, w_start) = match held {
-        Some(p) => (p.gaussian_sigma, p.grid_weight),
+    // θ = (cx, cy, edge offset, σ², w, contrast gain): start with the
+    // guess's variance shared between the two parts. The Gaussian's
+    // variance, not σ: the model is near linear in it (the heat equation)
+    // as it is in w, where in σ the two trade along a curved valley that
+    // took the free fit 10-14 evaluations (σ → 0 flattens it: ∂/∂σ ∝ σ).
+    let (v_start, w_start) = match held.or(start) {
+        Some(p) => (p.gaussian_sigma * p.gaussian_sigma, p.grid_weight),
         None => {
             let w = (0.25 * total * total).min(0.15);
-            ((total * total - 2.0 * w).max(0.04).sqrt(), w)
+            ((total * total - 2.0 * w).max(0.04), w)
         }
     };
-    let mut theta = Vector6::new(0.0, 0.0, 0.0, s_start, w_start, 0.0);
-    let psf_of = |t: &Vector6<f64>| FittedPsf { gaussian_sigma: t[3], grid_weight: t[4] };
+    // (Another dot's PSF within this one's bounds: its band was sized by them.)
+    let (v_start, w_start) = if held.is_some() { (v_start, w_start) } else { (v_start.clamp(SIGMA_MIN * SIGMA_MIN, sigma_max * sigma_max), w_start.clamp(0.0, 0.3)) };
+    let mut theta = Vector6::new(0.0, 0.0, 0.0, v_start, w_start, 0.0);
+    // A held σ exactly as given (its table is keyed by its bits).
+    let sigma_of = |t: &Vector6<f64>| held.map_or(t[3].max(0.0).sqrt(), |p| p.gaussian_sigma);
+    let psf_of = |t: &Vector6<f64>| FittedPsf { gaussian_sigma: sigma_of(t), grid_weight: t[4] };
     // The fit at θ, the centre's covariance from `cov` (over θ).
     let result = |t: &Vector6<f64>, cov: &Matrix6<f64>| BlurFit {
         center: Point2::new(c0.x + t[0], c0.y + t[1]),
@@ -544,11 +554,11 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     let mut weights_set = false;
     // Cost, JᵀWJ and JᵀWr at θ.
     let mut eval = |theta: &Vector6<f64>| -> (f64, Matrix6<f64>, Vector6<f64>) {
-        let (ox, oy, off, sg, wt, gain) = (theta[0], theta[1], theta[2], theta[3], theta[4], theta[5]);
+        let (ox, oy, off, sg, wt, gain) = (theta[0], theta[1], theta[2], sigma_of(theta), theta[4], theta[5]);
         let flat = 0.72 + 4.0 * sg;
         let tab = table.as_deref().filter(|tb| tb.sigma.to_bits() == sg.to_bits());
         if held.is_some() {
-            let view = HeldView { band_px: &band_px, h_idx: &h_idx, obs: &obs, nw, tab, var: (var_plate, var_dot) };
+            let view = HeldView { band_px: &band_px, h_idx: &h_idx, obs: &obs, nw, tab, sigma: sg, var: (var_plate, var_dot) };
             let out = held_eval(theta, &view, &mut cov_held, horiz_held, &mut weights, weights_set);
             weights_set = true;
             return out;
@@ -570,6 +580,7 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         }
         // Along x: the taps (w, 1 - 2w, w) on every channel, and (1, -2, 1) on the coverage.
         let tap_c = 1.0 - 2.0 * wt;
+        let half_inv_sg = 0.5 / sg;
         for &idx in &h_idx {
             let (l, c, r) = (&cov_img[idx - 1], &cov_img[idx], &cov_img[idx + 1]);
             let h = &mut horiz[idx];
@@ -600,7 +611,8 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
                 w
             };
             cost += wgt * r * r;
-            let j = Vector6::new(kk * m[1], kk * m[2], kk * m[3], kk * m[4], kk * dw, k * m[0]);
+            // (∂/∂σ² = ∂/∂σ / 2σ.)
+            let j = Vector6::new(kk * m[1], kk * m[2], kk * m[3], kk * m[4] * half_inv_sg, kk * dw, k * m[0]);
             jtj.syger(wgt, &j, &j, 1.0);
             jtr += j * (r * wgt);
         }
@@ -613,7 +625,7 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         (cost, jtj, jtr)
     };
     let clamp = |mut t: Vector6<f64>| {
-        t[3] = t[3].clamp(0.05, sigma_max);
+        t[3] = t[3].clamp(SIGMA_MIN * SIGMA_MIN, sigma_max * sigma_max);
         t[4] = t[4].clamp(0.0, 0.3);
         t
     };
@@ -651,7 +663,7 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
             // Diverging (a poor start): the damped loop below instead.
             if !(c2.is_finite() && c2 <= 1.5 * cost) {
                 ok = false;
-                theta = Vector6::new(0.0, 0.0, 0.0, s_start, w_start, 0.0);
+                theta = Vector6::new(0.0, 0.0, 0.0, v_start, w_start, 0.0);
                 break;
             }
             (cost, jtj, jtr) = (c2, j2, r2);
@@ -664,7 +676,10 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         }
         (cost, jtj, jtr) = eval(&theta);
     }
-    let mut lambda = 1e-3;
+    // From the edge width's guess the first undamped step overshoots the
+    // PSF's valley (to a bound, at twice the cost, on our renders and on
+    // foreign-b's): start damped. From another dot's PSF it does not.
+    let mut lambda = if held.is_none() && start.is_none() { 1e-2 } else { 1e-3 };
     // The PSF's two parts can trade slowly along a shallow valley that
     // leaves the centre where it is: a few more steps buy nothing.
     let max_evals = if held.is_some() { 10 } else { 14 };
@@ -676,7 +691,7 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
             a[(i, i)] = a[(i, i)] * (1.0 + lambda) + ridge;
         }
         // A PSF parameter held at its bound by the gradient leaves the step.
-        for (i, lo, hi) in [(PSF_PARAMS[0], 0.05, sigma_max), (PSF_PARAMS[1], 0.0, 0.3)] {
+        for (i, lo, hi) in [(PSF_PARAMS[0], SIGMA_MIN * SIGMA_MIN, sigma_max * sigma_max), (PSF_PARAMS[1], 0.0, 0.3)] {
             if held.is_some() || (theta[i] <= lo && g[i] < 0.0) || (theta[i] >= hi && g[i] > 0.0) {
                 hold_param(&mut a, &mut g, i);
             }
@@ -700,6 +715,12 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
                 break;
             }
         } else {
+            // At the minimum: a step that barely moves the centre and
+            // changes the cost by its rounding only (it was refused for
+            // that, again and again, with rising damping).
+            if moved < 1e-5 && c2 - cost <= 1e-9 * cost {
+                break;
+            }
             lambda *= 10.0;
             if lambda > 1e8 {
                 break;
@@ -715,7 +736,7 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         // covariance still carries the PSF's uncertainty (below, from the
         // free fit's information).
         let cov = inverse_information(&jtj)?;
-        let fit = blur_fit(image, ell, levels, sigma_guess, Some(psf_of(&theta)))?;
+        let fit = blur_fit(image, ell, levels, sigma_guess, Some(psf_of(&theta)), None)?;
         return Some(BlurFit { covariance: cov.fixed_view::<2, 2>(0, 0).into_owned(), ..fit });
     }
     // The centre block of the inverse information of all six parameters
@@ -735,6 +756,7 @@ struct HeldView<'a> {
     obs: &'a [(usize, f64, f64, f64)],
     nw: usize,
     tab: Option<&'a ProfileTable>,
+    sigma: f64,
     var: (f64, f64),
 }
 
@@ -746,7 +768,7 @@ struct HeldView<'a> {
 /// The weights are those of the first evaluation's model (`weights_set`
 /// false: computed here).
 fn held_eval(theta: &Vector6<f64>, v: &HeldView<'_>, cov: &mut [[f64; 4]], horiz: &mut [[f64; 4]], weights: &mut [f64], weights_set: bool) -> (f64, Matrix6<f64>, Vector6<f64>) {
-    let (ox, oy, off, sg, wt, gain) = (theta[0], theta[1], theta[2], theta[3], theta[4], theta[5]);
+    let (ox, oy, off, sg, wt, gain) = (theta[0], theta[1], theta[2], v.sigma, theta[4], theta[5]);
     let flat = 0.72 + 4.0 * sg;
     for &(idx, t0, nx, ny, qj, qw) in v.band_px {
         let t = off + t0 + nx * ox + ny * oy;
