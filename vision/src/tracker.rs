@@ -5,7 +5,7 @@
 use jointfree_scene::{Camera, GrayImage, Pattern};
 use nalgebra::{Isometry3, Point3};
 
-use crate::centroid::{refine_dot, DotRefusal, Ellipse};
+use crate::centroid::{prefetch_window, refine_dot, DotRefusal, Ellipse};
 use crate::detect::{check_image, detect_dots, DotParams};
 use crate::geometry::project_disc;
 use crate::identify::{identify_in_image, IdentifyParams};
@@ -238,16 +238,31 @@ impl Tracker {
     fn track(&self, image: &GrayImage, prev: &Isometry3<f64>) -> Result<PoseEstimate, VisionError> {
         let p = &self.params;
         let mut dots = Vec::new();
-        let mut expected = 0usize;
-        for (id, dot) in self.pattern.dots.iter().enumerate() {
-            let Some(pred) = project_disc(&self.camera, prev, dot) else { continue };
-            let r = (pred.area / std::f64::consts::PI).sqrt();
-            let c = pred.centroid;
-            let m = r + p.track_window_px;
-            if c.x - m < 0.0 || c.y - m < 0.0 || c.x + m > image.width as f64 - 1.0 || c.y + m > image.height as f64 - 1.0 {
-                continue;
+        // The dots predicted wholly in the image, their windows' reach.
+        let predicted: Vec<_> = (self.pattern.dots.iter().enumerate())
+            .filter_map(|(id, dot)| {
+                let pred = project_disc(&self.camera, prev, dot)?;
+                let r = (pred.area / std::f64::consts::PI).sqrt();
+                let c = pred.centroid;
+                let m = r + p.track_window_px;
+                let inside = c.x - m >= 0.0 && c.y - m >= 0.0 && c.x + m <= image.width as f64 - 1.0 && c.y + m <= image.height as f64 - 1.0;
+                // The ring's outer edge: the band, the gap with the
+                // prediction's uncertainty, the ring (about 10 px past the
+                // edge), on the major axis.
+                let reach = 2.0 * pred.moments.symmetric_eigenvalues().max().max(0.0).sqrt() + 11.0;
+                inside.then_some((id, pred, reach))
+            })
+            .collect();
+        let expected = predicted.len();
+        let width = image.width as usize;
+        if let Some((_, pred, reach)) = predicted.first() {
+            prefetch_window(&image.data, width, (pred.centroid.x, pred.centroid.y), *reach);
+        }
+        for (k, (id, pred, _)) in predicted.iter().enumerate() {
+            let (id, c) = (*id, pred.centroid);
+            if let Some((_, next, reach)) = predicted.get(k + 1) {
+                prefetch_window(&image.data, width, (next.centroid.x, next.centroid.y), *reach);
             }
-            expected += 1;
             let init = Ellipse { center: c, moments: pred.moments };
             let mut cp = p.dots.centroid.clone();
             if cp.edge_extra_px.is_none() {

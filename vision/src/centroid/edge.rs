@@ -226,8 +226,11 @@ pub(super) fn clipped_edge_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels
 /// coverage deficit is below 1 %.
 pub(super) fn edge_extent(win: &RingWindow<'_>, b_ax: f64, pol: f64, levels: &Levels) -> f64 {
     // A sharp edge settles in the first steps: look there first, over a
-    // quarter of the pixels, and further only when it does not.
+    // quarter of the pixels, and further only when it does not; a blurred
+    // one (σ 0.5-1 px) within 6 steps, over 60 % of the pixels of all 16.
+    // A partial pass finds what the whole one would (its bins are whole).
     edge_extent_bins(win, b_ax, pol, levels, 2)
+        .or_else(|| edge_extent_bins(win, b_ax, pol, levels, 6))
         .or_else(|| edge_extent_bins(win, b_ax, pol, levels, EXTENT_BINS))
         .unwrap_or(EXTENT_BINS as f64 * EXTENT_STEP)
 }
@@ -446,9 +449,6 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     // (t + n·δ; the error, δ²/2r, is below 1e-5 px), which makes the model
     // exactly linear in the centre and spares every step its square roots.
     let mut band_px: Vec<(usize, f64, f64, f64, usize, f64)> = Vec::with_capacity(2048);
-    // A held PSF's profile comes from its table (the q node of each band
-    // pixel's normal is fixed during the fit).
-    let table = held.filter(|p| p.gaussian_sigma >= TABLE_MIN_SIGMA).map(|p| profile_table(p.gaussian_sigma));
     // The likelihood's pixels: window index, plate, contrast, grey level.
     let mut obs: Vec<(usize, f64, f64, f64)> = Vec::with_capacity(2048);
     // The pixels whose horizontal taps the likelihood's read, once each.
@@ -497,8 +497,7 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
                 }
             } else if dist <= band && gn > 0.0 {
                 let (nx, ny) = (gx * inv_gn, gy * inv_gn);
-                let (qj, qw) = ProfileTable::q_node(nx, ny);
-                band_px.push((idx, -dist, nx, ny, qj, qw));
+                band_px.push((idx, -dist, nx, ny, 0, 0.0));
             }
             if dist.abs() <= reach && yy > 0 && yy + 1 < nh && xx > 0 && xx + 1 < nw {
                 let bgv = levels.plate(x as f64, y as f64);
@@ -516,6 +515,15 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     }
     if obs.len() < 16 {
         return None;
+    }
+    // A held PSF's profile comes from its table once the closed form's
+    // evaluations with it (two a band pixel a fit) would have paid for it
+    // (the q node of each band pixel's normal is fixed during the fit).
+    let table = held.and_then(|p| profile_table(p.gaussian_sigma, 2 * band_px.len()));
+    if let Some(tb) = table.as_deref() {
+        for px in band_px.iter_mut() {
+            (px.4, px.5) = tb.q_node(px.2, px.3);
+        }
     }
     drop(needs_h);
     // Every entry the fit reads (h_idx) it writes first: the buffers are
@@ -896,7 +904,8 @@ pub(crate) fn blurred_coverage_fast(t: f64, a: f64, b: f64, sigma: f64) -> (f64,
 /// projection, whose variance is the same in every direction (1/12) and
 /// whose 4th and 6th cumulants are linear in q = a²b²: at large σ it is
 /// almost linear in q, at small σ (the box's corners barely blurred) less
-/// so, hence linear interpolation between 33 q nodes. Along t, cubic
+/// so, hence linear interpolation between q nodes, 33 from σ 0.2 and
+/// more below it ([`table_q_nodes`]). Along t, cubic
 /// Hermite interpolation from the value and its derivative at each node
 /// (∂²/∂t² from the heat equation, fs/σ), on [-flat, flat] with flat =
 /// 0.72 + 4σ, where the fit's profile is not constant. Checked against
@@ -908,29 +917,35 @@ pub(crate) struct ProfileTable {
     inv_h: f64,
     h: f64,
     nt: usize,
+    nq: usize,
     /// (f, ∂f/∂t, ∂f/∂σ) at q node j, t node i: `nodes[j * nt + i]`.
     nodes: Vec<[f64; 3]>,
 }
 
 /// q nodes over [0, 1/4] (b = 0 to the diagonal): at small σ the
-/// profile's dependence on q is no longer linear.
-const TABLE_Q_NODES: usize = 33;
+/// profile's dependence on q is no longer linear, and linear
+/// interpolation's error (in 1/nodes²) grows about as σ^-3.5 below 0.2
+/// (measured: 4.6e-7 of the contrast at 0.2, 3.0e-6 at 0.13, 4.3e-5 at
+/// 0.05 with 33 nodes), hence nodes in σ^-1.75 there.
+fn table_q_nodes(sigma: f64) -> usize {
+    1 + (32.0 * (0.2 / sigma).powf(1.75).max(1.0)).ceil() as usize
+}
 /// The t step: the profile's corners (the pixel box's) sharpen as σ falls.
 fn table_step(sigma: f64) -> f64 {
     (1.0 / 16.0f64).min(sigma / 8.0)
 }
-/// Below this σ the table would need too many nodes: the closed form is
-/// evaluated.
-pub(crate) const TABLE_MIN_SIGMA: f64 = 0.2;
+/// Below this σ (the free fit's smallest) the closed form is evaluated.
+pub(crate) const TABLE_MIN_SIGMA: f64 = SIGMA_MIN;
 
 impl ProfileTable {
     pub(crate) fn new(sigma: f64) -> Self {
         let flat = 0.72 + 4.0 * sigma;
         let h = table_step(sigma);
-        let nt = (2.0 * flat / h).ceil() as usize + 2;
-        let mut nodes = Vec::with_capacity(TABLE_Q_NODES * nt);
-        for j in 0..TABLE_Q_NODES {
-            let q = 0.25 * j as f64 / (TABLE_Q_NODES - 1) as f64;
+        let nt = Self::t_nodes(sigma);
+        let nq = table_q_nodes(sigma);
+        let mut nodes = Vec::with_capacity(nq * nt);
+        for j in 0..nq {
+            let q = 0.25 * j as f64 / (nq - 1) as f64;
             // a² + b² = 1, a²b² = q, a ≥ b.
             let root = (1.0 - 4.0 * q).max(0.0).sqrt();
             let (a, b) = ((0.5 * (1.0 + root)).sqrt(), (0.5 * (1.0 - root)).sqrt());
@@ -939,7 +954,17 @@ impl ProfileTable {
                 nodes.push([f, ft, fs]);
             }
         }
-        Self { sigma, t0: -flat, inv_h: 1.0 / h, h, nt, nodes }
+        Self { sigma, t0: -flat, inv_h: 1.0 / h, h, nt, nq, nodes }
+    }
+
+    /// t nodes over [-flat, flat].
+    fn t_nodes(sigma: f64) -> usize {
+        (2.0 * (0.72 + 4.0 * sigma) / table_step(sigma)).ceil() as usize + 2
+    }
+
+    /// How many nodes the table of σ holds (each one closed-form evaluation to build).
+    fn size(sigma: f64) -> usize {
+        table_q_nodes(sigma) * Self::t_nodes(sigma)
     }
 
     /// [`ProfileTable::eval`]'s value and slope only (the PSF held: σ's
@@ -965,10 +990,10 @@ impl ProfileTable {
 
     /// The q node below a unit normal (nx, ny) and the weight of the one above.
     #[inline]
-    pub(crate) fn q_node(nx: f64, ny: f64) -> (usize, f64) {
-        let q = (nx * nx * ny * ny).clamp(0.0, 0.25) * (4.0 * (TABLE_Q_NODES - 1) as f64);
+    pub(crate) fn q_node(&self, nx: f64, ny: f64) -> (usize, f64) {
+        let q = (nx * nx * ny * ny).clamp(0.0, 0.25) * (4.0 * (self.nq - 1) as f64);
         // (q ≥ 0: truncation is the floor, without libm's call.)
-        let j = (q as usize).min(TABLE_Q_NODES - 2);
+        let j = (q as usize).min(self.nq - 2);
         (j, q - j as f64)
     }
 
@@ -1039,22 +1064,37 @@ impl<T: ScratchSlot> Drop for HorizScratch<T> {
 thread_local! {
     static HORIZ_SCRATCH: std::cell::RefCell<Vec<[f64; 6]>> = const { std::cell::RefCell::new(Vec::new()) };
     static HORIZ_SCRATCH_HELD: std::cell::RefCell<Vec<[f64; 4]>> = const { std::cell::RefCell::new(Vec::new()) };
-    /// The last held σ's table: a camera's PSF is the same frame after frame.
-    static PROFILE_TABLE: std::cell::RefCell<Option<std::rc::Rc<ProfileTable>>> = const { std::cell::RefCell::new(None) };
+    /// The last held σ's table (a camera's PSF is the same frame after
+    /// frame), and the σ last asked for and how many evaluations with it.
+    static PROFILE_TABLE: std::cell::RefCell<(Option<std::rc::Rc<ProfileTable>>, u64, usize)> = const { std::cell::RefCell::new((None, 0, 0)) };
 }
 
-/// The table of a held σ, from this thread's cache or built.
-fn profile_table(sigma: f64) -> std::rc::Rc<ProfileTable> {
+/// The table of a held σ, from this thread's cache, or built once the
+/// closed-form evaluations asked for with this σ (`demand` now, added to
+/// those before) reach the table's size: tracking (one σ frame after
+/// frame) builds it in its first frame; a detected frame, whose PSF is
+/// fitted anew, only where its dots' demand pays for it (a small σ's
+/// table is large). `None`: the closed form, this time.
+fn profile_table(sigma: f64, demand: usize) -> Option<std::rc::Rc<ProfileTable>> {
+    if !(sigma >= TABLE_MIN_SIGMA) {
+        return None;
+    }
     PROFILE_TABLE.with(|c| {
         let mut c = c.borrow_mut();
-        match &*c {
-            Some(t) if t.sigma.to_bits() == sigma.to_bits() => t.clone(),
-            _ => {
-                let t = std::rc::Rc::new(ProfileTable::new(sigma));
-                *c = Some(t.clone());
-                t
-            }
+        let (table, asked_sigma, asked) = &mut *c;
+        if let Some(t) = table.as_ref().filter(|t| t.sigma.to_bits() == sigma.to_bits()) {
+            return Some(t.clone());
         }
+        if *asked_sigma != sigma.to_bits() {
+            (*asked_sigma, *asked) = (sigma.to_bits(), 0);
+        }
+        *asked += demand;
+        if *asked < ProfileTable::size(sigma) {
+            return None;
+        }
+        let t = std::rc::Rc::new(ProfileTable::new(sigma));
+        *table = Some(t.clone());
+        Some(t)
     })
 }
 
@@ -1093,9 +1133,10 @@ mod tests {
         }
         // The held σ's table (used from TABLE_MIN_SIGMA): what it tabulates
         // (the fast closed form, checked above) to 1e-6 (1 + σ) of the
-        // contrast, a ten-thousandth of a grey level's noise. Mutation: 17 q
-        // nodes instead of 33 gives 1.8e-6 at σ 0.2: fails.
-        for s in [TABLE_MIN_SIGMA, 0.25, 0.3, 0.4, 0.6, 1.0, 1.5, 2.2] {
+        // contrast, a ten-thousandth of a grey level's noise. Mutation: q
+        // nodes in σ^-1 below 0.2 instead of σ^-1.75 give 3.0e-6 at σ
+        // 0.05: fails.
+        for s in [TABLE_MIN_SIGMA, 0.08, 0.1, 0.13, 0.16, 0.2, 0.25, 0.3, 0.4, 0.6, 1.0, 1.5, 2.2] {
             let tb = ProfileTable::new(s);
             let flat = 0.72 + 4.0 * s;
             let (mut worst_f, mut worst_t, mut worst_s) = (0.0f64, 0.0f64, 0.0f64);
@@ -1103,7 +1144,7 @@ mod tests {
                 let t = -flat + 2.0 * flat * (k as f64 * 0.618_033_988_75).fract();
                 let ang = std::f64::consts::FRAC_PI_2 * (k as f64 * 0.414_213_562_37).fract();
                 let (nx, ny) = (ang.cos(), ang.sin());
-                let (j, w) = ProfileTable::q_node(nx, ny);
+                let (j, w) = tb.q_node(nx, ny);
                 let got = tb.eval(t, j, w);
                 let want = blurred_coverage_fast(t, nx.abs(), ny.abs(), s);
                 worst_f = worst_f.max((got.0 - want.0).abs());

@@ -33,6 +33,44 @@ pub(super) fn iceil(x: f64) -> i64 {
     }
 }
 
+/// Asks the memory system for the image's pixels within `half` px of
+/// `centre` (both axes), to be read soon: a camera frame is not in the
+/// cache when it arrives, and a dot's first pass (its ring) otherwise
+/// waits for its rows one by one (most of that pass's time in tracking).
+/// Called for the next dot while this one is measured. A hint: it reads
+/// nothing and changes nothing.
+pub(crate) fn prefetch_window(data: &[u16], width: usize, centre: (f64, f64), half: f64) {
+    let height = data.len() / width.max(1);
+    if width == 0 || height == 0 || !(centre.0.is_finite() && centre.1.is_finite() && half.is_finite()) {
+        return;
+    }
+    let clampi = |v: f64, hi: usize| (v.max(0.0) as usize).min(hi - 1);
+    let (x0, x1) = (clampi(centre.0 - half, width), clampi(centre.0 + half, width));
+    let (y0, y1) = (clampi(centre.1 - half, height), clampi(centre.1 + half, height));
+    // 32 pixels of u16 to a 64-byte line.
+    for y in y0..=y1 {
+        let row = &data[y * width..(y + 1) * width];
+        for x in (x0..=x1).step_by(32).chain(std::iter::once(x1)) {
+            prefetch(&row[x]);
+        }
+    }
+}
+
+#[inline(always)]
+// The workspace denies unsafe code; this one intrinsic has no safe form
+// (std::arch takes a raw pointer) and no effect but on timing.
+#[allow(unsafe_code)]
+fn prefetch(p: &u16) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch never faults and reads nothing into the program;
+    // the address is a live element of the image anyway.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>((p as *const u16).cast::<i8>());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
 /// Integer x range of a row where the Mahalanobis radius (relative to the
 /// boundary) is at most `s`.
 #[inline]
