@@ -215,6 +215,7 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
     let second_pass_possible = params.centroid.method == crate::CentroidMethod::EdgeModel && params.centroid.illumination.is_none();
     // The dots whose first pass stopped there.
     let mut unfinished = Vec::new();
+    let mut inits = Vec::new();
     for c in &comps {
         let n = c.n as f64;
         if n < min_area || n > max_area {
@@ -237,10 +238,21 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
             continue;
         }
         diag.candidates += 1;
-        let init = Ellipse {
+        inits.push(Ellipse {
             center: Point2::new(mx * df + (df - 1.0) / 2.0, my * df + row_off as f64),
             moments: mom * (df * df),
-        };
+        });
+    }
+    // How far a dot's passes read from its centre (the ring's outer edge,
+    // with the first pass's allowance for the coarse position).
+    let reach = |e: &Ellipse| 2.0 * e.moments.symmetric_eigenvalues().max().max(0.0).sqrt() + 11.0 + df;
+    let width = image.width as usize;
+    for (k, &init) in inits.iter().enumerate() {
+        // The next dot's pixels on their way while this one is measured.
+        let ahead = if k == 0 { 0..inits.len().min(2) } else { k + 1..inits.len().min(k + 2) };
+        for e in &inits[ahead] {
+            crate::centroid::prefetch_window(&image.data, width, (e.center.x, e.center.y), reach(e));
+        }
         let defer = second_pass_possible && local.centroid.psf.is_some();
         match refine_candidate_with(image, &init, df + 1.0, &local, !defer) {
             Ok(r) => {
@@ -275,7 +287,13 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
         let plates: Vec<_> = kept.iter().filter_map(|k| k.plate).collect();
         let field = crate::Illumination::fit(&plates);
         local.centroid.illumination = field;
-        for k in kept.iter_mut().filter(|k| field.is_some() || unfinished.contains(&k.centroid)) {
+        let again: Vec<usize> = (0..kept.len()).filter(|&i| field.is_some() || unfinished.contains(&kept[i].centroid)).collect();
+        for (n, &i) in again.iter().enumerate() {
+            if let Some(&next) = again.get(n + 1) {
+                let e = Ellipse { center: kept[next].centroid, moments: kept[next].moments };
+                crate::centroid::prefetch_window(&image.data, width, (e.center.x, e.center.y), reach(&e) - df);
+            }
+            let k = &mut kept[i];
             // From where the first pass left it, with its edge width (as
             // tracking does): the passes that found them are not repeated.
             let mut one = local.clone();
