@@ -52,6 +52,14 @@ fn main() {
             }
         }
     }
+    if std::env::var("VT_PASSES").is_ok() {
+        let per = times.len() / passes;
+        for k in 0..passes {
+            let mut t: Vec<f64> = times[k * per..(k + 1) * per].to_vec();
+            t.sort_by(f64::total_cmp);
+            eprintln!("pass {k}: median {:.3} ms", t[t.len() / 2]);
+        }
+    }
     times.sort_by(f64::total_cmp);
     if wide {
         print!("30 dots at 1600x1200: ");

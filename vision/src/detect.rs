@@ -245,7 +245,7 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
     }
     // How far a dot's passes read from its centre (the ring's outer edge,
     // with the first pass's allowance for the coarse position).
-    let reach = |e: &Ellipse| 2.0 * e.moments.symmetric_eigenvalues().max().max(0.0).sqrt() + 11.0 + df;
+    let reach = |e: &Ellipse| e.semi_axes().0 + 11.0 + df;
     let width = image.width as usize;
     for (k, &init) in inits.iter().enumerate() {
         // The next dot's pixels on their way while this one is measured.

@@ -249,7 +249,7 @@ impl Tracker {
                 // The ring's outer edge: the band, the gap with the
                 // prediction's uncertainty, the ring (about 10 px past the
                 // edge), on the major axis.
-                let reach = 2.0 * pred.moments.symmetric_eigenvalues().max().max(0.0).sqrt() + 11.0;
+                let reach = Ellipse { center: c, moments: pred.moments }.semi_axes().0 + 11.0;
                 inside.then_some((id, pred, reach))
             })
             .collect();
