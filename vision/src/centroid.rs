@@ -80,6 +80,12 @@ pub struct CentroidParams {
     /// the same camera, so the free fit starts near its end). `None`: from
     /// the dot's edge width.
     pub psf_start: Option<FittedPsf>,
+    /// Whether a held `psf` is held over many dots and frames (the
+    /// tracker's, or one given): its blurred profile is then tabulated
+    /// once. Detection clears it for the PSF it fits on a frame itself
+    /// (new every frame). A dot's result then depends on this switch and
+    /// its image only, never on what was measured before it.
+    pub tabulate_psf: bool,
     /// The plate's brightness over the frame, when known (the frame's other
     /// dots): each dot's plate and dot slopes then follow it (see
     /// `illumination.rs`). `None`: each dot's own.
@@ -98,6 +104,7 @@ impl Default for CentroidParams {
             max_iterations: 5,
             psf: None,
             psf_start: None,
+            tabulate_psf: true,
             illumination: None,
         }
     }
@@ -418,7 +425,7 @@ pub(crate) fn refine_dot_with(image: &GrayImage, init: &Ellipse, polarity: Polar
         // sharp edge's half-pixel: the PSF's σ to start from.
         let sigma_eff = (extra + 0.85) / 2.33;
         let guess = (sigma_eff * sigma_eff - 1.0 / 12.0).max(0.04).sqrt();
-        if let Some(fit) = blur_fit(image, &Ellipse { center: r.centroid, moments: r.moments }, &levels, guess, params.psf, params.psf_start) {
+        if let Some(fit) = blur_fit(image, &Ellipse { center: r.centroid, moments: r.moments }, &levels, guess, params.psf, params.psf_start, params.tabulate_psf) {
             let c = fit.covariance;
             let positive = c.iter().all(|v| v.is_finite()) && c[(0, 0)] > 0.0 && c.determinant() > 0.0;
             if (fit.center - r.centroid).norm() < 0.5 && positive && fit.moments.determinant() > 0.0 {

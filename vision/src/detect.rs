@@ -261,6 +261,7 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
                     psfs.extend(r.psf);
                     if psfs.len() == PSF_DOTS {
                         local.centroid.psf = crate::centroid::median_psf(psfs.drain(..));
+                        local.centroid.tabulate_psf = false;
                     }
                 }
                 if defer {

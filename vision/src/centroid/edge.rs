@@ -393,8 +393,11 @@ pub(crate) fn blurred_coverage(t: f64, a: f64, b: f64, sigma: f64) -> (f64, f64,
 /// With `held` the PSF is not fitted but taken from it (the frame's other
 /// dots, or the previous frame: it is the camera's); a fitted one starts
 /// from `start` where given (another dot's), else from `sigma_guess`'s
-/// variance. `None` when the fit does not converge near the start.
-pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_guess: f64, held: Option<FittedPsf>, start: Option<FittedPsf>) -> Option<BlurFit> {
+/// variance. A held PSF's profile is tabulated with `tabulate` (held
+/// over many dots and frames), else evaluated in closed form: the two
+/// agree to 1e-6 of the contrast, and which one runs depends on the
+/// caller only. `None` when the fit does not converge near the start.
+pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_guess: f64, held: Option<FittedPsf>, start: Option<FittedPsf>, tabulate: bool) -> Option<BlurFit> {
     let (w_img, h_img) = (image.width as i64, image.height as i64);
     let c0 = ell.center;
     let total = held.map(|p| p.sigma()).unwrap_or(sigma_guess).clamp(0.2, 4.0);
@@ -516,10 +519,9 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     if obs.len() < 16 {
         return None;
     }
-    // A held PSF's profile comes from its table once the closed form's
-    // evaluations with it (two a band pixel a fit) would have paid for it
-    // (the q node of each band pixel's normal is fixed during the fit).
-    let table = held.and_then(|p| profile_table(p.gaussian_sigma, 2 * band_px.len()));
+    // A held PSF's profile comes from its table (the q node of each band
+    // pixel's normal is fixed during the fit).
+    let table = held.filter(|p| tabulate && p.gaussian_sigma >= TABLE_MIN_SIGMA).map(|p| profile_table(p.gaussian_sigma));
     if let Some(tb) = table.as_deref() {
         for px in band_px.iter_mut() {
             (px.4, px.5) = tb.q_node(px.2, px.3);
@@ -744,7 +746,7 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         // covariance still carries the PSF's uncertainty (below, from the
         // free fit's information).
         let cov = inverse_information(&jtj)?;
-        let fit = blur_fit(image, ell, levels, sigma_guess, Some(psf_of(&theta)), None)?;
+        let fit = blur_fit(image, ell, levels, sigma_guess, Some(psf_of(&theta)), None, false)?;
         return Some(BlurFit { covariance: cov.fixed_view::<2, 2>(0, 0).into_owned(), ..fit });
     }
     // The centre block of the inverse information of all six parameters
@@ -962,11 +964,6 @@ impl ProfileTable {
         (2.0 * (0.72 + 4.0 * sigma) / table_step(sigma)).ceil() as usize + 2
     }
 
-    /// How many nodes the table of σ holds (each one closed-form evaluation to build).
-    fn size(sigma: f64) -> usize {
-        table_q_nodes(sigma) * Self::t_nodes(sigma)
-    }
-
     /// [`ProfileTable::eval`]'s value and slope only (the PSF held: σ's
     /// derivative is not needed).
     #[inline]
@@ -1064,37 +1061,22 @@ impl<T: ScratchSlot> Drop for HorizScratch<T> {
 thread_local! {
     static HORIZ_SCRATCH: std::cell::RefCell<Vec<[f64; 6]>> = const { std::cell::RefCell::new(Vec::new()) };
     static HORIZ_SCRATCH_HELD: std::cell::RefCell<Vec<[f64; 4]>> = const { std::cell::RefCell::new(Vec::new()) };
-    /// The last held σ's table (a camera's PSF is the same frame after
-    /// frame), and the σ last asked for and how many evaluations with it.
-    static PROFILE_TABLE: std::cell::RefCell<(Option<std::rc::Rc<ProfileTable>>, u64, usize)> = const { std::cell::RefCell::new((None, 0, 0)) };
+    /// The last held σ's table: a camera's PSF is the same frame after frame.
+    static PROFILE_TABLE: std::cell::RefCell<Option<std::rc::Rc<ProfileTable>>> = const { std::cell::RefCell::new(None) };
 }
 
-/// The table of a held σ, from this thread's cache, or built once the
-/// closed-form evaluations asked for with this σ (`demand` now, added to
-/// those before) reach the table's size: tracking (one σ frame after
-/// frame) builds it in its first frame; a detected frame, whose PSF is
-/// fitted anew, only where its dots' demand pays for it (a small σ's
-/// table is large). `None`: the closed form, this time.
-fn profile_table(sigma: f64, demand: usize) -> Option<std::rc::Rc<ProfileTable>> {
-    if !(sigma >= TABLE_MIN_SIGMA) {
-        return None;
-    }
+/// The table of a held σ, from this thread's cache or built.
+fn profile_table(sigma: f64) -> std::rc::Rc<ProfileTable> {
     PROFILE_TABLE.with(|c| {
         let mut c = c.borrow_mut();
-        let (table, asked_sigma, asked) = &mut *c;
-        if let Some(t) = table.as_ref().filter(|t| t.sigma.to_bits() == sigma.to_bits()) {
-            return Some(t.clone());
+        match &*c {
+            Some(t) if t.sigma.to_bits() == sigma.to_bits() => t.clone(),
+            _ => {
+                let t = std::rc::Rc::new(ProfileTable::new(sigma));
+                *c = Some(t.clone());
+                t
+            }
         }
-        if *asked_sigma != sigma.to_bits() {
-            (*asked_sigma, *asked) = (sigma.to_bits(), 0);
-        }
-        *asked += demand;
-        if *asked < ProfileTable::size(sigma) {
-            return None;
-        }
-        let t = std::rc::Rc::new(ProfileTable::new(sigma));
-        *table = Some(t.clone());
-        Some(t)
     })
 }
 
