@@ -900,8 +900,8 @@ pub(crate) fn blurred_coverage_fast(t: f64, a: f64, b: f64, sigma: f64) -> (f64,
 }
 
 /// [`blurred_coverage_fast`] tabulated for one held σ: what the fit
-/// evaluates when the PSF is held (tracking, and all but the first 2 dots
-/// of a detected frame), in place of the four Φ a pixel otherwise costs. The profile
+/// evaluates when the PSF is held over frames (tracking, or a PSF the
+/// caller gives), in place of the four Φ a pixel otherwise costs. The profile
 /// depends on the edge's direction only through the pixel box's
 /// projection, whose variance is the same in every direction (1/12) and
 /// whose 4th and 6th cumulants are linear in q = a²b²: at large σ it is
