@@ -69,14 +69,19 @@ impl Pattern {
     /// the origin, with the dot at (−x, −y) corner enlarged to `marker_r` so
     /// that the pattern has no rotational symmetry. Dots listed row by row.
     pub fn grid(n: usize, spacing: f64, r: f64, marker_r: f64, polarity: Polarity) -> Self {
-        let half = (n as f64 - 1.0) / 2.0;
-        let mut dots = Vec::with_capacity(n * n);
-        for row in 0..n {
-            for col in 0..n {
+        Self::rect_grid(n, n, spacing, r, marker_r, polarity)
+    }
+
+    /// [`Pattern::grid`] with `cols` dots along x and `rows` along y.
+    pub fn rect_grid(cols: usize, rows: usize, spacing: f64, r: f64, marker_r: f64, polarity: Polarity) -> Self {
+        let (half_x, half_y) = ((cols as f64 - 1.0) / 2.0, (rows as f64 - 1.0) / 2.0);
+        let mut dots = Vec::with_capacity(cols * rows);
+        for row in 0..rows {
+            for col in 0..cols {
                 let is_marker = row == 0 && col == 0;
                 dots.push(Dot {
-                    x: (col as f64 - half) * spacing,
-                    y: (row as f64 - half) * spacing,
+                    x: (col as f64 - half_x) * spacing,
+                    y: (row as f64 - half_y) * spacing,
                     r: if is_marker { marker_r } else { r },
                 });
             }

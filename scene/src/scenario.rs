@@ -8,7 +8,7 @@ use jointfree_kinematics::se3::pose_from_vectors;
 use jointfree_kinematics::{GoughStewart, Isometry3, LegLimits, Vector3, LEGS};
 use serde::{Deserialize, Serialize};
 
-use crate::{Camera, Dot, Pattern, Polarity, SceneError};
+use crate::{Camera, Pattern, Polarity, SceneError};
 
 /// The built-in default scenario, embedded in the binary: the desktop rig
 /// through a realistic camera (blur σ 0.7 px, shot and read noise,
@@ -375,14 +375,8 @@ impl Scenario {
         let r = p.radius.or_else(|| p.dots.as_ref().and_then(|d| d.iter().map(|d| d.r).reduce(f64::min))).unwrap_or(0.008);
         let marker = p.marker_radius.unwrap_or(1.5 * r);
         let spacing = 0.03f64.max(r + marker + 0.006);
-        let dots = (0..30)
-            .map(|i| {
-                let (row, col) = (i / 6, i % 6);
-                Dot { x: (col as f64 - 2.5) * spacing, y: (row as f64 - 2.0) * spacing, r: if i == 0 { marker } else { r } }
-            })
-            .collect();
         w.pattern.layout = "explicit".into();
-        w.pattern.dots = Some(dots);
+        w.pattern.dots = Some(Pattern::rect_grid(6, 5, spacing, r, marker, p.polarity).dots);
         w.camera.cx += (1600.0 - self.camera.width as f64) / 2.0;
         w.camera.cy += (1200.0 - self.camera.height as f64) / 2.0;
         (w.camera.width, w.camera.height) = (1600, 1200);

@@ -31,7 +31,6 @@ pub use edge::FittedPsf;
 pub use illumination::{Illumination, PlateFit};
 #[cfg(any(test, feature = "test-fixtures"))]
 pub(crate) use edge::pixel_coverage;
-pub(crate) use ring::prefetch_window;
 use ring::{iceil, ifloor, Levels, RingWindow, Sums};
 
 /// How a dot's centroid is computed from its pixels.
@@ -264,6 +263,15 @@ pub(crate) fn median_psf(psfs: impl Iterator<Item = FittedPsf>) -> Option<Fitted
 }
 
 /// Refines one dot from an initial ellipse known to `init_uncertainty_px`.
+/// Prefetches the pixels [`refine_dot`] will read for a dot at `e` (its
+/// ring's outer edge: the edge band, the gap and the ring, about 11 px
+/// past the major semi-axis) and `extra_px` more (the start's
+/// uncertainty beyond the default's): for the next dot, while one is
+/// measured.
+pub(crate) fn prefetch_dot(image: &GrayImage, e: &Ellipse, extra_px: f64) {
+    ring::prefetch_window(&image.data, image.width as usize, (e.center.x, e.center.y), e.semi_axes().0 + 11.0 + extra_px);
+}
+
 /// An error says why the pixels do not give a centroid there (too little
 /// contrast, a broken background ring, a dot cut by the image border, ...).
 pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_uncertainty_px: f64, params: &CentroidParams) -> Result<RefinedDot, DotRefusal> {

@@ -243,15 +243,12 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
             moments: mom * (df * df),
         });
     }
-    // How far a dot's passes read from its centre (the ring's outer edge,
-    // with the first pass's allowance for the coarse position).
-    let reach = |e: &Ellipse| e.semi_axes().0 + 11.0 + df;
-    let width = image.width as usize;
     for (k, &init) in inits.iter().enumerate() {
-        // The next dot's pixels on their way while this one is measured.
+        // The next dot's pixels on their way while this one is measured
+        // (the first pass allows for the coarse position's pixel).
         let ahead = if k == 0 { 0..inits.len().min(2) } else { k + 1..inits.len().min(k + 2) };
         for e in &inits[ahead] {
-            crate::centroid::prefetch_window(&image.data, width, (e.center.x, e.center.y), reach(e));
+            crate::centroid::prefetch_dot(image, e, df);
         }
         let defer = second_pass_possible && local.centroid.psf.is_some();
         match refine_candidate_with(image, &init, df + 1.0, &local, !defer) {
@@ -291,8 +288,7 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
         let again: Vec<usize> = (0..kept.len()).filter(|&i| field.is_some() || unfinished.contains(&kept[i].centroid)).collect();
         for (n, &i) in again.iter().enumerate() {
             if let Some(&next) = again.get(n + 1) {
-                let e = Ellipse { center: kept[next].centroid, moments: kept[next].moments };
-                crate::centroid::prefetch_window(&image.data, width, (e.center.x, e.center.y), reach(&e) - df);
+                crate::centroid::prefetch_dot(image, &Ellipse { center: kept[next].centroid, moments: kept[next].moments }, 0.0);
             }
             let k = &mut kept[i];
             // From where the first pass left it, with its edge width (as

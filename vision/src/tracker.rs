@@ -5,7 +5,7 @@
 use jointfree_scene::{Camera, GrayImage, Pattern};
 use nalgebra::{Isometry3, Point3};
 
-use crate::centroid::{prefetch_window, refine_dot, DotRefusal, Ellipse};
+use crate::centroid::{prefetch_dot, refine_dot, DotRefusal, Ellipse};
 use crate::detect::{check_image, detect_dots, DotParams};
 use crate::geometry::project_disc;
 use crate::identify::{identify_in_image, IdentifyParams};
@@ -238,7 +238,7 @@ impl Tracker {
     fn track(&self, image: &GrayImage, prev: &Isometry3<f64>) -> Result<PoseEstimate, VisionError> {
         let p = &self.params;
         let mut dots = Vec::new();
-        // The dots predicted wholly in the image, their windows' reach.
+        // The dots predicted wholly in the image, with their start.
         let predicted: Vec<_> = (self.pattern.dots.iter().enumerate())
             .filter_map(|(id, dot)| {
                 let pred = project_disc(&self.camera, prev, dot)?;
@@ -246,24 +246,19 @@ impl Tracker {
                 let c = pred.centroid;
                 let m = r + p.track_window_px;
                 let inside = c.x - m >= 0.0 && c.y - m >= 0.0 && c.x + m <= image.width as f64 - 1.0 && c.y + m <= image.height as f64 - 1.0;
-                // The ring's outer edge: the band, the gap with the
-                // prediction's uncertainty, the ring (about 10 px past the
-                // edge), on the major axis.
-                let reach = Ellipse { center: c, moments: pred.moments }.semi_axes().0 + 11.0;
-                inside.then_some((id, pred, reach))
+                inside.then_some((id, pred, Ellipse { center: c, moments: pred.moments }))
             })
             .collect();
         let expected = predicted.len();
-        let width = image.width as usize;
-        if let Some((_, pred, reach)) = predicted.first() {
-            prefetch_window(&image.data, width, (pred.centroid.x, pred.centroid.y), *reach);
+        if let Some((_, _, first)) = predicted.first() {
+            prefetch_dot(image, first, 0.0);
         }
-        for (k, (id, pred, _)) in predicted.iter().enumerate() {
-            let (id, c) = (*id, pred.centroid);
-            if let Some((_, next, reach)) = predicted.get(k + 1) {
-                prefetch_window(&image.data, width, (next.centroid.x, next.centroid.y), *reach);
+        for (k, &(id, ref pred, init)) in predicted.iter().enumerate() {
+            let c = pred.centroid;
+            // The next dot's pixels on their way while this one is measured.
+            if let Some((_, _, next)) = predicted.get(k + 1) {
+                prefetch_dot(image, next, 0.0);
             }
-            let init = Ellipse { center: c, moments: pred.moments };
             let mut cp = p.dots.centroid.clone();
             if cp.edge_extra_px.is_none() {
                 cp.edge_extra_px = self.edge_extra.get(id).copied().flatten();

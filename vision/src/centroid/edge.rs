@@ -465,6 +465,11 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     // farther).
     let near = band.max(reach);
     let (s_lo, s_hi) = (1.0 - near / b_ax, 1.0 + near / b_ax);
+    // A pixel wholly inside the dot, in whichever window the fit evaluates.
+    let mut set_inside = |idx: usize| match held {
+        Some(_) => cov_held[idx][0] = 1.0,
+        None => cov_img[idx][0] = 1.0,
+    };
     for yy in 0..nh {
         let y = y0 + yy as i64;
         let dy = y as f64 - c0.y;
@@ -478,11 +483,7 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         for xx in xa..=xb as usize {
             let idx = yy * nw + xx;
             if (xx as i64) >= ia && (xx as i64) <= ib {
-                if held.is_some() {
-                    cov_held[idx][0] = 1.0;
-                } else {
-                    cov_img[idx][0] = 1.0;
-                }
+                set_inside(idx);
                 continue;
             }
             let x = x0 + xx as i64;
@@ -493,11 +494,7 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
             let sm = (dx * gx + dy * gy).max(0.0).sqrt();
             let dist = if gn > 0.0 { sm * (sm - 2.0) * inv_gn } else { -1e3 };
             if dist < -band {
-                if held.is_some() {
-                    cov_held[idx][0] = 1.0;
-                } else {
-                    cov_img[idx][0] = 1.0;
-                }
+                set_inside(idx);
             } else if dist <= band && gn > 0.0 {
                 let (nx, ny) = (gx * inv_gn, gy * inv_gn);
                 band_px.push((idx, -dist, nx, ny, 0, 0.0));
@@ -559,31 +556,28 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         psf: psf_of(t),
         moments: own(psf_of(t).variance()),
     };
-    // Each likelihood pixel's weight, 1 / its noise variance at the model.
-    let mut weights = vec![0.0f64; obs.len()];
+    // The held fit's pixel weights (see `held_eval`), set at its first evaluation.
+    let mut weights = vec![0.0f64; if held.is_some() { obs.len() } else { 0 }];
     let mut weights_set = false;
     // Cost, JᵀWJ and JᵀWr at θ.
     let mut eval = |theta: &Vector6<f64>| -> (f64, Matrix6<f64>, Vector6<f64>) {
         let (ox, oy, off, sg, wt, gain) = (theta[0], theta[1], theta[2], sigma_of(theta), theta[4], theta[5]);
-        let flat = 0.72 + 4.0 * sg;
-        let tab = table.as_deref().filter(|tb| tb.sigma.to_bits() == sg.to_bits());
         if held.is_some() {
-            let view = HeldView { band_px: &band_px, h_idx: &h_idx, obs: &obs, nw, tab, sigma: sg, var: (var_plate, var_dot) };
+            let view = HeldView { band_px: &band_px, h_idx: &h_idx, obs: &obs, nw, tab: table.as_deref(), sigma: sg, var: (var_plate, var_dot) };
             let out = held_eval(theta, &view, &mut cov_held, horiz_held, &mut weights, weights_set);
             weights_set = true;
             return out;
         }
-        for &(idx, t0, nx, ny, qj, qw) in &band_px {
+        // The free fit: σ changes every step, so the closed form (no table).
+        let flat = 0.72 + 4.0 * sg;
+        for &(idx, t0, nx, ny, _, _) in &band_px {
             let t = off + t0 + nx * ox + ny * oy;
             cov_img[idx] = if t > flat {
                 [1.0, 0.0, 0.0, 0.0, 0.0]
             } else if t < -flat {
                 [0.0; 5]
             } else {
-                let (f, ft, fs) = match tab {
-                    Some(tb) => tb.eval(t, qj, qw),
-                    None => blurred_coverage_fast(t, nx.abs(), ny.abs(), sg),
-                };
+                let (f, ft, fs) = blurred_coverage_fast(t, nx.abs(), ny.abs(), sg);
                 // Moving the centre by δ moves the edge by n·δ towards the pixel.
                 [f, ft * nx, ft * ny, ft, fs]
             };
@@ -602,8 +596,7 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         let mut cost = 0.0;
         let mut jtj = Matrix6::zeros();
         let mut jtr = Vector6::zeros();
-        let reuse = weights_set;
-        for (o, &(idx, bgv, k, v)) in obs.iter().enumerate() {
+        for &(idx, bgv, k, v) in &obs {
             let (u, c, d) = (&horiz[idx - nw], &horiz[idx], &horiz[idx + nw]);
             let mut m = [0.0f64; 5];
             for ch in 0..5 {
@@ -613,23 +606,13 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
             let dw = wt * (u[5] + d[5]) + tap_c * c[5] + (u[0] + d[0] - 2.0 * c[0]);
             let kk = k * (1.0 + gain);
             let r = v - (bgv + kk * m[0]);
-            let wgt = if reuse {
-                weights[o]
-            } else {
-                let w = 1.0 / (var_plate + (var_dot - var_plate) * m[0].clamp(0.0, 1.0));
-                weights[o] = w;
-                w
-            };
+            let wgt = pixel_weight((var_plate, var_dot), m[0]);
             cost += wgt * r * r;
             // (∂/∂σ² = ∂/∂σ / 2σ.)
             let j = Vector6::new(kk * m[1], kk * m[2], kk * m[3], kk * m[4] * half_inv_sg, kk * dw, k * m[0]);
             jtj.syger(wgt, &j, &j, 1.0);
             jtr += j * (r * wgt);
         }
-        // With the PSF held the centre moves by thousandths of a pixel: each
-        // pixel's noise stays that of the first evaluation's model (and the
-        // steps' costs stay comparable), which spares a division a pixel.
-        weights_set = held.is_some();
         // syger wrote the lower triangle only.
         jtj.fill_upper_triangle_with_lower_triangle();
         (cost, jtj, jtr)
@@ -755,6 +738,13 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     Some(result(&theta, &inverse_information(&jtj)?))
 }
 
+/// A likelihood pixel's weight, 1 / its noise variance, at the model's
+/// coverage `m0`: the plate's variance and the dot's (shot noise) mixed by it.
+#[inline]
+fn pixel_weight((var_plate, var_dot): (f64, f64), m0: f64) -> f64 {
+    1.0 / (var_plate + (var_dot - var_plate) * m0.clamp(0.0, 1.0))
+}
+
 /// What [`held_eval`] reads: the band's pixels (window index, distance
 /// inside the start's edge, unit normal, q node and weight), the
 /// pixels the horizontal taps are needed at, the likelihood's pixels
@@ -776,7 +766,9 @@ struct HeldView<'a> {
 /// work in tracking and on all but 2 dots of a detected frame). Returned
 /// as the six-parameter system with σ's and w's rows and columns zero.
 /// The weights are those of the first evaluation's model (`weights_set`
-/// false: computed here).
+/// false: computed here): with the PSF held the centre moves by
+/// thousandths of a pixel, so each pixel's noise stays that model's (and
+/// the steps' costs stay comparable), which spares a division a pixel.
 fn held_eval(theta: &Vector6<f64>, v: &HeldView<'_>, cov: &mut [[f64; 4]], horiz: &mut [[f64; 4]], weights: &mut [f64], weights_set: bool) -> (f64, Matrix6<f64>, Vector6<f64>) {
     let (ox, oy, off, sg, wt, gain) = (theta[0], theta[1], theta[2], v.sigma, theta[4], theta[5]);
     let flat = 0.72 + 4.0 * sg;
@@ -802,7 +794,6 @@ fn held_eval(theta: &Vector6<f64>, v: &HeldView<'_>, cov: &mut [[f64; 4]], horiz
         let (l, c, r) = (&cov[idx - 1], &cov[idx], &cov[idx + 1]);
         horiz[idx] = std::array::from_fn(|ch| wt * (l[ch] + r[ch]) + tap_c * c[ch]);
     }
-    let (var_plate, var_dot) = v.var;
     let nw = v.nw;
     let mut cost = 0.0;
     let mut jtj = Matrix4::zeros();
@@ -812,13 +803,10 @@ fn held_eval(theta: &Vector6<f64>, v: &HeldView<'_>, cov: &mut [[f64; 4]], horiz
         let m: [f64; 4] = std::array::from_fn(|ch| wt * (u[ch] + d[ch]) + tap_c * c[ch]);
         let kk = k * (1.0 + gain);
         let r = val - (bgv + kk * m[0]);
-        let wgt = if weights_set {
-            weights[o]
-        } else {
-            let w = 1.0 / (var_plate + (var_dot - var_plate) * m[0].clamp(0.0, 1.0));
-            weights[o] = w;
-            w
-        };
+        if !weights_set {
+            weights[o] = pixel_weight(v.var, m[0]);
+        }
+        let wgt = weights[o];
         cost += wgt * r * r;
         let j = Vector4::new(kk * m[1], kk * m[2], kk * m[3], k * m[0]);
         jtj.syger(wgt, &j, &j, 1.0);
@@ -964,13 +952,19 @@ impl ProfileTable {
         (2.0 * (0.72 + 4.0 * sigma) / table_step(sigma)).ceil() as usize + 2
     }
 
-    /// [`ProfileTable::eval`]'s value and slope only (the PSF held: σ's
-    /// derivative is not needed).
+    /// The t node below t (within [-flat, flat]) and the fraction past it.
     #[inline]
-    pub(crate) fn eval_value_slope(&self, t: f64, j: usize, wq: f64) -> (f64, f64) {
+    fn t_node(&self, t: f64) -> (usize, f64) {
         let x = ((t - self.t0) * self.inv_h).max(0.0);
         let i = (x as usize).min(self.nt - 2);
-        let u = x - i as f64;
+        (i, x - i as f64)
+    }
+
+    /// (f, ∂f/∂t) at t (within [-flat, flat]) between q nodes j and j + 1:
+    /// what the held fit reads (σ held, its derivative not needed).
+    #[inline]
+    pub(crate) fn eval_value_slope(&self, t: f64, j: usize, wq: f64) -> (f64, f64) {
+        let (i, u) = self.t_node(t);
         let (u2, u3) = (u * u, u * u * u);
         let (h00, h10, h01, h11) = (2.0 * u3 - 3.0 * u2 + 1.0, u3 - 2.0 * u2 + u, 3.0 * u2 - 2.0 * u3, u3 - u2);
         let (hh10, hh11) = (h10 * self.h, h11 * self.h);
@@ -978,6 +972,8 @@ impl ProfileTable {
         let at = |j: usize| {
             let (p, n) = (&self.nodes[j * self.nt + i], &self.nodes[j * self.nt + i + 1]);
             let f = h00 * p[0] + hh10 * p[1] + h01 * n[0] + hh11 * n[1];
+            // ∂f/∂t from its own Hermite (its derivative known, ∂²f/∂t² =
+            // (∂f/∂σ)/σ by the heat equation), more exact than f's slope.
             let ft = h00 * p[1] + hh10 * (p[2] * inv_sigma) + h01 * n[1] + hh11 * (n[2] * inv_sigma);
             (f, ft)
         };
@@ -994,27 +990,18 @@ impl ProfileTable {
         (j, q - j as f64)
     }
 
-    /// (f, ∂f/∂t, ∂f/∂σ) at t (within [-flat, flat]) between q nodes j and j + 1.
-    #[inline]
+    /// [`ProfileTable::eval_value_slope`] and ∂f/∂σ (linear between the
+    /// nodes): all the table holds, for its test.
+    #[cfg(test)]
     pub(crate) fn eval(&self, t: f64, j: usize, wq: f64) -> (f64, f64, f64) {
-        let x = ((t - self.t0) * self.inv_h).max(0.0);
-        let i = (x as usize).min(self.nt - 2);
-        let u = x - i as f64;
-        let (u2, u3) = (u * u, u * u * u);
-        let (h00, h10, h01, h11) = (2.0 * u3 - 3.0 * u2 + 1.0, u3 - 2.0 * u2 + u, 3.0 * u2 - 2.0 * u3, u3 - u2);
-        let inv_sigma = 1.0 / self.sigma;
-        let at = |j: usize| {
+        let (f, ft) = self.eval_value_slope(t, j, wq);
+        let (i, u) = self.t_node(t);
+        let fs = |j: usize| {
             let (p, n) = (&self.nodes[j * self.nt + i], &self.nodes[j * self.nt + i + 1]);
-            // ∂²f/∂t² = (∂f/∂σ)/σ (the heat equation).
-            let (pt2, nt2) = (p[2] * inv_sigma, n[2] * inv_sigma);
-            let f = h00 * p[0] + h10 * self.h * p[1] + h01 * n[0] + h11 * self.h * n[1];
-            // ∂f/∂t from its own Hermite (its derivative known), more exact than f's slope.
-            let ft = h00 * p[1] + h10 * self.h * pt2 + h01 * n[1] + h11 * self.h * nt2;
-            let fs = p[2] + u * (n[2] - p[2]);
-            (f, ft, fs)
+            p[2] + u * (n[2] - p[2])
         };
-        let (lo, hi) = (at(j), at(j + 1));
-        (lo.0 + wq * (hi.0 - lo.0), lo.1 + wq * (hi.1 - lo.1), lo.2 + wq * (hi.2 - lo.2))
+        let (lo, hi) = (fs(j), fs(j + 1));
+        (f, ft, lo + wq * (hi - lo))
     }
 }
 
