@@ -399,9 +399,17 @@ pub(crate) fn refine_dot_with(image: &GrayImage, init: &Ellipse, polarity: Polar
         });
         // The edge fits finish an EdgeModel centre (sharp or blurred, within
         // a third of a pixel of the start); the centroid alone needs full
-        // convergence.
+        // convergence. A pass leaves about a twentieth of the shift it
+        // made (tracking: passes moving 0.01-0.11 px were followed by
+        // 0.0003-0.004), which a fit holding the PSF takes in its steps
+        // to the same end. A fitted PSF's end depends on its start (the
+        // shallow valley between its two parts): that start stays as it was.
         let sharp_model = params.method == CentroidMethod::EdgeModel && extra < 0.25;
-        let tol = if params.method == CentroidMethod::EdgeModel { 2e-2 } else { 1e-5 };
+        let tol = match params.method {
+            CentroidMethod::EdgeModel if params.psf.is_some() && params.edge_extra_px.is_some() && edge_model_fit => 0.15,
+            CentroidMethod::EdgeModel => 2e-2,
+            _ => 1e-5,
+        };
         // With the edge width given (tracking), a sharp dot whose first pass
         // barely moved needs no second: the edge fit takes it from there.
         let settled = if params.edge_extra_px.is_none() { it >= 2 } else { it >= 1 || sharp_model };
