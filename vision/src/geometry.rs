@@ -190,9 +190,7 @@ pub fn fit_homography(src: &[Vector2<f64>], dst: &[Vector2<f64>]) -> Option<Matr
         let r2 = nalgebra::SVector::<f64, 9>::from_column_slice(&[0.0, 0.0, 0.0, -x, -y, -1.0, v * x, v * y, v]);
         ata += r1 * r1.transpose() + r2 * r2.transpose();
     }
-    let eig = ata.symmetric_eigen();
-    let (imin, _) = eig.eigenvalues.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1))?;
-    let h = eig.eigenvectors.column(imin);
+    let h = smallest_eigenvector(&ata)?;
     let hn = Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8]);
     let hm = td.try_inverse()? * hn * ts;
     let s = hm[(2, 2)];
@@ -200,6 +198,54 @@ pub fn fit_homography(src: &[Vector2<f64>], dst: &[Vector2<f64>]) -> Option<Matr
         return None;
     }
     Some(hm / s)
+}
+
+/// The unit eigenvector of a symmetric positive semi-definite 9x9 matrix
+/// for its smallest eigenvalue (up to sign). By inverse iteration, a few
+/// Cholesky solves: the DLT's smallest eigenvalue lies orders of magnitude
+/// below the next, so each solve takes that ratio off the error (the full
+/// eigen-decomposition was most of identification's arithmetic, a
+/// hypothesis at a time). Where the two are close (a degenerate point set)
+/// and the iteration does not settle, the eigen-decomposition decides.
+fn smallest_eigenvector(a: &nalgebra::SMatrix<f64, 9, 9>) -> Option<nalgebra::SVector<f64, 9>> {
+    if let Some(x) = inverse_iteration(a) {
+        return Some(x);
+    }
+    let eig = a.symmetric_eigen();
+    let (imin, _) = eig.eigenvalues.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1))?;
+    Some(eig.eigenvectors.column(imin).into_owned())
+}
+
+/// [`smallest_eigenvector`]'s inverse iteration; `None` where it does not
+/// settle to 1e-13 within 8 solves.
+fn inverse_iteration(a: &nalgebra::SMatrix<f64, 9, 9>) -> Option<nalgebra::SVector<f64, 9>> {
+    let scale = a.trace() / 9.0;
+    if !(scale > 0.0 && scale.is_finite()) {
+        return None;
+    }
+    // The shift keeps the factorisation regular where the fit is exact
+    // (smallest eigenvalue 0); it moves no eigenvector.
+    let ch = (a + nalgebra::SMatrix::<f64, 9, 9>::identity() * (1e-12 * scale)).cholesky()?;
+    // The identity homography between the normalised point sets, tilted
+    // off every axis: near the answer in practice.
+    let mut x = nalgebra::SVector::<f64, 9>::from_column_slice(&[1.0, 0.1, 0.1, 0.1, 1.0, 0.1, 0.1, 0.1, 1.0]).normalize();
+    for _ in 0..8 {
+        let mut y = ch.solve(&x);
+        let n = y.norm();
+        if !(n > 0.0 && n.is_finite()) {
+            return None;
+        }
+        y /= n;
+        if y.dot(&x) < 0.0 {
+            y = -y;
+        }
+        let change = (y - x).norm();
+        x = y;
+        if change < 1e-13 {
+            return Some(x);
+        }
+    }
+    None
 }
 
 /// Applies a homography to a point.
@@ -223,6 +269,48 @@ pub fn homography_jacobian(h: &Matrix3<f64>, p: &Vector2<f64>) -> Matrix2<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The DLT's normal matrix of a homography seen through `noise_px` of
+    /// pixel noise on a 3x3 grid (a pseudo-random draw per `seed`).
+    fn dlt_matrix(seed: u64, noise_px: f64) -> nalgebra::SMatrix<f64, 9, 9> {
+        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        let mut rnd = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let h = Matrix3::new(900.0 + 200.0 * rnd(), 150.0 * rnd(), 640.0, 150.0 * rnd(), 900.0 + 200.0 * rnd(), 512.0, 0.3 * rnd(), 0.3 * rnd(), 1.0);
+        let mut ata = nalgebra::SMatrix::<f64, 9, 9>::zeros();
+        for i in 0..9 {
+            let p = Vector2::new((i % 3) as f64 * 0.05 - 0.05, (i / 3) as f64 * 0.05 - 0.05);
+            let q = apply_homography(&h, &p).expect("in front") + Vector2::new(rnd(), rnd()) * noise_px;
+            let (x, y, u, v) = (p.x * 20.0, p.y * 20.0, (q.x - 640.0) / 60.0, (q.y - 512.0) / 60.0);
+            let r1 = nalgebra::SVector::<f64, 9>::from_column_slice(&[-x, -y, -1.0, 0.0, 0.0, 0.0, u * x, u * y, u]);
+            let r2 = nalgebra::SVector::<f64, 9>::from_column_slice(&[0.0, 0.0, 0.0, -x, -y, -1.0, v * x, v * y, v]);
+            ata += r1 * r1.transpose() + r2 * r2.transpose();
+        }
+        ata
+    }
+
+    /// Against the eigen-decomposition, exact and noisy: the inverse
+    /// iteration settles (no fallback) and gives its vector to 1e-10.
+    /// Mutation: no shift (Cholesky of the exact fit's singular matrix)
+    /// leaves the exact cases to the fallback: fails `settles`.
+    #[test]
+    fn inverse_iteration_gives_the_smallest_eigenvector() {
+        for seed in 0..50 {
+            for noise in [0.0, 0.05, 1.0] {
+                let a = dlt_matrix(seed, noise);
+                let x = inverse_iteration(&a);
+                assert!(x.is_some(), "settles: seed {seed}, noise {noise}");
+                let x = x.expect("checked");
+                let eig = a.symmetric_eigen();
+                let (imin, _) = eig.eigenvalues.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1)).expect("nine");
+                let e = eig.eigenvectors.column(imin).into_owned();
+                let diff = (x - e).norm().min((x + e).norm());
+                assert!(diff < 1e-10, "seed {seed}, noise {noise}: {diff:e}");
+            }
+        }
+    }
     use jointfree_kinematics::se3::pose_from_vectors;
 
     fn cam() -> Camera {
