@@ -248,21 +248,31 @@ impl std::fmt::Display for DotRefusal {
     }
 }
 
-/// The median of each part of some dots' point-spread functions (`None`
-/// when there are none): the frame's PSF, robust to a stray dot.
+/// The median of some dots' point-spread functions by their variance
+/// (`None` when there are none): the frame's PSF, robust to a stray dot.
+/// A whole PSF, not each part's median: the two parts trade along a
+/// valley, and the larger σ of one dot with the larger w of another is
+/// wider than either. Of an even count, the mean of the middle two in σ²
+/// and w (the model is near linear in both).
 pub(crate) fn median_psf(psfs: impl Iterator<Item = FittedPsf>) -> Option<FittedPsf> {
-    let v: Vec<FittedPsf> = psfs.collect();
+    let mut v: Vec<FittedPsf> = psfs.collect();
     if v.is_empty() {
         return None;
     }
-    let med = |mut x: Vec<f64>| {
-        x.sort_by(f64::total_cmp);
-        x[x.len() / 2]
-    };
-    Some(FittedPsf { gaussian_sigma: med(v.iter().map(|p| p.gaussian_sigma).collect()), grid_weight: med(v.iter().map(|p| p.grid_weight).collect()) })
+    v.sort_by(|a, b| a.variance().total_cmp(&b.variance()));
+    let n = v.len();
+    if n % 2 == 1 {
+        return Some(v[n / 2]);
+    }
+    let (a, b) = (v[n / 2 - 1], v[n / 2]);
+    if a == b {
+        // (A held PSF as it was: its table is keyed by its bits.)
+        return Some(a);
+    }
+    let var = 0.5 * (a.gaussian_sigma * a.gaussian_sigma + b.gaussian_sigma * b.gaussian_sigma);
+    Some(FittedPsf { gaussian_sigma: var.sqrt(), grid_weight: 0.5 * (a.grid_weight + b.grid_weight) })
 }
 
-/// Refines one dot from an initial ellipse known to `init_uncertainty_px`.
 /// Prefetches the pixels [`refine_dot`] will read for a dot at `e` (its
 /// ring's outer edge: the edge band, the gap and the ring, about 11 px
 /// past the major semi-axis) and `extra_px` more (the start's
@@ -272,6 +282,7 @@ pub(crate) fn prefetch_dot(image: &GrayImage, e: &Ellipse, extra_px: f64) {
     ring::prefetch_window(&image.data, image.width as usize, (e.center.x, e.center.y), e.semi_axes().0 + 11.0 + extra_px);
 }
 
+/// Refines one dot from an initial ellipse known to `init_uncertainty_px`.
 /// An error says why the pixels do not give a centroid there (too little
 /// contrast, a broken background ring, a dot cut by the image border, ...).
 pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_uncertainty_px: f64, params: &CentroidParams) -> Result<RefinedDot, DotRefusal> {
@@ -557,6 +568,21 @@ fn coverage(win: &RingWindow<'_>, levels: &Levels, region: &Region, method: Cent
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_frame_psf_is_one_dot_s_whole_psf_not_a_mix_of_parts() {
+        let p = |s: f64, w: f64| FittedPsf { gaussian_sigma: s, grid_weight: w };
+        // Variances 0.25 + 0.1, 0.36 + 0.3, 0.49 + 0.2: the middle one is
+        // the second; the parts' medians (σ 0.6, w 0.1) are no dot's PSF.
+        assert_eq!(median_psf([p(0.5, 0.05), p(0.6, 0.15), p(0.7, 0.1)].into_iter()), Some(p(0.6, 0.15)));
+        // Of two, the mean in σ² and w.
+        let m = median_psf([p(0.6, 0.1), p(0.8, 0.0)].into_iter()).unwrap();
+        assert!((m.gaussian_sigma * m.gaussian_sigma - 0.5).abs() < 1e-15 && (m.grid_weight - 0.05).abs() < 1e-15, "{m:?}");
+        // A PSF held by every dot stays its bits, of an even count too.
+        let held = p(0.713, 0.0421);
+        assert_eq!(median_psf(std::iter::repeat_n(held, 8)), Some(held));
+        assert_eq!(median_psf(std::iter::empty()), None);
+    }
 
     /// A dot of radius r at (x0, y0), supersampled 16x16, on a plate.
     fn disc_image(x0: f64, y0: f64, r: f64, plate: f64, dot: f64) -> GrayImage {
