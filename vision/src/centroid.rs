@@ -576,7 +576,7 @@ mod tests {
         // the second; the parts' medians (σ 0.6, w 0.1) are no dot's PSF.
         assert_eq!(median_psf([p(0.5, 0.05), p(0.6, 0.15), p(0.7, 0.1)].into_iter()), Some(p(0.6, 0.15)));
         // Of two, the mean in σ² and w.
-        let m = median_psf([p(0.6, 0.1), p(0.8, 0.0)].into_iter()).unwrap();
+        let Some(m) = median_psf([p(0.6, 0.1), p(0.8, 0.0)].into_iter()) else { panic!("two PSFs give one") };
         assert!((m.gaussian_sigma * m.gaussian_sigma - 0.5).abs() < 1e-15 && (m.grid_weight - 0.05).abs() < 1e-15, "{m:?}");
         // A PSF held by every dot stays its bits, of an even count too.
         let held = p(0.713, 0.0421);
