@@ -118,14 +118,21 @@ fn eye_in_hand_servo_from_rendered_pixels() {
 /// The demo's Table 1 with the joint-free calibration, from rendered pixels
 /// all the way: `jointfree dataset`, `jointfree calibrate` (eq. 30, no joint
 /// readings), then `jointfree servo --calib` with ideal actuators at each
-/// gain. Everything is seeded, so the figures are the README's to within
-/// 2 % for floating point ([`TABLE1`]; on the sharp images of the default
-/// scenario before #14: λ = 3: 0.01624 mm / 0.05666 mrad; λ = 8: 0.01060 /
-/// 0.03711; adaptive: 0.01058 / 0.04139). The paper's goal is 1.7 mm /
-/// 8 mrad at λ = 3. Mutation: servoing with the CAD model instead (no
-/// --calib) ends at 0.0642 mrad at λ = 3 (bound 0.0623) and 0.108 mrad
-/// with the adaptive gain (bound 0.0471): fails (λ = 8 ends within its
-/// bound: the final error is mostly vision's noise at the goal).
+/// gain. The final error is one noise draw of vision at the goal: PBVS
+/// stops where the measured pose is the goal, whatever the model (the
+/// model shapes the path there), so it is as noisy as one pose. Over 8
+/// draws (`JOINTFREE_SEED=0..7`: the data set's and the loop's image noise)
+/// at λ = 3: 0.0039-0.0156 mm (mean 0.0086, sd 0.0041) and 0.024-0.090
+/// mrad (mean 0.050, sd 0.022); λ = 8: 0.0007-0.0123 mm (0.0053, 0.0042),
+/// 0.034-0.099 mrad (0.053, 0.020); adaptive: 0.0037-0.0112 mm (0.0076,
+/// 0.0027), 0.015-0.113 mrad (0.060, 0.032): the bounds are each mean + 4
+/// sd ([`TABLE1`]), under the goal of 0.05 mm / 0.2 mrad; the paper's is
+/// 1.7 mm / 8 mrad at λ = 3. It fails where the loop does not converge on
+/// the calibration or vision's noise at the goal grows about threefold.
+/// (Until stop 29 the bound was one draw's
+/// figure plus 2 %, as if the run were deterministic: any change to vision
+/// at the 1e-4 px level moved the figures by up to 2.7x, and the servo with
+/// the CAD model instead of the calibration passed or failed it by chance.)
 #[test]
 fn table_1_with_the_joint_free_calibration_from_rendered_images() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -136,22 +143,36 @@ fn table_1_with_the_joint_free_calibration_from_rendered_images() {
     };
     let ds = dir.path().join("ds");
     let calib = dir.path().join("calib.toml");
-    run(&["dataset", "--out", ds.to_str().expect("path")]);
-    run(&["calibrate", ds.to_str().expect("path"), "--out", calib.to_str().expect("path")]);
+    // The noise draw: the default scenario's at K = 0, another image-noise
+    // stream (data set and loop) otherwise; the robot is the same.
+    let draw: u64 = std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    let mut scenario_args: Vec<String> = Vec::new();
+    if draw > 0 {
+        let mut s = Scenario::default_scenario();
+        s.image.seed += 10_000 * draw;
+        let file = dir.path().join("draw.toml");
+        std::fs::write(&file, s.to_toml_string()).expect("scenario written");
+        scenario_args = vec!["--scenario".into(), file.to_str().expect("utf-8 path").into()];
+    }
+    let with_scenario = |args: &[&str]| -> Vec<String> { args.iter().map(|a| a.to_string()).chain(scenario_args.iter().cloned()).collect() };
+    let ds_s = ds.to_str().expect("path");
+    run(&with_scenario(&["dataset", "--out", ds_s]).iter().map(String::as_str).collect::<Vec<_>>());
+    run(&["calibrate", ds_s, "--out", calib.to_str().expect("path")]);
     let mut figures = Vec::new();
     for (gain, t, r) in TABLE1 {
-        let v: Value = serde_json::from_slice(&run(&["servo", "--calib", calib.to_str().expect("path"), "--gain", gain, "--ideal", "--json"])).expect("JSON");
+        let args = with_scenario(&["servo", "--calib", calib.to_str().expect("path"), "--gain", gain, "--ideal", "--json"]);
+        let v: Value = serde_json::from_slice(&run(&args.iter().map(String::as_str).collect::<Vec<_>>())).expect("JSON");
         assert_eq!(v["stopped_because"], "converged", "λ = {gain}: {v:#}");
         assert!(v["model"].as_str().is_some_and(|m| m.starts_with("calibrated (joint-free")), "{}", v["model"]);
         let (tf, rf) = (num(&v, &["final_true", "translation_error"]), num(&v, &["final_true", "rotation_error"]));
         println!("joint-free calibration, λ = {gain}: final true {:.5} mm, {:.5} mrad", tf * 1e3, rf * 1e3);
-        let why = "seeded end to end: the figure plus 2 %";
+        let why = "mean + 4 sd over 8 noise draws";
         figures.push(
             jointfree_figures::figure!(format!("accuracy.servo.table1.{gain}.translation"), tf * 1e3)
                 .what(format!("Table 1 from rendered pixels (default scenario) with the joint-free calibration, ideal actuators, λ = {gain}: true final error"))
                 .unit("mm")
                 .digits(4)
-                .at_most(1.02 * t * 1e3, why)
+                .at_most(t * 1e3, why)
                 .goal_at_most(0.05)
                 .note(format!("paper: {} mm", match gain { "3" => "1.7", "8" => "0.6", _ => "0.7" })),
         );
@@ -160,7 +181,7 @@ fn table_1_with_the_joint_free_calibration_from_rendered_images() {
                 .what(format!("the same, λ = {gain}: true final rotation error"))
                 .unit("mrad")
                 .digits(4)
-                .at_most(1.02 * r * 1e3, why)
+                .at_most(r * 1e3, why)
                 .goal_at_most(0.2)
                 .note(format!("paper: {} mrad", match gain { "3" => "8", "8" => "3", _ => "4" })),
         );
@@ -168,5 +189,6 @@ fn table_1_with_the_joint_free_calibration_from_rendered_images() {
     jointfree_figures::check_all(figures);
 }
 
-/// Table 1's seeded figures (gain, final translation m, rotation rad).
-const TABLE1: [(&str, f64, f64); 3] = [("3", 0.00383e-3, 0.06109e-3), ("8", 0.01238e-3, 0.08231e-3), ("adaptive", 0.01040e-3, 0.04618e-3)];
+/// Table 1's bounds (gain, final translation m, rotation rad): each mean +
+/// 4 sd over 8 noise draws (see the test).
+const TABLE1: [(&str, f64, f64); 3] = [("3", 0.0252e-3, 0.138e-3), ("8", 0.0221e-3, 0.134e-3), ("adaptive", 0.0183e-3, 0.188e-3)];
