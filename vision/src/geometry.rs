@@ -269,6 +269,7 @@ pub fn homography_jacobian(h: &Matrix3<f64>, p: &Vector2<f64>) -> Matrix2<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use jointfree_kinematics::se3::pose_from_vectors;
 
     /// The DLT's normal matrix of a homography seen through `noise_px` of
     /// pixel noise on a 3x3 grid (a pseudo-random draw per `seed`).
@@ -311,7 +312,6 @@ mod tests {
             }
         }
     }
-    use jointfree_kinematics::se3::pose_from_vectors;
 
     fn cam() -> Camera {
         Camera { width: 1280, height: 1024, fx: 2200.0, fy: 2190.0, cx: 641.3, cy: 509.8, distortion: [-0.1, 0.05, 0.001, -0.0005, 0.0] }
