@@ -8,6 +8,8 @@ use std::process::Command;
 
 use jointfree_kinematics::se3::{pose_distance, pose_from_vectors};
 use jointfree_scene::dataset::Truth;
+mod common;
+use common::foreign_b as fb;
 
 #[test]
 fn detect_poses_every_foreign_image_better_than_the_plain_pipeline() {
@@ -49,5 +51,5 @@ fn detect_poses_every_foreign_image_better_than_the_plain_pipeline() {
     eprintln!("foreign-b via the CLI: {:.4} mm, {:.3} mrad RMS", rt * 1e3, rr * 1e3);
     // The README's plain pipeline: 61 of 68 posed, 0.028 mm and 0.31 mrad RMS.
     // The same figure as vision/tests/foreign_b.rs, through the CLI's JSON.
-    assert!(rt < 1.02 * 0.00937e-3 && rr < 1.02 * 0.1777e-3, "{rt} m, {rr} rad RMS (README: 0.00937 mm, 0.1777 mrad)");
+    assert!(rt < fb::MARGIN * fb::POSE_T && rr < fb::MARGIN * fb::POSE_R, "{rt} m, {rr} rad RMS (tests/common: {} m, {} rad)", fb::POSE_T, fb::POSE_R);
 }

@@ -12,6 +12,8 @@ use std::process::{Command, Output};
 
 use jointfree_scene::dataset::Calibration;
 use serde_json::Value;
+mod common;
+use common::foreign_b as fb;
 
 fn foreign_b() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/foreign-b")
@@ -224,14 +226,13 @@ fn sixteen_bit_rgb_and_rgba_images_are_read_and_posed() {
     assert_eq!(v["images_rejected"].as_array().map(Vec::len), Some(0), "{:#}", v["images_rejected"]);
     assert_eq!(v["images_used"], 64);
     // Posed as well as the 8-bit originals: the conversions are exact, so the
-    // figures are tests/foreign_b.rs's (0.00937 mm, 0.1777 mrad; A 0.2144 mm,
-    // B 0.0380 mm), within the same 2 % for floating point.
+    // figures are tests/foreign_b.rs's (tests/common), within the same 2 %.
     let t = &v["truth"];
     let (pt, pr) = (t["pose_translation_error_rms"].as_f64().expect("pt"), t["pose_rotation_error_rms"].as_f64().expect("pr"));
     let (a, b) = (t["a_error_rms"].as_f64().expect("a"), t["b_error_rms"].as_f64().expect("b"));
     println!("16-bit / RGB / RGBA: pose error RMS {:.5} mm {:.4} mrad; A {:.4} mm, B {:.4} mm", pt * 1e3, pr * 1e3, a * 1e3, b * 1e3);
-    assert!(pt < 1.02 * 0.00937e-3 && pr < 1.02 * 0.1777e-3, "pose error {pt:e} m, {pr:e} rad");
-    assert!(a < 1.02 * 0.2144e-3 && b < 1.02 * 0.0380e-3, "A {a:e}, B {b:e}");
+    assert!(pt < fb::MARGIN * fb::POSE_T && pr < fb::MARGIN * fb::POSE_R, "pose error {pt:e} m, {pr:e} rad");
+    assert!(a < fb::MARGIN * fb::A_RMS && b < fb::MARGIN * fb::B_RMS, "A {a:e}, B {b:e}");
     assert_finite_calibration(&out);
 }
 

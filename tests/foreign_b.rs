@@ -6,6 +6,8 @@
 use std::path::PathBuf;
 
 use jointfree_calib::{calibrate, CalibParams, CalibrationEstimate, Method, Observation};
+mod common;
+use common::foreign_b as fb;
 use jointfree_kinematics::se3::pose_distance;
 use jointfree_scene::dataset::{Dataset, Truth};
 use jointfree_scene::GrayImage;
@@ -99,8 +101,8 @@ fn foreign_b_calibrates_from_every_image_and_beats_the_plain_pipeline() {
     // Our floor is the README's (same data, same information).
     assert!((fa_rms - 0.15e-3).abs() < 0.01e-3 && (fb_rms - 0.038e-3).abs() < 0.005e-3, "floor {fa_rms:e} / {fb_rms:e}");
     // foreign-b is fixed data and vision and calibration are deterministic:
-    // the figures do not spread over runs. The bounds are the README's
-    // figures (0.00937 mm, 0.1777 mrad; A 0.2144 (0.3228), B 0.0380
+    // the figures do not spread over runs. The bounds are the figures in
+    // tests/common (0.00937 mm, 0.1777 mrad; A 0.2144 (0.3228), B 0.0380
     // (0.0615), joints 0.1154 / 0.0208 mm) plus 2 % for floating-point
     // differences between machines; the plain pipeline's figures
     // (0.028 mm, 0.31 mrad, A 0.27, B 0.17) are far above them. (Before
@@ -108,32 +110,32 @@ fn foreign_b_calibrates_from_every_image_and_beats_the_plain_pipeline() {
     // (0.3711), B 0.0378 (0.0559), joints 0.1401 / 0.0234: B's largest
     // error grew to the floor's own, 0.0622.) Mutation: without the
     // blurred-edge fit, those older figures: the pose and A asserts fail.
-    assert!(pose_t < 1.02 * 0.00937e-3 && pose_r < 1.02 * 0.1777e-3, "pose error {pose_t:e} m, {pose_r:e} rad");
+    assert!(pose_t < fb::MARGIN * fb::POSE_T && pose_r < fb::MARGIN * fb::POSE_R, "pose error {pose_t:e} m, {pose_r:e} rad");
     let why = "fixed data, deterministic pipeline: the figure plus 2 %";
     jointfree_figures::figure!("accuracy.calib.foreign_b.a", a_rms * 1e3)
         .what("foreign-b calibration, joint-free, A_i RMS")
         .unit("mm")
         .digits(4)
-        .at_most(1.02 * 0.2144, why)
+        .at_most(fb::MARGIN * fb::A_RMS * 1e3, why)
         .note(format!("largest {:.4} mm; floor (true poses) {:.4} mm; plain pipeline 0.27 mm", a_max * 1e3, fa_rms * 1e3))
         .check();
-    assert!(a_max < 1.02 * 0.3228e-3, "joint-free A largest {a_max:e}");
+    assert!(a_max < fb::MARGIN * fb::A_MAX, "joint-free A largest {a_max:e}");
     jointfree_figures::figure!("accuracy.calib.foreign_b.b", b_rms * 1e3)
         .what("foreign-b calibration, joint-free, B_i RMS")
         .unit("mm")
         .digits(4)
-        .at_most(1.02 * 0.0380, why)
+        .at_most(fb::MARGIN * fb::B_RMS * 1e3, why)
         .note(format!("largest {:.4} mm; floor {:.4} mm; plain pipeline 0.17 mm", b_max * 1e3, fb_rms * 1e3))
         .check();
-    assert!(b_max < 1.02 * 0.0615e-3, "joint-free B largest {b_max:e}");
+    assert!(b_max < fb::MARGIN * fb::B_MAX, "joint-free B largest {b_max:e}");
     jointfree_figures::figure!("accuracy.calib.foreign_b.joints_a", ja * 1e3)
         .what("foreign-b calibration with joint readings, A_i RMS")
         .unit("mm")
         .digits(4)
-        .at_most(1.02 * 0.1154, why)
+        .at_most(fb::MARGIN * fb::JOINTS_A * 1e3, why)
         .note(format!("B_i {:.4} mm", jb * 1e3))
         .check();
-    assert!(jb < 1.02 * 0.0208e-3, "joint-reading B {jb:e}");
+    assert!(jb < fb::MARGIN * fb::JOINTS_B, "joint-reading B {jb:e}");
     // The README's 0.23 mm disagreement is below what the true poses give
     // (0.26 mm): no pipeline can reliably beat it. The methods must agree
     // within their combined 2σ and within 1.15x the true-pose disagreement.
