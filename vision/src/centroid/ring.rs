@@ -38,12 +38,15 @@ pub(super) fn iceil(x: f64) -> i64 {
 /// cache when it arrives, and a dot's first pass (its ring) otherwise
 /// waits for its rows one by one (most of that pass's time in tracking).
 /// Called for the next dot while this one is measured. A hint: it reads
-/// nothing and changes nothing.
+/// nothing and changes nothing. At most [`PREFETCH_HALF_MAX`] px: a
+/// candidate with huge moments (the passes accept semi-axes to 2000 px)
+/// would otherwise ask for most of the frame.
 pub(crate) fn prefetch_window(data: &[u16], width: usize, centre: (f64, f64), half: f64) {
     let height = data.len() / width.max(1);
     if width == 0 || height == 0 || !(centre.0.is_finite() && centre.1.is_finite() && half.is_finite()) {
         return;
     }
+    let half = half.min(PREFETCH_HALF_MAX);
     let clampi = |v: f64, hi: usize| (v.max(0.0) as usize).min(hi - 1);
     let (x0, x1) = (clampi(centre.0 - half, width), clampi(centre.0 + half, width));
     let (y0, y1) = (clampi(centre.1 - half, height), clampi(centre.1 + half, height));
@@ -55,6 +58,11 @@ pub(crate) fn prefetch_window(data: &[u16], width: usize, centre: (f64, f64), ha
         }
     }
 }
+
+/// [`prefetch_window`]'s largest half-width, px: a 257 px square of u16 is
+/// 130 kB, of the order of a core's L2 cache; a larger request evicts
+/// what it fetched (a dot's window is 20-30 px at the default scenario).
+const PREFETCH_HALF_MAX: f64 = 128.0;
 
 #[inline(always)]
 // The workspace denies unsafe code; this one intrinsic has no safe form
