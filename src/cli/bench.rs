@@ -167,8 +167,11 @@ pub fn run(args: Args) -> Result<()> {
     speed("vision.detect_30", &format!("vision: detection mode, 30 dots at {}x{}, one core, the same path and image effects", wcamera.width, wcamera.height), vw.detect_ms, "ms")
         .baseline(base, vw.baseline_ms)
         .goal_at_most(2.0)
-        .note(format!("{} of {} frames posed; tracking {:.3} ms; pose error {:.2} µm RMS", vw.detect_posed, vw.frames, vw.track_ms, vw.detect_translation_rms_m * 1e6))
+        .note(format!("{} of {} frames posed; pose error {:.2} µm RMS", vw.detect_posed, vw.frames, vw.detect_translation_rms_m * 1e6))
         .record();
+    // Its own row, so that the report gives its spread over runs (a note
+    // keeps one run's).
+    speed("vision.track_30", "vision: the same 30-dot frames, tracking mode", vw.track_ms, "ms").baseline(base, vw.baseline_ms).record();
 
     tracing::info!("calibration benchmark");
     let c = jointfree_calib::bench::run(7)?;
