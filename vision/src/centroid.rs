@@ -273,13 +273,17 @@ pub(crate) fn median_psf(psfs: impl Iterator<Item = FittedPsf>) -> Option<Fitted
     Some(FittedPsf { gaussian_sigma: var.sqrt(), grid_weight: 0.5 * (a.grid_weight + b.grid_weight) })
 }
 
-/// Prefetches the pixels [`refine_dot`] will read for a dot at `e` (its
-/// ring's outer edge: the edge band, the gap and the ring, about 11 px
-/// past the major semi-axis) and `extra_px` more (the start's
-/// uncertainty beyond the default's): for the next dot, while one is
-/// measured.
-pub(crate) fn prefetch_dot(image: &GrayImage, e: &Ellipse, extra_px: f64) {
-    ring::prefetch_window(&image.data, image.width as usize, (e.center.x, e.center.y), e.semi_axes().0 + 11.0 + extra_px);
+/// While dot `k` of a sequence is measured, asks for the next one's pixels
+/// (`at(j)`: dot j's start, `None` past the end); at the first, for its
+/// own too (nothing was measured before it). The pixels [`refine_dot`]
+/// reads: out to the ring's outer edge (the edge band, the gap and the
+/// ring, about 11 px past the major semi-axis) and `extra_px` more (the
+/// start's uncertainty beyond the default's).
+pub(crate) fn prefetch_ahead(image: &GrayImage, k: usize, at: impl Fn(usize) -> Option<Ellipse>, extra_px: f64) {
+    let first = if k == 0 { 0 } else { k + 1 };
+    for e in (first..=k + 1).filter_map(&at) {
+        ring::prefetch_window(&image.data, image.width as usize, (e.center.x, e.center.y), e.semi_axes().0 + 11.0 + extra_px);
+    }
 }
 
 /// Refines one dot from an initial ellipse known to `init_uncertainty_px`.

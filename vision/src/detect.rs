@@ -244,12 +244,8 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
         });
     }
     for (k, &init) in inits.iter().enumerate() {
-        // The next dot's pixels on their way while this one is measured
-        // (the first pass allows for the coarse position's pixel).
-        let ahead = if k == 0 { 0..inits.len().min(2) } else { k + 1..inits.len().min(k + 2) };
-        for e in &inits[ahead] {
-            crate::centroid::prefetch_dot(image, e, df);
-        }
+        // (The first pass allows for the coarse position's pixel.)
+        crate::centroid::prefetch_ahead(image, k, |j| inits.get(j).copied(), df);
         let defer = second_pass_possible && local.centroid.psf.is_some();
         match refine_candidate_with(image, &init, df + 1.0, &local, !defer) {
             Ok(r) => {
@@ -287,9 +283,7 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
         local.centroid.illumination = field;
         let again: Vec<usize> = (0..kept.len()).filter(|&i| field.is_some() || unfinished.contains(&kept[i].centroid)).collect();
         for (n, &i) in again.iter().enumerate() {
-            if let Some(&next) = again.get(n + 1) {
-                crate::centroid::prefetch_dot(image, &Ellipse { center: kept[next].centroid, moments: kept[next].moments }, 0.0);
-            }
+            crate::centroid::prefetch_ahead(image, n, |j| again.get(j).map(|&d| Ellipse { center: kept[d].centroid, moments: kept[d].moments }), 0.0);
             let k = &mut kept[i];
             // From where the first pass left it, with its edge width (as
             // tracking does): the passes that found them are not repeated.

@@ -5,7 +5,7 @@
 use jointfree_scene::{Camera, GrayImage, Pattern};
 use nalgebra::{Isometry3, Point3};
 
-use crate::centroid::{prefetch_dot, refine_dot, DotRefusal, Ellipse};
+use crate::centroid::{prefetch_ahead, refine_dot, DotRefusal, Ellipse};
 use crate::detect::{check_image, detect_dots, DotParams};
 use crate::geometry::project_disc;
 use crate::identify::{identify_in_image, IdentifyParams};
@@ -250,15 +250,9 @@ impl Tracker {
             })
             .collect();
         let expected = predicted.len();
-        if let Some((_, _, first)) = predicted.first() {
-            prefetch_dot(image, first, 0.0);
-        }
         for (k, &(id, ref pred, init)) in predicted.iter().enumerate() {
             let c = pred.centroid;
-            // The next dot's pixels on their way while this one is measured.
-            if let Some((_, _, next)) = predicted.get(k + 1) {
-                prefetch_dot(image, next, 0.0);
-            }
+            prefetch_ahead(image, k, |j| predicted.get(j).map(|d| d.2), 0.0);
             let mut cp = p.dots.centroid.clone();
             if cp.edge_extra_px.is_none() {
                 cp.edge_extra_px = self.edge_extra.get(id).copied().flatten();
