@@ -146,22 +146,20 @@ fn table_1_with_the_joint_free_calibration_from_rendered_images() {
     // The noise draw: the default scenario's at K = 0, another image-noise
     // stream (data set and loop) otherwise; the robot is the same.
     let draw: u64 = std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
-    let mut scenario_args: Vec<String> = Vec::new();
-    if draw > 0 {
+    let draw_file = dir.path().join("draw.toml");
+    let draw_path = (draw > 0).then(|| {
         let mut s = Scenario::default_scenario();
         s.image.seed += 10_000 * draw;
-        let file = dir.path().join("draw.toml");
-        std::fs::write(&file, s.to_toml_string()).expect("scenario written");
-        scenario_args = vec!["--scenario".into(), file.to_str().expect("utf-8 path").into()];
-    }
-    let with_scenario = |args: &[&str]| -> Vec<String> { args.iter().map(|a| a.to_string()).chain(scenario_args.iter().cloned()).collect() };
-    let ds_s = ds.to_str().expect("path");
-    run(&with_scenario(&["dataset", "--out", ds_s]).iter().map(String::as_str).collect::<Vec<_>>());
-    run(&["calibrate", ds_s, "--out", calib.to_str().expect("path")]);
+        std::fs::write(&draw_file, s.to_toml_string()).expect("scenario written");
+        draw_file.to_str().expect("utf-8 path")
+    });
+    let scenario: Vec<&str> = draw_path.map(|p| vec!["--scenario", p]).unwrap_or_default();
+    let (ds_s, calib_s) = (ds.to_str().expect("path"), calib.to_str().expect("path"));
+    run(&[&["dataset", "--out", ds_s][..], &scenario].concat());
+    run(&["calibrate", ds_s, "--out", calib_s]);
     let mut figures = Vec::new();
     for (gain, t, r) in TABLE1 {
-        let args = with_scenario(&["servo", "--calib", calib.to_str().expect("path"), "--gain", gain, "--ideal", "--json"]);
-        let v: Value = serde_json::from_slice(&run(&args.iter().map(String::as_str).collect::<Vec<_>>())).expect("JSON");
+        let v: Value = serde_json::from_slice(&run(&[&["servo", "--calib", calib_s, "--gain", gain, "--ideal", "--json"][..], &scenario].concat())).expect("JSON");
         assert_eq!(v["stopped_because"], "converged", "λ = {gain}: {v:#}");
         assert!(v["model"].as_str().is_some_and(|m| m.starts_with("calibrated (joint-free")), "{}", v["model"]);
         let (tf, rf) = (num(&v, &["final_true", "translation_error"]), num(&v, &["final_true", "rotation_error"]));
