@@ -337,11 +337,14 @@ const RATIO_FOREIGN_B: f64 = 1.980;
 /// samples and once with the exact pixel area (16 x 16). Exact, vision
 /// reaches the bound of the formation; with the 6 x 6 samples it is as far
 /// from it as on foreign-b itself: the gap is in the images. (The two
-/// asserts are each other's mutation: 1.12x against 2.03x.) Over 8 noise
-/// draws (`JOINTFREE_SEED=0..7`, 40 frames each) the exact-area ratio is
-/// 1.02-1.23, mean 1.14 (sd 0.08): the goal holds on average, and the
-/// assert, at the goal, fails at 3 of the 8 seeds (2, 3 and 6); the
-/// README's table shows it. The 6 x 6 ratio is 1.92-2.12.
+/// asserts are each other's mutation: 1.12x against 2.00x.) Every 4th of
+/// the 68 poses, 40 noise draws each: 680 frames, so that one run's ratio
+/// spreads little around the estimator's. Over 8 runs (`JOINTFREE_SEED=0..7`)
+/// the exact-area ratio is 1.093-1.148, mean 1.120, sd 0.017: the goal is
+/// mean + 4.7 sd. (With the 40 frames of 4 poses it was 1.02-1.23, sd
+/// 0.08, and the assert at the goal failed at 3 of 8 seeds: a figure of
+/// too few frames, not of the estimator.) The 6 x 6 ratio, 170 frames,
+/// is 1.97-2.06 (680 frames: 2.00-2.03).
 #[test]
 fn foreign_b_redrawn_with_the_exact_pixel_area_is_posed_at_the_bound() {
     use jointfree_vision::bound::{ImageFormation, Psf};
@@ -349,13 +352,16 @@ fn foreign_b_redrawn_with_the_exact_pixel_area_is_posed_at_the_bound() {
     let formation = ImageFormation { psf: Psf::Sampled(0.6), plate_level: 30.6 / 255.0, dot_level: 229.5 / 255.0, exposure: 1.0, vignetting: 0.0, read_noise: 1.53, full_well: 0.0, bit_depth: 8 };
     let ids: Vec<usize> = (0..ds.pattern.dots.len()).collect();
     let mut ratios = Vec::new();
-    for n in [16usize, 6] {
+    // (samples a pixel, noise draws an image): the exact-area figure is
+    // checked at the goal, so it takes enough frames for its spread to sit
+    // well inside; the 6 x 6 one is twice the goal and needs fewer.
+    for (n, draws) in [(16usize, 40u64), (6, 10)] {
         let mut eff = Efficiency::default();
-        for (k, entry) in ds.images.iter().step_by(17).enumerate() {
+        for (k, entry) in ds.images.iter().step_by(4).enumerate() {
             let pose = truth.image(&entry.file).expect("truth").camera_from_pattern();
             let model = foreign_b_model(&ds, &pose, n);
             let bound = pose_image_bound(&ds.camera, &ds.pattern, &pose, &ids, &formation).expect("bound");
-            for draw in 0..10u64 {
+            for draw in 0..draws {
                 let mut g = jointfree_vision::synthetic::Gaussian::new(seed(1000 * k as u64 + draw) + 7);
                 let mut img = jointfree_scene::GrayImage::new(ds.camera.width, ds.camera.height, 255);
                 for (p, &c) in img.data.iter_mut().zip(&model) {
