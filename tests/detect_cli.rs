@@ -1,7 +1,8 @@
 //! `jointfree detect` on a folder another program wrote (shared/data/
 //! foreign-b: its own camera with distortion, bright dots, a pattern frame
 //! seen from -z): every image is posed, in the contract's JSON, closer to
-//! its truth.toml than the plain pipeline its README quotes.
+//! its truth.toml than the plain pipeline its README quotes, and exactly
+//! where the library poses it.
 
 use std::path::Path;
 use std::process::Command;
@@ -26,6 +27,7 @@ fn detect_poses_every_foreign_image_better_than_the_plain_pipeline() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON array on stdout");
     let rows = v.as_array().expect("an array, one object per image");
     let truth = Truth::load(&dir).expect("truth.toml");
+    let ds = jointfree_scene::dataset::Dataset::load(&dir).expect("dataset.toml");
     assert_eq!(rows.len(), 68);
     let (mut st, mut sr) = (0.0, 0.0);
     for row in rows {
@@ -35,6 +37,11 @@ fn detect_poses_every_foreign_image_better_than_the_plain_pipeline() {
         let r: Vec<f64> = serde_json::from_value(row["rotation"].clone()).expect("rotation");
         let pose = pose_from_vectors([t[0], t[1], t[2]].into(), [r[0], r[1], r[2]].into());
         let want = truth.image(file).expect("truth of every image").camera_from_pattern();
+        // The library's pose of the same file, to rounding: the CLI adds nothing and loses nothing.
+        let img = jointfree_scene::GrayImage::load_png(&dir.join(file)).expect("image loads");
+        let lib = jointfree_vision::locate_pattern(&img, &ds.camera, &ds.pattern, &jointfree_vision::VisionParams::default()).expect("the library poses it");
+        let (lt, lr) = pose_distance(&pose, &lib.camera_from_pattern);
+        assert!(lt < 1e-12 && lr < 1e-12, "{file}: the CLI's pose is {lt:e} m, {lr:e} rad from the library's");
         let (dt, dr) = pose_distance(&pose, &want);
         assert!(dt < 1e-4 && dr < 2e-3, "{file}: {dt} m, {dr} rad from the truth");
         st += dt * dt;
@@ -49,7 +56,9 @@ fn detect_poses_every_foreign_image_better_than_the_plain_pipeline() {
     }
     let (rt, rr) = ((st / 68.0).sqrt(), (sr / 68.0).sqrt());
     eprintln!("foreign-b via the CLI: {:.4} mm, {:.3} mrad RMS", rt * 1e3, rr * 1e3);
-    // The README's plain pipeline: 61 of 68 posed, 0.028 mm and 0.31 mrad RMS.
-    // The same figure as vision/tests/foreign_b.rs, through the CLI's JSON.
-    assert!(rt < fb::MARGIN * fb::POSE_T && rr < fb::MARGIN * fb::POSE_R, "{rt} m, {rr} rad RMS (tests/common: {} m, {} rad)", fb::POSE_T, fb::POSE_R);
+    // The README's plain pipeline: 61 of 68 posed, 0.028 mm and 0.31 mrad
+    // RMS; ours within one draw's spread of the folder's formation
+    // (tests/common), below it.
+    assert!(rt < fb::POSE_T.bound() && rr < fb::POSE_R.bound(), "{rt} m, {rr} rad RMS (tests/common: {} m, {} rad)", fb::POSE_T.bound(), fb::POSE_R.bound());
+    assert!(fb::POSE_T.bound() < 0.028e-3 && fb::POSE_R.bound() < 0.31e-3);
 }

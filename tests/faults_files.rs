@@ -225,14 +225,23 @@ fn sixteen_bit_rgb_and_rgba_images_are_read_and_posed() {
     let v = json(&o);
     assert_eq!(v["images_rejected"].as_array().map(Vec::len), Some(0), "{:#}", v["images_rejected"]);
     assert_eq!(v["images_used"], 64);
-    // Posed as well as the 8-bit originals: the conversions are exact, so the
-    // figures are tests/foreign_b.rs's (tests/common), within the same 2 %.
-    let t = &v["truth"];
-    let (pt, pr) = (t["pose_translation_error_rms"].as_f64().expect("pt"), t["pose_rotation_error_rms"].as_f64().expect("pr"));
-    let (a, b) = (t["a_error_rms"].as_f64().expect("a"), t["b_error_rms"].as_f64().expect("b"));
-    println!("16-bit / RGB / RGBA: pose error RMS {:.5} mm {:.4} mrad; A {:.4} mm, B {:.4} mm", pt * 1e3, pr * 1e3, a * 1e3, b * 1e3);
-    assert!(pt < fb::MARGIN * fb::POSE_T && pr < fb::MARGIN * fb::POSE_R, "pose error {pt:e} m, {pr:e} rad");
-    assert!(a < fb::MARGIN * fb::A_RMS && b < fb::MARGIN * fb::B_RMS, "A {a:e}, B {b:e}");
+    // Posed as the 8-bit originals are: the conversions are exact (a 16-bit
+    // level is the 8-bit one times 257, a colour pixel three equal
+    // channels), so every figure is the originals' but for rounding (the
+    // 16-bit levels' arithmetic rounds otherwise: 1e-8 of a figure, measured).
+    let orig = copy_foreign_b(true);
+    let o8 = calibrate(orig.path(), &orig.path().join("calib.toml"), &["--json", "--truth"]);
+    assert!(o8.status.success(), "{}", String::from_utf8_lossy(&o8.stderr));
+    let v8 = json(&o8);
+    let (t, t8) = (&v["truth"], &v8["truth"]);
+    for key in ["pose_translation_error_rms", "pose_rotation_error_rms", "a_error_rms", "b_error_rms"] {
+        let (x, x8) = (t[key].as_f64().unwrap_or_else(|| panic!("{key}: {}", t[key])), t8[key].as_f64().unwrap_or_else(|| panic!("{key}: {}", t8[key])));
+        println!("16-bit / RGB / RGBA: {key} {x:e}; 8-bit originals {x8:e}");
+        assert!((x - x8).abs() <= 1e-6 * x8.abs(), "{key}: {x:e} against the originals' {x8:e}");
+    }
+    // And as well as the folder allows (tests/common: one draw's spread).
+    let (pt, a) = (t["pose_translation_error_rms"].as_f64().expect("pt"), t["a_error_rms"].as_f64().expect("a"));
+    assert!(pt < fb::POSE_T.bound() && a < fb::A_RMS.bound(), "pose error {pt:e} m, A {a:e} m");
     assert_finite_calibration(&out);
 }
 

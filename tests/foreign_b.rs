@@ -26,18 +26,40 @@ fn errors(c: &CalibrationEstimate, t: &Truth) -> ((f64, f64), (f64, f64)) {
     ((rms(&ea), max(&ea)), (rms(&eb), max(&eb)))
 }
 
-#[test]
-fn foreign_b_calibrates_from_every_image_and_beats_the_plain_pipeline() {
-    let dir = folder();
-    let ds = Dataset::load(&dir).expect("foreign-b follows the contract");
-    let truth = Truth::load(&dir).expect("truth.toml");
+/// What a test measures on foreign-b's 68 poses from one set of images:
+/// vision's pose errors, both calibrations and the floor (true poses).
+#[derive(Debug)]
+struct Figures {
+    /// Pose error RMS (m, rad) and the mean χ² against vision's covariance.
+    pose_t: f64,
+    pose_r: f64,
+    chi2: f64,
+    /// Joint-free A_i and B_i errors (RMS, largest), m.
+    a: (f64, f64),
+    b: (f64, f64),
+    /// The same from the true poses (the floor).
+    floor_a: (f64, f64),
+    floor_b: (f64, f64),
+    /// With the joint readings: A_i and B_i RMS, m.
+    joints_a: f64,
+    joints_b: f64,
+    /// The two methods' largest difference of a point (m), the same with
+    /// the true poses, and the largest difference in combined σ.
+    disagreement: f64,
+    floor_disagreement: f64,
+    z_max: f64,
+    used: (usize, usize),
+    solve_ms: (f64, f64),
+}
+
+/// Poses each image (`images[k]` is `ds.images[k]`'s) and calibrates.
+fn measure(ds: &Dataset, truth: &Truth, images: &[GrayImage]) -> Figures {
     let params = jointfree_vision::VisionParams::default();
     let mut obs = Vec::new();
     let mut true_obs = Vec::new();
     let (mut et, mut er, mut chi2) = (0.0, 0.0, 0.0);
-    for entry in &ds.images {
-        let img = GrayImage::load_png(&ds.image_path(entry)).expect("image loads");
-        let est = jointfree_vision::locate_pattern(&img, &ds.camera, &ds.pattern, &params)
+    for (entry, img) in ds.images.iter().zip(images) {
+        let est = jointfree_vision::locate_pattern(img, &ds.camera, &ds.pattern, &params)
             .unwrap_or_else(|e| panic!("{}: no pose: {e}", entry.file));
         // foreign-b is eye-to-hand: fixed_from_mobile = camera_from_pattern.
         let o = jointfree_rig::SensorPose::from_estimate(ds.configuration, &est);
@@ -63,88 +85,194 @@ fn foreign_b_calibrates_from_every_image_and_beats_the_plain_pipeline() {
         true_obs.push(Observation { fixed_from_mobile: t, covariance: None, legs: entry.legs, joints: entry.joints });
     }
     let n = ds.images.len() as f64;
-    let (pose_t, pose_r) = ((et / n).sqrt(), (er / n).sqrt());
-    println!("images posed: {} of {}", obs.len(), ds.images.len());
-    println!("pose error RMS: {:.5} mm, {:.4} mrad; mean χ² against the reported covariance {:.2} (6 expected)", pose_t * 1e3, pose_r * 1e3, chi2 / n);
-
     let run = |o: &[Observation], method| calibrate(o, &CalibParams { method, ..CalibParams::default() }).expect("calibrates");
     let jf = run(&obs, Method::JointFree);
     let jr = run(&obs, Method::Joints);
     let floor = run(&true_obs, Method::JointFree);
-    let ((a_rms, a_max), (b_rms, b_max)) = errors(&jf, &truth);
-    let ((fa_rms, fa_max), (fb_rms, fb_max)) = errors(&floor, &truth);
-    let ((ja, _), (jb, _)) = errors(&jr, &truth);
-    let disagreement = jf.legs.iter().zip(&jr.legs).map(|(l, m)| (l.a - m.a).norm().max((l.b - m.b).norm())).fold(0.0f64, f64::max);
-    println!("joint-free A_i RMS (max): {:.4} mm ({:.4}); floor {:.4} ({:.4})", a_rms * 1e3, a_max * 1e3, fa_rms * 1e3, fa_max * 1e3);
-    println!("joint-free B_i RMS (max): {:.4} mm ({:.4}); floor {:.4} ({:.4})", b_rms * 1e3, b_max * 1e3, fb_rms * 1e3, fb_max * 1e3);
-    println!("joint-reading A_i / B_i RMS: {:.4} / {:.4} mm", ja * 1e3, jb * 1e3);
-    println!("largest disagreement: {:.3} mm", disagreement * 1e3);
-    println!("solve: joint-free {:.2} ms, joints {:.2} ms", jf.solve_seconds * 1e3, jr.solve_seconds * 1e3);
-
     // The disagreement the data themselves allow: the two methods fed the
     // true poses (the joint-free floor's own error, from the 10 µm stops,
     // is most of it).
     let jt = run(&true_obs, Method::Joints);
-    let floor_disagreement = floor.legs.iter().zip(&jt.legs).map(|(l, m)| (l.a - m.a).norm().max((l.b - m.b).norm())).fold(0.0f64, f64::max);
-    let mut zmax = 0.0f64;
+    let (a, b) = errors(&jf, truth);
+    let (floor_a, floor_b) = errors(&floor, truth);
+    let ((joints_a, _), (joints_b, _)) = errors(&jr, truth);
+    let largest = |p: &CalibrationEstimate, q: &CalibrationEstimate| p.legs.iter().zip(&q.legs).map(|(l, m)| (l.a - m.a).norm().max((l.b - m.b).norm())).fold(0.0f64, f64::max);
+    let mut z_max = 0.0f64;
     for (l, m) in jf.legs.iter().zip(&jr.legs) {
         for k in 0..3 {
-            zmax = zmax.max(((l.a[k] - m.a[k]) / l.sigma_a[k].hypot(m.sigma_a[k])).abs());
-            zmax = zmax.max(((l.b[k] - m.b[k]) / l.sigma_b[k].hypot(m.sigma_b[k])).abs());
+            z_max = z_max.max(((l.a[k] - m.a[k]) / l.sigma_a[k].hypot(m.sigma_a[k])).abs());
+            z_max = z_max.max(((l.b[k] - m.b[k]) / l.sigma_b[k].hypot(m.sigma_b[k])).abs());
         }
     }
-    println!("largest disagreement with the true poses: {:.3} mm; largest normalised difference {zmax:.2}σ", floor_disagreement * 1e3);
-    // Every image used: the 64 limit images by the joint-free method, all
-    // 68 (with readings) by the joint method.
-    assert_eq!(jf.images_used().len(), 64);
-    assert_eq!(jr.images_used().len(), 68);
-    // Our floor is the README's (same data, same information).
-    assert!((fa_rms - 0.15e-3).abs() < 0.01e-3 && (fb_rms - 0.038e-3).abs() < 0.005e-3, "floor {fa_rms:e} / {fb_rms:e}");
-    // foreign-b is fixed data and vision and calibration are deterministic:
-    // the figures do not spread over runs. The bounds are the figures in
-    // tests/common (0.00937 mm, 0.1777 mrad; A 0.2144 (0.3228), B 0.0380
-    // (0.0615), joints 0.1154 / 0.0208 mm) plus 2 % for floating-point
-    // differences between machines; the plain pipeline's figures
-    // (0.028 mm, 0.31 mrad, A 0.27, B 0.17) are far above them. (Before
-    // the blurred-edge centroid: 0.01066 mm, 0.1978 mrad; A 0.2359
-    // (0.3711), B 0.0378 (0.0559), joints 0.1401 / 0.0234: B's largest
-    // error grew to the floor's own, 0.0622.) Mutation: without the
-    // blurred-edge fit, those older figures: the pose and A asserts fail.
-    assert!(pose_t < fb::MARGIN * fb::POSE_T && pose_r < fb::MARGIN * fb::POSE_R, "pose error {pose_t:e} m, {pose_r:e} rad");
-    let why = "fixed data, deterministic pipeline: the figure plus 2 %";
-    jointfree_figures::figure!("accuracy.calib.foreign_b.a", a_rms * 1e3)
+    let f = Figures {
+        pose_t: (et / n).sqrt(),
+        pose_r: (er / n).sqrt(),
+        chi2: chi2 / n,
+        a,
+        b,
+        floor_a,
+        floor_b,
+        joints_a,
+        joints_b,
+        disagreement: largest(&jf, &jr),
+        floor_disagreement: largest(&floor, &jt),
+        z_max,
+        used: (jf.images_used().len(), jr.images_used().len()),
+        solve_ms: (jf.solve_seconds * 1e3, jr.solve_seconds * 1e3),
+    };
+    println!("pose error RMS: {:.5} mm, {:.4} mrad; mean χ² against the reported covariance {:.2} (6 expected)", f.pose_t * 1e3, f.pose_r * 1e3, f.chi2);
+    println!("joint-free A_i RMS (max): {:.4} mm ({:.4}); floor {:.4} ({:.4})", f.a.0 * 1e3, f.a.1 * 1e3, f.floor_a.0 * 1e3, f.floor_a.1 * 1e3);
+    println!("joint-free B_i RMS (max): {:.4} mm ({:.4}); floor {:.4} ({:.4})", f.b.0 * 1e3, f.b.1 * 1e3, f.floor_b.0 * 1e3, f.floor_b.1 * 1e3);
+    println!("joint-reading A_i / B_i RMS: {:.4} / {:.4} mm", f.joints_a * 1e3, f.joints_b * 1e3);
+    println!("largest disagreement: {:.3} mm ({:.3} with the true poses); largest normalised difference {:.2}σ", f.disagreement * 1e3, f.floor_disagreement * 1e3, f.z_max);
+    println!("solve: joint-free {:.2} ms, joints {:.2} ms", f.solve_ms.0, f.solve_ms.1);
+    f
+}
+
+/// The figures the redrawn folders' spread bounds (tests/common), in the
+/// order of [`Figures::values`].
+const BOUNDED: [(&str, fb::Spread); 10] = [
+    ("pose error RMS, m", fb::POSE_T),
+    ("pose error RMS, rad", fb::POSE_R),
+    ("joint-free A_i RMS, m", fb::A_RMS),
+    ("joint-free A_i largest, m", fb::A_MAX),
+    ("joint-free B_i RMS, m", fb::B_RMS),
+    ("joint-free B_i largest, m", fb::B_MAX),
+    ("joint-reading A_i RMS, m", fb::JOINTS_A),
+    ("joint-reading B_i RMS, m", fb::JOINTS_B),
+    ("largest joint-free vs joint-reading difference, m", fb::DISAGREEMENT),
+    ("largest joint-free vs joint-reading difference, combined σ", fb::Z_MAX),
+];
+
+impl Figures {
+    fn values(&self) -> [f64; 10] {
+        [self.pose_t, self.pose_r, self.a.0, self.a.1, self.b.0, self.b.1, self.joints_a, self.joints_b, self.disagreement, self.z_max]
+    }
+}
+
+/// What every set of foreign-b's images must give, whoever drew it: every
+/// image used (the 64 limit images by the joint-free method, all 68 by the
+/// joint method) and the floor of the README (same poses, same stops).
+fn check_structure(f: &Figures) {
+    assert_eq!(f.used, (64, 68));
+    assert!((f.floor_a.0 - 0.15e-3).abs() < 0.01e-3 && (f.floor_b.0 - 0.038e-3).abs() < 0.005e-3, "floor {:e} / {:e}", f.floor_a.0, f.floor_b.0);
+}
+
+#[test]
+fn foreign_b_calibrates_from_every_image_and_beats_the_plain_pipeline() {
+    let dir = folder();
+    let ds = Dataset::load(&dir).expect("foreign-b follows the contract");
+    let truth = Truth::load(&dir).expect("truth.toml");
+    let images: Vec<GrayImage> = ds.images.iter().map(|e| GrayImage::load_png(&ds.image_path(e)).expect("image loads")).collect();
+    let f = measure(&ds, &truth, &images);
+    check_structure(&f);
+    // The folder is one draw of its image formation: each figure must lie
+    // within that formation's spread over draws (tests/common: the mean +
+    // 4 sd of one draw, from `foreign_b_redrawn_from_its_truth_is_calibrated_as_its_formation_allows`).
+    // The plain pipeline's figures (0.028 mm, 0.31 mrad, A 0.27, B 0.17,
+    // joint readings 0.23 / 0.17 mm) are above the pose and B bounds.
+    for ((what, spread), v) in BOUNDED.iter().zip(f.values()) {
+        assert!(v <= spread.bound(), "{what}: {v:e}, above the redrawn folders' mean + 4 sd {:e}", spread.bound());
+    }
+    let why = "one draw: the redrawn folders' mean + 4 sd";
+    jointfree_figures::figure!("accuracy.calib.foreign_b.a", f.a.0 * 1e3)
         .what("foreign-b calibration, joint-free, A_i RMS")
         .unit("mm")
         .digits(4)
-        .at_most(fb::MARGIN * fb::A_RMS * 1e3, why)
-        .note(format!("largest {:.4} mm; floor (true poses) {:.4} mm; plain pipeline 0.27 mm", a_max * 1e3, fa_rms * 1e3))
+        .at_most(fb::A_RMS.bound() * 1e3, why)
+        .note(format!("largest {:.4} mm; floor (true poses) {:.4} mm; plain pipeline 0.27 mm", f.a.1 * 1e3, f.floor_a.0 * 1e3))
         .check();
-    assert!(a_max < fb::MARGIN * fb::A_MAX, "joint-free A largest {a_max:e}");
-    jointfree_figures::figure!("accuracy.calib.foreign_b.b", b_rms * 1e3)
+    jointfree_figures::figure!("accuracy.calib.foreign_b.b", f.b.0 * 1e3)
         .what("foreign-b calibration, joint-free, B_i RMS")
         .unit("mm")
         .digits(4)
-        .at_most(fb::MARGIN * fb::B_RMS * 1e3, why)
-        .note(format!("largest {:.4} mm; floor {:.4} mm; plain pipeline 0.17 mm", b_max * 1e3, fb_rms * 1e3))
+        .at_most(fb::B_RMS.bound() * 1e3, why)
+        .note(format!("largest {:.4} mm; floor {:.4} mm; plain pipeline 0.17 mm", f.b.1 * 1e3, f.floor_b.0 * 1e3))
         .check();
-    assert!(b_max < fb::MARGIN * fb::B_MAX, "joint-free B largest {b_max:e}");
-    jointfree_figures::figure!("accuracy.calib.foreign_b.joints_a", ja * 1e3)
+    jointfree_figures::figure!("accuracy.calib.foreign_b.joints_a", f.joints_a * 1e3)
         .what("foreign-b calibration with joint readings, A_i RMS")
         .unit("mm")
         .digits(4)
-        .at_most(fb::MARGIN * fb::JOINTS_A * 1e3, why)
-        .note(format!("B_i {:.4} mm", jb * 1e3))
+        .at_most(fb::JOINTS_A.bound() * 1e3, why)
+        .note(format!("B_i {:.4} mm; plain pipeline 0.23 mm", f.joints_b * 1e3))
         .check();
-    assert!(jb < fb::MARGIN * fb::JOINTS_B, "joint-reading B {jb:e}");
-    // The README's 0.23 mm disagreement is below what the true poses give
-    // (0.26 mm): no pipeline can reliably beat it. The methods must agree
-    // within their combined 2σ and within 1.15x the true-pose disagreement.
-    assert!(zmax < 2.0, "methods differ by {zmax:.2} combined σ");
-    jointfree_figures::figure!("accuracy.calib.foreign_b.disagreement", disagreement * 1e3)
+    jointfree_figures::figure!("accuracy.calib.foreign_b.disagreement", f.disagreement * 1e3)
         .what("foreign-b: joint-free vs joint readings, largest difference")
         .unit("mm")
         .digits(3)
-        .at_most(1.15 * floor_disagreement * 1e3, "1.15x what the true poses give, below which no pipeline can reliably go")
-        .note(format!("{:.3} mm with the true poses; {zmax:.2} combined σ", floor_disagreement * 1e3))
+        .at_most(fb::DISAGREEMENT.bound() * 1e3, why)
+        .note(format!("{:.3} mm with the true poses; {:.2} combined σ; plain pipeline 0.23 mm", f.floor_disagreement * 1e3, f.z_max))
         .check();
+}
+
+/// Draws of one redrawn folder a run of
+/// `foreign_b_redrawn_from_its_truth_is_calibrated_as_its_formation_allows`.
+const REDRAWS: u64 = 20;
+
+/// foreign-b's image formation redrawn from its truth with fresh noise:
+/// each pixel the mean of 6 x 6 point samples, a Gaussian of σ 0.6 px on
+/// the pixel grid, plate 30.6 and dots 229.5 grey levels, white noise of
+/// σ 1.53, 8 bits (vision/tests/blur_efficiency.rs finds each from the
+/// folder's pixels: drawn so, its edge pixels differ from the folder's by
+/// the noise alone). The same poses, leg states and joint readings: only
+/// the images' noise is new. Each run takes the mean of [`REDRAWS`]
+/// folders (`JOINTFREE_SEED` picks which), held to the mean + 4 sd of such
+/// a mean (tests/common, from 8 runs: 160 folders); the folder's own
+/// figures are held to one draw's spread. Mutations: the edge-band
+/// centroid instead of the blurred-edge fit (`CentroidMethod::EdgeBand`)
+/// moves the mean pose error by +7 % in translation (seed 0: 0.00999 mm
+/// against the bound 0.00983) and +6 % in rotation (10 folders), past the
+/// bounds' 4 sd of a 20-folder mean (5.2 % and 4.3 %); calibrating without vision's covariance moves B_i's RMS to
+/// 0.062 mm, past 0.043.
+#[test]
+fn foreign_b_redrawn_from_its_truth_is_calibrated_as_its_formation_allows() {
+    use rayon::prelude::*;
+    let dir = folder();
+    let ds = Dataset::load(&dir).expect("foreign-b follows the contract");
+    let truth = Truth::load(&dir).expect("truth.toml");
+    let run: u64 = std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    let mut sums = [0.0f64; 10];
+    for d in 0..REDRAWS {
+        let draw = run * REDRAWS + d;
+        let images: Vec<GrayImage> = (ds.images.par_iter().enumerate())
+            .map(|(k, entry)| {
+                let pose = truth.image(&entry.file).expect("truth of every image").camera_from_pattern();
+                let model = jointfree_vision::synthetic::point_sampled(&ds.camera, &ds.pattern, &pose, 6, 0.6);
+                let mut g = jointfree_vision::synthetic::Gaussian::new(draw * 10_000 + k as u64 + 11);
+                let mut img = GrayImage::new(ds.camera.width, ds.camera.height, 255);
+                for (p, &c) in img.data.iter_mut().zip(&model) {
+                    *p = (30.6 + 198.9 * c + 1.53 * g.sample()).round().clamp(0.0, 255.0) as u16;
+                }
+                img
+            })
+            .collect();
+        println!("redrawn folder {draw}:");
+        let f = measure(&ds, &truth, &images);
+        check_structure(&f);
+        for (s, v) in sums.iter_mut().zip(f.values()) {
+            *s += v;
+        }
+    }
+    let sd_of_mean = 1.0 / (REDRAWS as f64).sqrt();
+    for ((what, spread), s) in BOUNDED.iter().zip(sums) {
+        let mean = s / REDRAWS as f64;
+        let bound = spread.mean + 4.0 * spread.sd * sd_of_mean;
+        println!("mean of {REDRAWS} redrawn folders: {what} {mean:.6e} (bound {bound:.6e})");
+        assert!(mean <= bound, "{what}: the mean of {REDRAWS} redrawn folders {mean:e}, above {bound:e} (the spread's mean {:e} + 4 sd {:e} / sqrt {REDRAWS})", spread.mean, spread.sd);
+    }
+    let mean = |i: usize| sums[i] / REDRAWS as f64;
+    let record = |key: &str, what: &str, i: usize, digits: usize| {
+        let sp = BOUNDED[i].1;
+        jointfree_figures::figure!(format!("accuracy.calib.foreign_b_redrawn.{key}"), mean(i) * 1e3)
+            .what(format!("foreign-b's formation redrawn from its truth, the mean of {REDRAWS} folders: {what}"))
+            .unit(if i == 1 { "mrad" } else { "mm" })
+            .digits(digits)
+            .at_most((sp.mean + 4.0 * sp.sd * sd_of_mean) * 1e3, "the mean + 4 sd of such a mean")
+            .check();
+    };
+    record("pose_t", "pose error RMS", 0, 5);
+    record("pose_r", "pose error RMS, rotation", 1, 4);
+    record("a", "joint-free A_i RMS", 2, 4);
+    record("b", "joint-free B_i RMS", 4, 4);
+    record("joints_a", "joint-reading A_i RMS", 6, 4);
 }

@@ -217,3 +217,74 @@ pub fn to_image(ideal: &[f32], width: u32, height: u32, params: &SyntheticParams
     }
     img
 }
+
+/// The dots' coverage (0 plate, 1 dot; row-major) as a point-sampling
+/// renderer draws it: each pixel the mean of `samples` x `samples` point
+/// samples at its cells' centres (each back-projected through the lens to
+/// the pattern plane, inside a disc or not), then a Gaussian of
+/// `blur_sigma` px on the pixel grid, separable, 2⌈3σ⌉ + 1 taps (the
+/// border that wide left unblurred). Another program's image formation
+/// (shared/data/foreign-b's renderer: 6 x 6 samples, σ 0.6), not this
+/// crate's exact-area one: with few samples each edge pixel carries a
+/// sampling error that no estimator can tell from the dot's position; with
+/// many it tends to the exact area.
+pub fn point_sampled(camera: &Camera, pattern: &Pattern, camera_from_pattern: &Isometry3<f64>, samples: usize, blur_sigma: f64) -> Vec<f64> {
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let n = samples.max(1);
+    let inv = camera_from_pattern.inverse();
+    let inside = |u: f64, v: f64| -> bool {
+        back_project(camera, &inv, u, v).is_some_and(|(x, y)| pattern.dots.iter().any(|d| (x - d.x).powi(2) + (y - d.y).powi(2) <= d.r * d.r))
+    };
+    // (centre, radius of the projected area) of each dot in front of the camera.
+    let discs: Vec<(Point2<f64>, f64)> = pattern.dots.iter().filter_map(|d| project_disc(camera, camera_from_pattern, d)).map(|p| (p.center, (p.area / std::f64::consts::PI).sqrt())).collect();
+    let mut cov = vec![0.0f64; w * h];
+    // Only pixels within 3 px of a projected edge need samples (farther
+    // inside a disc they are whole); each disc's box bounds them.
+    let mut visited = vec![false; w * h];
+    for &(c, r) in &discs {
+        let reach = r + 3.0;
+        let (x0, x1) = ((c.x - reach).floor().max(0.0) as usize, ((c.x + reach).ceil().max(0.0) as usize).min(w.saturating_sub(1)));
+        let (y0, y1) = ((c.y - reach).floor().max(0.0) as usize, ((c.y + reach).ceil().max(0.0) as usize).min(h.saturating_sub(1)));
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                let idx = y * w + x;
+                if visited[idx] {
+                    continue;
+                }
+                visited[idx] = true;
+                let (px, py) = (x as f64, y as f64);
+                if discs.iter().any(|&(q, rq)| (px - q.x).hypot(py - q.y) < rq - 3.0) {
+                    cov[idx] = 1.0;
+                    continue;
+                }
+                if !discs.iter().any(|&(q, rq)| (px - q.x).hypot(py - q.y) < rq + 3.0) {
+                    continue;
+                }
+                let mut k = 0usize;
+                for j in 0..n {
+                    for i in 0..n {
+                        k += inside(px + (i as f64 + 0.5) / n as f64 - 0.5, py + (j as f64 + 0.5) / n as f64 - 0.5) as usize;
+                    }
+                }
+                cov[idx] = k as f64 / (n * n) as f64;
+            }
+        }
+    }
+    if blur_sigma.is_nan() || blur_sigma <= 0.0 {
+        return cov;
+    }
+    let r = (3.0 * blur_sigma).ceil() as usize;
+    let taps: Vec<f64> = (0..=2 * r).map(|k| (-0.5 * ((k as f64 - r as f64) / blur_sigma).powi(2)).exp()).collect();
+    let sum: f64 = taps.iter().sum();
+    let taps: Vec<f64> = taps.iter().map(|t| t / sum).collect();
+    let blur = |src: &[f64], dx: usize, dy: usize| -> Vec<f64> {
+        let mut out = src.to_vec();
+        for y in r..h.saturating_sub(r) {
+            for x in r..w.saturating_sub(r) {
+                out[y * w + x] = (0..taps.len()).map(|k| taps[k] * src[(y + k * dy - r * dy) * w + x + k * dx - r * dx]).sum();
+            }
+        }
+        out
+    };
+    blur(&blur(&cov, 1, 0), 0, 1)
+}

@@ -176,53 +176,7 @@ fn foreign_b() -> (jointfree_scene::dataset::Dataset, jointfree_scene::dataset::
 /// noise: each pixel the mean of n x n point samples at cell centres, then
 /// the 5-tap Gaussian (σ 0.6) on the pixel grid; coverage 0 to 1.
 fn foreign_b_model(ds: &jointfree_scene::dataset::Dataset, pose: &nalgebra::Isometry3<f64>, n: usize) -> Vec<f64> {
-    let cam = ds.camera;
-    let inv = pose.inverse();
-    let (w, h) = (cam.width as usize, cam.height as usize);
-    let inside = |u: f64, v: f64| -> bool {
-        let n = cam.undistort(cam.pixel_to_normalized(&nalgebra::Point2::new(u, v)));
-        let o = inv * nalgebra::Point3::origin();
-        let dir = inv.rotation * nalgebra::Vector3::new(n.x, n.y, 1.0);
-        let p = o + dir * (-o.z / dir.z);
-        ds.pattern.dots.iter().any(|d| (p.x - d.x).powi(2) + (p.y - d.y).powi(2) <= d.r * d.r)
-    };
-    let discs: Vec<_> = ds.pattern.dots.iter().map(|d| jointfree_vision::project_disc(&cam, pose, d).expect("in view")).collect();
-    let near = |x: usize, y: usize| discs.iter().any(|p| (x as f64 - p.center.x).hypot(y as f64 - p.center.y) < (p.area / std::f64::consts::PI).sqrt() + 3.0);
-    let taps: Vec<f64> = (-2..=2).map(|k: i32| (-0.5 * (k as f64 / 0.6).powi(2)).exp()).collect();
-    let sum: f64 = taps.iter().sum();
-    let taps: Vec<f64> = taps.iter().map(|t| t / sum).collect();
-    let mut cov = vec![0.0f64; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let (dx, dy) = (x as f64, y as f64);
-            // Whole pixels need no samples.
-            let inner = discs.iter().any(|p| (dx - p.center.x).hypot(dy - p.center.y) < (p.area / std::f64::consts::PI).sqrt() - 3.0);
-            if inner {
-                cov[y * w + x] = 1.0;
-                continue;
-            }
-            if !near(x, y) {
-                continue;
-            }
-            let mut c = 0usize;
-            for j in 0..n {
-                for i in 0..n {
-                    c += inside(dx + (i as f64 + 0.5) / n as f64 - 0.5, dy + (j as f64 + 0.5) / n as f64 - 0.5) as usize;
-                }
-            }
-            cov[y * w + x] = c as f64 / (n * n) as f64;
-        }
-    }
-    let blur = |src: &[f64], dx: usize, dy: usize| -> Vec<f64> {
-        let mut out = src.to_vec();
-        for y in 2..h - 2 {
-            for x in 2..w - 2 {
-                out[y * w + x] = (0..5).map(|k| taps[k] * src[(y + k * dy - 2 * dy) * w + x + k * dx - 2 * dx]).sum();
-            }
-        }
-        out
-    };
-    blur(&blur(&cov, 1, 0), 0, 1)
+    jointfree_vision::synthetic::point_sampled(&ds.camera, &ds.pattern, pose, n, 0.6)
 }
 
 /// foreign-b's image formation, found from its pixels: each pixel the mean

@@ -9,6 +9,11 @@ use jointfree_kinematics::se3::pose_distance;
 use jointfree_scene::dataset::{Dataset, Truth};
 use jointfree_scene::GrayImage;
 use jointfree_vision::{locate_pattern, VisionParams};
+// The folder's figures' spread over its formation redrawn from its truth,
+// which tests/foreign_b.rs at the workspace's root measures and holds.
+#[path = "../../tests/common/mod.rs"]
+mod workspace_common;
+use workspace_common::foreign_b as fb;
 
 fn folder() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/foreign-b")
@@ -43,23 +48,22 @@ fn every_foreign_b_image_is_posed_closer_than_the_plain_pipeline() {
     let (rt, rr) = ((st / n.max(1) as f64).sqrt(), (sr / n.max(1) as f64).sqrt());
     eprintln!("foreign-b: {n} of 68 posed; pose error RMS {:.4} mm, {:.4} mrad (max {:.4} mm, {:.4} mrad); plain pipeline 0.028 mm, 0.31 mrad", rt * 1e3, rr * 1e3, max_t * 1e3, max_r * 1e3);
     assert!(failures.is_empty(), "not posed: {failures:#?}");
-    // Fixed data, deterministic vision: the README's figure (0.00937 mm,
-    // 0.1777 mrad; 0.01066 mm, 0.1978 mrad before the blurred-edge fit)
-    // plus 2 % for floating point; the plain pipeline gives 0.028 mm, 0.31 mrad.
-    // Mutation: without the blurred-edge fit (the edge-band centroid on
-    // blurred dots, as before it) the figure is 0.01066 mm, 0.1978 mrad: fails.
+    // The folder is one draw of its image formation: its figures within
+    // that formation's spread over draws (tests/common at the workspace's
+    // root: the mean + 4 sd of one draw); the plain pipeline gives 0.028 mm,
+    // 0.31 mrad. (Before the blurred-edge fit: 0.01066 mm, 0.1978 mrad.)
     jointfree_figures::figure!("accuracy.vision.foreign_b.translation", rt * 1e3)
         .what(format!("foreign-b (another program's folder): pose error, {n} of 68 images posed"))
         .unit("mm RMS")
         .digits(5)
-        .at_most(1.02 * 0.00937, "fixed data, deterministic vision: the figure plus 2 %")
+        .at_most(fb::POSE_T.bound() * 1e3, "one draw: the redrawn folders' mean + 4 sd")
         .note("plain pipeline (SimpleBlobDetector + solvePnP) 0.028 mm")
         .check();
     jointfree_figures::figure!("accuracy.vision.foreign_b.rotation", rr * 1e3)
         .what("foreign-b: pose error, rotation")
         .unit("mrad RMS")
         .digits(4)
-        .at_most(1.02 * 0.1777, "fixed data, deterministic vision: the figure plus 2 %")
+        .at_most(fb::POSE_R.bound() * 1e3, "one draw: the redrawn folders' mean + 4 sd")
         .note("plain pipeline 0.31 mrad")
         .check();
 }
