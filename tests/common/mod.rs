@@ -36,5 +36,9 @@ pub mod foreign_b {
     pub const JOINTS_B: Spread = Spread { mean: 0.02126e-3, sd: 0.00220e-3 };
     /// The two methods' largest difference of a point, m, and in combined σ.
     pub const DISAGREEMENT: Spread = Spread { mean: 0.29814e-3, sd: 0.03615e-3 };
+    /// Pose error / the bound of the formation with the exact pixel area
+    /// (vision/tests/blur_efficiency.rs), over the 68 poses: from
+    /// `print_foreign_b_ratio_spread`, 80 redrawn folders (1.822-2.080).
+    pub const BOUND_RATIO: Spread = Spread { mean: 1.9639, sd: 0.0504 };
     pub const Z_MAX: Spread = Spread { mean: 1.6603, sd: 0.18564 };
 }

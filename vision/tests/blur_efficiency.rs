@@ -4,6 +4,10 @@
 //! estimator's own covariance. Without a GPU adapter these tests FAIL.
 
 mod common;
+// foreign-b's figures' spread over its formation redrawn from its truth
+// (tests/common at the workspace's root).
+#[path = "../../tests/common/mod.rs"]
+mod workspace_common;
 
 use common::*;
 use jointfree_render::{PatternLook, Renderer};
@@ -233,8 +237,8 @@ fn foreign_b_was_drawn_with_6x6_samples_a_pixel_and_a_blur_on_the_pixel_grid() {
 /// pixel area (σ 0.6 px on the grid, the noise and levels measured on its
 /// plate and dots): what the 6 x 6 sampling error above costs.
 /// Mutation: the edge Jacobian's mean without its ½ (`(jp + jq)` in
-/// bound.rs's `dot_information`) puts the ratio at 3.959 against 2.0196:
-/// fails. (Pixel centres half a pixel off in centroid.rs's `coverage`, the
+/// bound.rs's `dot_information`) puts the ratio at 3.959 against 2.166
+/// (the redrawn folders' 1.964 + 4 x 0.050): fails. (Pixel centres half a pixel off in centroid.rs's `coverage`, the
 /// edge-band moments', passed it.)
 #[test]
 fn foreign_b_against_the_bound_of_its_image_formation() {
@@ -273,18 +277,52 @@ fn foreign_b_against_the_bound_of_its_image_formation() {
         own.ratio(),
         (se / n as f64).sqrt()
     );
-    // Fixed data, deterministic vision: the figures plus 2 %.
+    // The folder is one noise draw of its formation: its ratio within that
+    // formation's spread (the mean + 4 sd of one draw, tests/common).
+    let spread = workspace_common::foreign_b::BOUND_RATIO;
     jointfree_figures::figure!("accuracy.vision.foreign_b.bound", bound.ratio())
         .what("foreign-b (another program's folder) against the bound of its image formation (exact pixel area)")
         .unit("x")
-        .at_most(1.02 * RATIO_FOREIGN_B, "fixed data, deterministic vision: the figure plus 2 %")
+        .at_most(spread.bound(), "one draw: the redrawn folders' mean + 4 sd")
         .goal_at_most(1.2)
         .note(format!("bound {:.4} mm / {:.3} mrad RMS; its renderer averaged 6 x 6 point samples a pixel", (bt / m).sqrt() * 1e3, (br / m).sqrt() * 1e3))
         .check();
     assert!(own.ratio() < 1.25 && own.ratio() > 0.8, "{}", own.ratio());
 }
 
-const RATIO_FOREIGN_B: f64 = 1.980;
+/// foreign-b's ratio to the bound is one noise draw of its formation: its
+/// spread over the folder redrawn from its truth with its 6 x 6 samples
+/// and fresh noise, all 68 poses a draw (the images of tests/foreign_b.rs's
+/// redrawn folders, draw for draw), for tests/common's `BOUND_RATIO`.
+#[test]
+#[ignore = "measurement: the spread of foreign-b's ratio to the bound over its formation redrawn (tests/common's BOUND_RATIO)"]
+fn print_foreign_b_ratio_spread() {
+    use jointfree_vision::bound::{ImageFormation, Psf};
+    let (ds, truth) = foreign_b();
+    let formation = ImageFormation { psf: Psf::Sampled(0.6), plate_level: 30.6 / 255.0, dot_level: 229.5 / 255.0, exposure: 1.0, vignetting: 0.0, read_noise: 1.53, full_well: 0.0, bit_depth: 8 };
+    let ids: Vec<usize> = (0..ds.pattern.dots.len()).collect();
+    let draws: u64 = std::env::var("JOINTFREE_DRAWS").ok().and_then(|v| v.parse().ok()).unwrap_or(80);
+    let mut eff: Vec<Efficiency> = (0..draws).map(|_| Efficiency::default()).collect();
+    for (k, entry) in ds.images.iter().enumerate() {
+        let pose = truth.image(&entry.file).expect("truth").camera_from_pattern();
+        let model = foreign_b_model(&ds, &pose, 6);
+        let bound = pose_image_bound(&ds.camera, &ds.pattern, &pose, &ids, &formation).expect("bound");
+        for (draw, e) in eff.iter_mut().enumerate() {
+            let mut g = jointfree_vision::synthetic::Gaussian::new(draw as u64 * 10_000 + k as u64 + 11);
+            let mut img = jointfree_scene::GrayImage::new(ds.camera.width, ds.camera.height, 255);
+            for (p, &c) in img.data.iter_mut().zip(&model) {
+                *p = (30.6 + 198.9 * c + 1.53 * g.sample()).round().clamp(0.0, 255.0) as u16;
+            }
+            let est = locate_pattern(&img, &ds.camera, &ds.pattern, &VisionParams::default()).unwrap_or_else(|e| panic!("{}: {e}", entry.file));
+            e.add(&error_vector(&est.camera_from_pattern, &pose), &bound);
+        }
+    }
+    let r: Vec<f64> = eff.iter().map(Efficiency::ratio).collect();
+    let mean = r.iter().sum::<f64>() / r.len() as f64;
+    let sd = (r.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (r.len() as f64 - 1.0)).sqrt();
+    let (lo, hi) = r.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+    eprintln!("foreign-b redrawn {draws} times (68 poses each): pose error / bound mean {mean:.4}, sd {sd:.4}, {lo:.4}-{hi:.4}");
+}
 
 /// The control: foreign-b's formation redrawn from its truth with fresh
 /// noise (σ 1.53 + the 8-bit step, its levels), once with its 6 x 6
