@@ -10,6 +10,8 @@
 //! input.
 //! Needs a GPU adapter (lavapipe in CI), as `jointfree dataset` does.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -391,14 +393,18 @@ fn foreign_b_camera_from_its_own_images() {
     println!("foreign-b: largest |error|/σ {zmax:.2} over fx..p2 (k3 held)");
     // One folder, one draw. Measured: fx -0.014 px (0.10σ), fy -0.018 px
     // (0.13σ), cx -0.26 px (3.2σ), cy -0.02 px, k1 0.7σ, p2 2.8σ: the focal
-    // lengths hold; the principal point and p2 (which trade with it) do not
-    // hold their σ on this folder, whose renderer is not ours.
+    // lengths hold; cx and p2 (which trades with it) do not hold their σ on
+    // this folder: its 6 x 6 samples a pixel bias them (redrawn with the
+    // exact area they hold it: the test below).
     for k in [0, 1] {
         assert!(z[k].abs() < 1.5, "foreign-b {}: {:.2}σ", NAMES[k], z[k]);
     }
-    for k in [2, 3] {
-        assert!((got[k] - want[k]).abs() < 0.5, "foreign-b {}: {:.3} px off", NAMES[k], got[k] - want[k]);
-    }
+    // The principal point: cx within its formation's spread (the folder
+    // is one draw of it: its 6 x 6 samples bias cx, tests/common), cy
+    // within 4σ (it holds its σ on the redrawn folders).
+    let cx_bound = common::foreign_b::CX_6X6.bound();
+    assert!((got[2] - want[2]).abs() <= cx_bound, "foreign-b cx: {:.3} px off, beyond the redrawn folders' {cx_bound:.3}", got[2] - want[2]);
+    assert!(z[3].abs() < 4.0, "foreign-b cy: {:.2}σ", z[3]);
     jointfree_figures::figure!("accuracy.camera.foreign_b.fx_sigma_ratio", z[0].abs())
         .what("`jointfree camera` on foreign-b (another renderer and camera), from its camera 5 % off with no distortion, k3 held: |fx error| / σ")
         .unit("x")
@@ -407,11 +413,113 @@ fn foreign_b_camera_from_its_own_images() {
         .note(format!("fx {:+.3} px, fy {:+.3} px ({:.2}σ), cx {:+.3} px ({:.1}σ), cy {:+.3} px ({:.1}σ)", got[0] - want[0], got[1] - want[1], z[1], got[2] - want[2], z[2], got[3] - want[3], z[3]))
         .check();
     jointfree_figures::figure!("accuracy.camera.foreign_b.cx_error_px", (got[2] - want[2]).abs())
-        .what("the same, |cx error| (its σ is 0.08 px: the goal of 1.5σ is missed on this folder)")
+        .what("the same, |cx error| (its σ is 0.08 px: the goal of 1.5σ is missed on this folder, whose 6 x 6 samples a pixel bias cx: −0.20 px over redraws)")
         .unit("px")
         .digits(3)
-        .at_most(0.5, "twice the one measurement (0.26 px)")
+        .at_most(cx_bound, "one draw: the redrawn folders' mean + 4 sd")
         .goal_at_most(1.5 * sigma[2])
         .check();
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `jointfree camera` on foreign-b redrawn from its truth (noise draw
+/// `draw`, `samples` x `samples` point samples a pixel), from the same
+/// guess as [`foreign_b_camera_from_its_own_images`]: (estimate − truth,
+/// σ) of each of [`NAMES`].
+fn foreign_b_camera_redrawn(draw: u64, samples: usize) -> ([f64; 9], [f64; 9]) {
+    use rayon::prelude::*;
+    let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/foreign-b");
+    let dir = temp(&format!("foreign-b-redrawn-{draw}-{samples}"));
+    let mut ds = Dataset::load(&shared).expect("foreign-b");
+    let truth = jointfree_scene::dataset::Truth::load(&shared).expect("truth.toml");
+    let camera = ds.camera;
+    ds.images.par_iter().enumerate().for_each(|(k, entry)| {
+        let pose = truth.image(&entry.file).expect("truth of every image").camera_from_pattern();
+        let path = dir.join(&entry.file);
+        std::fs::create_dir_all(path.parent().expect("in a folder")).expect("images folder");
+        common::foreign_b::redrawn_image(&ds, &pose, k, draw, samples).save_png(&path).expect("png");
+    });
+    ds.root = dir.clone();
+    ds.camera = Camera { fx: camera.fx * 1.05, fy: camera.fx * 1.05, distortion: [0.0; 5], ..camera };
+    ds.write().expect("dataset.toml");
+    let out_file = dir.join("camera.toml");
+    let out = run_camera(&dir, &out_file, &["--json", "--fix-k3"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let c = CameraCalibration::load(&out_file).expect("camera.toml");
+    let s = c.sigma.expect("sigma");
+    let (got, want) = (params(&c.camera), params(&camera));
+    let _ = std::fs::remove_dir_all(&dir);
+    (std::array::from_fn(|k| got[k] - want[k]), [s.fx, s.fy, s.cx, s.cy, s.distortion[0], s.distortion[1], s.distortion[2], s.distortion[3], s.distortion[4]])
+}
+
+/// foreign-b's formation redrawn from its truth (tests/common: the same
+/// images as tests/foreign_b.rs's redrawn folders), `jointfree camera` on
+/// each from the same guess as [`foreign_b_camera_from_its_own_images`]:
+/// [`CAMERA_REDRAWS`] folders drawn with the exact pixel area and as many
+/// with foreign-b's 6 x 6 samples (`JOINTFREE_SEED` picks which). With the
+/// exact area the camera holds its σ: fx, fy, cx, cy each within the
+/// 99.9th percentile of an honest σ's RMS z over the draws, and so do
+/// k1, k2, p1, p2 (k3 held). With the 6 x 6
+/// samples cx comes out biased, as on the folder itself: the bias is the
+/// sampling's, not the pipeline's (the means differ by more than 4 sd of
+/// their difference). Measured over 32 draws of each (`JOINTFREE_SEED=0..3`):
+/// RMS z fx 1.08, fy 1.08, cx 1.02, cy 0.96, k1 0.96, k2 0.89, p1 1.06,
+/// p2 1.04 with the exact area,
+/// cx −0.015 ± 0.049 px; with the 6 x 6 samples cx −0.195 ± 0.047 px (RMS
+/// z 2.36, p2 1.79), tests/common's `CX_6X6`. ~100 s.
+#[test]
+fn foreign_b_camera_redrawn_from_its_truth_holds_its_sigma_with_the_exact_pixel_area() {
+    let run: u64 = std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    let k = CAMERA_REDRAWS as f64;
+    let mut z2 = [0.0f64; 8];
+    let (mut cx_exact, mut cx_6x6) = (Vec::new(), Vec::new());
+    for d in 0..CAMERA_REDRAWS {
+        let draw = run * CAMERA_REDRAWS + d;
+        let (e, s) = foreign_b_camera_redrawn(draw, 16);
+        let (e6, s6) = foreign_b_camera_redrawn(draw, common::foreign_b::SAMPLES);
+        println!("redrawn folder {draw}: exact area {}; 6 x 6 {}", describe(&e, &s), describe(&e6, &s6));
+        for (z, (e, s)) in z2.iter_mut().zip(e.iter().zip(&s)) {
+            *z += (e / s).powi(2) / k;
+        }
+        cx_exact.push(e[2]);
+        cx_6x6.push(e6[2]);
+    }
+    let z = z2.map(f64::sqrt);
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let sd = |v: &[f64]| (v.iter().map(|x| (x - mean(v)).powi(2)).sum::<f64>() / (v.len() as f64 - 1.0)).sqrt();
+    println!("exact area: RMS z fx {:.2} fy {:.2} cx {:.2} cy {:.2}; cx {:+.3} ± {:.3} px; 6 x 6: cx {:+.3} ± {:.3} px", z[0], z[1], z[2], z[3], mean(&cx_exact), sd(&cx_exact), mean(&cx_6x6), sd(&cx_6x6));
+    let limit = CHI2_999_8_RMS;
+    for (name, z) in NAMES.iter().zip(z) {
+        assert!(z <= limit, "exact area: {name}'s RMS z over {CAMERA_REDRAWS} draws {z:.2}, above {limit:.2}");
+    }
+    // The 6 x 6 bias: the two means apart by more than 4 sd of their difference.
+    let gap = mean(&cx_exact) - mean(&cx_6x6);
+    let sd_gap = ((sd(&cx_exact).powi(2) + sd(&cx_6x6).powi(2)) / k).sqrt();
+    assert!(gap > 4.0 * sd_gap, "cx: exact {:+.3} px, 6 x 6 {:+.3} px, 4 sd of the difference {:.3}", mean(&cx_exact), mean(&cx_6x6), 4.0 * sd_gap);
+    jointfree_figures::figure!("accuracy.camera.foreign_b_redrawn.cx_sigma_ratio", z[2])
+        .what(format!("`jointfree camera` on foreign-b's formation redrawn with the exact pixel area: |cx error| / σ, RMS over {CAMERA_REDRAWS} draws"))
+        .unit("x")
+        .digits(2)
+        .at_most(limit, "the 99.9th percentile of an honest σ's RMS z over 8 draws")
+        .goal_at_most(1.5)
+        .note(format!("fx {:.2}, fy {:.2}, cy {:.2}; cx {:+.3} ± {:.3} px", z[0], z[1], z[3], mean(&cx_exact), sd(&cx_exact)))
+        .check();
+    jointfree_figures::figure!("accuracy.camera.foreign_b_redrawn.cx_bias_6x6", mean(&cx_6x6))
+        .what(format!("the same redrawn with foreign-b's 6 x 6 samples a pixel: cx error, mean of {CAMERA_REDRAWS} draws"))
+        .unit("px")
+        .digits(3)
+        .at_most(mean(&cx_exact) - 4.0 * sd_gap, "below the exact area's mean by 4 sd of the difference")
+        .note(format!("sd {:.3} px over the draws; the folder's own: −0.264 px", sd(&cx_6x6)))
+        .check();
+}
+
+/// Draws of each formation a run of
+/// `foreign_b_camera_redrawn_from_its_truth_holds_its_sigma_with_the_exact_pixel_area`.
+const CAMERA_REDRAWS: u64 = 8;
+/// sqrt(χ²₈(0.999) / 8): the 99.9th percentile of an honest σ's RMS z over 8 draws.
+const CHI2_999_8_RMS: f64 = 1.807;
+
+/// (estimate − truth) / σ of fx..p2, for the log.
+fn describe(e: &[f64; 9], s: &[f64; 9]) -> String {
+    (0..8).map(|k| format!("{} {:+.4} ({:+.2}σ)", NAMES[k], e[k], e[k] / s[k])).collect::<Vec<_>>().join(", ")
 }

@@ -235,16 +235,7 @@ fn foreign_b_redrawn_from_its_truth_is_calibrated_as_its_formation_allows() {
     for d in 0..REDRAWS {
         let draw = run * REDRAWS + d;
         let images: Vec<GrayImage> = (ds.images.par_iter().enumerate())
-            .map(|(k, entry)| {
-                let pose = truth.image(&entry.file).expect("truth of every image").camera_from_pattern();
-                let model = jointfree_vision::synthetic::point_sampled(&ds.camera, &ds.pattern, &pose, 6, 0.6);
-                let mut g = jointfree_vision::synthetic::Gaussian::new(draw * 10_000 + k as u64 + 11);
-                let mut img = GrayImage::new(ds.camera.width, ds.camera.height, 255);
-                for (p, &c) in img.data.iter_mut().zip(&model) {
-                    *p = (30.6 + 198.9 * c + 1.53 * g.sample()).round().clamp(0.0, 255.0) as u16;
-                }
-                img
-            })
+            .map(|(k, entry)| fb::redrawn_image(&ds, &truth.image(&entry.file).expect("truth of every image").camera_from_pattern(), k, draw, fb::SAMPLES))
             .collect();
         println!("redrawn folder {draw}:");
         let f = measure(&ds, &truth, &images);

@@ -17,6 +17,30 @@ pub mod foreign_b {
         pub mean: f64,
         pub sd: f64,
     }
+    /// foreign-b's image formation, found from its pixels
+    /// (vision/tests/blur_efficiency.rs): plate and dot levels, the white
+    /// noise's σ, grey levels of 8 bits; σ of the Gaussian on the pixel
+    /// grid, px; point samples a pixel, per side.
+    pub const PLATE_LEVEL: f64 = 30.6;
+    pub const DOT_LEVEL: f64 = 229.5;
+    pub const NOISE_SIGMA: f64 = 1.53;
+    pub const BLUR_SIGMA: f64 = 0.6;
+    pub const SAMPLES: usize = 6;
+
+    /// foreign-b's image `k` redrawn from its true pose with noise draw
+    /// `draw` and `samples` x `samples` point samples a pixel (its own
+    /// [`SAMPLES`], or many for the exact area): the same image for the
+    /// same (k, draw) in every test that redraws the folder.
+    pub fn redrawn_image(ds: &jointfree_scene::dataset::Dataset, camera_from_pattern: &nalgebra::Isometry3<f64>, k: usize, draw: u64, samples: usize) -> jointfree_scene::GrayImage {
+        let model = jointfree_vision::synthetic::point_sampled(&ds.camera, &ds.pattern, camera_from_pattern, samples, BLUR_SIGMA);
+        let mut g = jointfree_vision::synthetic::Gaussian::new(draw * 10_000 + k as u64 + 11);
+        let mut img = jointfree_scene::GrayImage::new(ds.camera.width, ds.camera.height, 255);
+        for (p, &c) in img.data.iter_mut().zip(&model) {
+            *p = (PLATE_LEVEL + (DOT_LEVEL - PLATE_LEVEL) * c + NOISE_SIGMA * g.sample()).round().clamp(0.0, 255.0) as u16;
+        }
+        img
+    }
+
     impl Spread {
         /// The bound on one draw, the folder's included: mean + 4 sd.
         pub fn bound(&self) -> f64 {
@@ -40,5 +64,12 @@ pub mod foreign_b {
     /// (vision/tests/blur_efficiency.rs), over the 68 poses: from
     /// `print_foreign_b_ratio_spread`, 80 redrawn folders (1.822-2.080).
     pub const BOUND_RATIO: Spread = Spread { mean: 1.9639, sd: 0.0504 };
+    /// `jointfree camera`'s |cx error| (px) from foreign-b's guess (5 %
+    /// off, no distortion, k3 held), over 32 folders redrawn with its 6 x 6
+    /// samples (tests/camera_rendered.rs
+    /// `foreign_b_camera_redrawn_from_its_truth_holds_its_sigma_with_the_exact_pixel_area`'s
+    /// log, `JOINTFREE_SEED=0..3`: draws 0-31): every draw's error is
+    /// negative (−0.117 to −0.283 px), the sampling's bias.
+    pub const CX_6X6: Spread = Spread { mean: 0.1948, sd: 0.0467 };
     pub const Z_MAX: Spread = Spread { mean: 1.6603, sd: 0.18564 };
 }

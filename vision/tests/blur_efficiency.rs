@@ -305,14 +305,9 @@ fn print_foreign_b_ratio_spread() {
     let mut eff: Vec<Efficiency> = (0..draws).map(|_| Efficiency::default()).collect();
     for (k, entry) in ds.images.iter().enumerate() {
         let pose = truth.image(&entry.file).expect("truth").camera_from_pattern();
-        let model = foreign_b_model(&ds, &pose, 6);
         let bound = pose_image_bound(&ds.camera, &ds.pattern, &pose, &ids, &formation).expect("bound");
         for (draw, e) in eff.iter_mut().enumerate() {
-            let mut g = jointfree_vision::synthetic::Gaussian::new(draw as u64 * 10_000 + k as u64 + 11);
-            let mut img = jointfree_scene::GrayImage::new(ds.camera.width, ds.camera.height, 255);
-            for (p, &c) in img.data.iter_mut().zip(&model) {
-                *p = (30.6 + 198.9 * c + 1.53 * g.sample()).round().clamp(0.0, 255.0) as u16;
-            }
+            let img = workspace_common::foreign_b::redrawn_image(&ds, &pose, k, draw as u64, 6);
             let est = locate_pattern(&img, &ds.camera, &ds.pattern, &VisionParams::default()).unwrap_or_else(|e| panic!("{}: {e}", entry.file));
             e.add(&error_vector(&est.camera_from_pattern, &pose), &bound);
         }
