@@ -146,6 +146,9 @@ fn centroids(ds: &Dataset, camera: &Camera) -> (Vec<Vec<(usize, nalgebra::Point2
 fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
     const DRAWS: u64 = 16;
     let mut z2 = [0.0; 9];
+    // The reported σ of fx, squared, over the draws: what an honest σ
+    // bounds fx's error RMS by.
+    let mut fx_sigma2 = 0.0;
     let (mut ocv_z2, mut blob_z2) = ([0.0; 9], [0.0; 9]);
     let (mut e2, mut ocv_e2, mut blob_e2) = ([0.0; 9], [0.0; 9], [0.0; 9]);
     let (mut a_est, mut a_true, mut b_est, mut b_true) = (0.0, 0.0, 0.0, 0.0);
@@ -165,6 +168,7 @@ fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
         assert_eq!(v["camera"]["fx"].as_f64(), Some(c.camera.fx), "the JSON says what camera.toml says");
         assert_eq!(v["images_used"].as_u64(), Some(64));
         let z: Vec<f64> = (0..9).map(|k| (got[k] - want[k]) / sigma[k]).collect();
+        fx_sigma2 += sigma[0] * sigma[0] / DRAWS as f64;
         for k in 0..9 {
             z2[k] += z[k] * z[k] / DRAWS as f64;
             e2[k] += (got[k] - want[k]).powi(2) / DRAWS as f64;
@@ -257,12 +261,16 @@ fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
             .note(format!("error RMS {:.3e}; OpenCV same centroids {:.3e}, SimpleBlobDetector centres {:.3e} ({:.2}σ)", e[k], oe[k], be[k], bz[k]))
             .check();
     }
-    // Measured 0.21 px against OpenCV's 3.5 px on the same centroids.
+    // Measured 0.21 px against OpenCV's 3.5 px on the same centroids; held
+    // where honest σ put it: the RMS of the reported σ times the 99.9th
+    // percentile of an honest σ's RMS z over 16 draws.
+    let fx_bound = 1.57 * fx_sigma2.sqrt();
+    assert!(e[0] < 0.1 * oe[0], "fx error RMS {:.3} px, not under a tenth of OpenCV's on the same centroids ({:.3})", e[0], oe[0]);
     jointfree_figures::figure!("accuracy.camera.fx_error_px", e[0])
         .what(format!("`jointfree camera`, realistic lens: fx error RMS over {DRAWS} draws (true fx 2200 px)"))
         .unit("px")
         .digits(3)
-        .at_most(0.4, "twice the 16-draw figure (0.20 px), under a tenth of OpenCV's")
+        .at_most(fx_bound, format!("1.57 x the reported σ's RMS ({:.3} px): an honest σ's 99.9th percentile over 16 draws", fx_sigma2.sqrt()))
         .baseline("OpenCV calibrateCamera on the same centroids", oe[0])
         .note(format!("OpenCV on SimpleBlobDetector centres {:.3} px; cx {:.3} px vs OpenCV {:.3} / {:.3}", be[0], e[2], oe[2], be[2]))
         .check();
