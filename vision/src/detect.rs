@@ -314,8 +314,9 @@ fn coarse_row(row: &[u16], out: &mut Vec<u32>, d: usize) {
 }
 
 /// Dots of a frame that fit the point-spread function before the rest hold
-/// it. (One would save a tenth of detection's time, but moved foreign-b's
-/// calibration past its figures.)
+/// it. (One would save a tenth of detection's time; on foreign-b's redrawn
+/// folders it changes the figures by under 0.3 %, but every figure of the
+/// default scenario would move with it: not yet measured.)
 const PSF_DOTS: usize = 2;
 
 /// One candidate refined at full resolution and judged: its dot, or why not.
