@@ -142,9 +142,16 @@ fn centroids(ds: &Dataset, camera: &Camera) -> (Vec<Vec<(usize, nalgebra::Point2
 /// `estimate_intrinsics` (`disc.center` for `disc.centroid`, the model
 /// OpenCV's calibrateCamera has) puts fx 4.5 px off (5.1σ; OpenCV 3.5 px)
 /// and A_i 49x their error with the true camera: fails the fx bound.
+///
+/// `JOINTFREE_SEED` picks the 16 draws (run 0 renders with seeds
+/// 100-115): over runs 0-2 the A_i ratio is 4.94, 4.49, 4.85 and B_i's
+/// 1.026, 1.031, 1.035; their bounds are the mean + 4 sd of a 16-draw
+/// ratio, bootstrapped from the 48 draws (~5 min a run).
 #[test]
 fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
     const DRAWS: u64 = 16;
+    // Which 16 draws (`JOINTFREE_SEED`): run 0 renders with seeds 100-115.
+    let run: u64 = std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
     let mut z2 = [0.0; 9];
     // The reported σ of fx, squared, over the draws: what an honest σ
     // bounds fx's error RMS by.
@@ -156,7 +163,7 @@ fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
     let mut per_draw = Vec::new();
     for seed in 0..DRAWS {
         let dir = temp(&format!("lens-{seed}"));
-        let truth = render("realistic_lens.toml", 100 + seed, &dir, guess);
+        let truth = render("realistic_lens.toml", 100 + run * DRAWS + seed, &dir, guess);
         let out_file = dir.join("camera.toml");
         let out = bin().arg("camera").arg(&dir).arg("--json").arg("--out").arg(&out_file).output().expect("runs");
         assert!(out.status.success(), "camera: {}", String::from_utf8_lossy(&out.stderr));
@@ -189,6 +196,7 @@ fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
         CameraCalibration { camera: truth, sigma: None, extra: toml::Table::new() }.write(&true_file).expect("true camera");
         let (ea, eb) = calibrate(&dir, &out_file);
         let (ta, tb) = calibrate(&dir, &true_file);
+        println!("draw {}: A_i {ea:e} m with the estimated camera, {ta:e} with the true one; B_i {eb:e}, {tb:e}", run * DRAWS + seed);
         // Camera and robot in one problem, from the same guess.
         let out = bin().arg("calibrate").arg(&dir).args(["--camera", "estimate", "--truth", "--json", "--out"]).arg(dir.join("joint.toml")).output().expect("runs");
         assert!(out.status.success(), "calibrate --camera estimate: {}", String::from_utf8_lossy(&out.stderr));
@@ -278,7 +286,7 @@ fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
         .what(format!("joint-free B_i error with the estimated camera / with the true camera, RMS over {DRAWS} draws"))
         .unit("x")
         .digits(2)
-        .at_most(1.2, "the 6-draw figure (1.04) plus the spread of a 6-draw ratio (16 draws: 1.03)")
+        .at_most(1.104, "the mean + 4 sd of a 16-draw ratio (1.030 ± 0.018 over 48 draws, JOINTFREE_SEED=0..2, bootstrapped)")
         .goal_at_most(1.1)
         .check();
     // A_i lie in the camera frame about 1 m away: the focal length's own
@@ -288,7 +296,7 @@ fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
         .what(format!("joint-free A_i error with the estimated camera / with the true camera, RMS over {DRAWS} draws"))
         .unit("x")
         .digits(2)
-        .at_most(6.0, "the 6-draw figure (4.4; 16 draws 4.9) and its spread; the goal (1.1) is missed: the camera's focal uncertainty moves A_i's depth")
+        .at_most(6.53, "the mean + 4 sd of a 16-draw ratio (4.75 ± 0.45 over 48 draws, JOINTFREE_SEED=0..2, bootstrapped); the goal (1.1) is missed: the camera's focal uncertainty moves A_i's depth")
         .goal_at_most(1.1)
         .note(format!("A_i {:.4} mm with the estimated camera, {:.4} mm with the true one", a_est.sqrt() * 1e3, a_true.sqrt() * 1e3))
         .check();
