@@ -65,6 +65,12 @@ fn params(c: &Camera) -> [f64; 9] {
     [c.fx, c.fy, c.cx, c.cy, k1, k2, p1, p2, k3]
 }
 
+/// The reported σ of [`params`]'s parameters, in its order.
+fn sigmas(s: &jointfree_scene::dataset::CameraSigma) -> [f64; 9] {
+    let [k1, k2, p1, p2, k3] = s.distortion;
+    [s.fx, s.fy, s.cx, s.cy, k1, k2, p1, p2, k3]
+}
+
 /// `jointfree calibrate DIR --camera FILE --truth --json`: (A_i, B_i) error RMS, m.
 fn calibrate(dir: &Path, camera: &Path) -> (f64, f64) {
     let out = bin().arg("calibrate").arg(dir).arg("--camera").arg(camera).args(["--truth", "--json", "--out"]).arg(dir.join("calib.toml")).output().expect("runs");
@@ -170,7 +176,7 @@ fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON document");
         let c = CameraCalibration::load(&out_file).expect("camera.toml in the contract");
         let s = c.sigma.expect("camera_sigma");
-        let sigma = [s.fx, s.fy, s.cx, s.cy, s.distortion[0], s.distortion[1], s.distortion[2], s.distortion[3], s.distortion[4]];
+        let sigma = sigmas(&s);
         let (got, want) = (params(&c.camera), params(&truth));
         assert_eq!(v["camera"]["fx"].as_f64(), Some(c.camera.fx), "the JSON says what camera.toml says");
         assert_eq!(v["images_used"].as_u64(), Some(64));
@@ -399,7 +405,7 @@ fn foreign_b_camera_from_its_own_images() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let c = CameraCalibration::load(&out_file).expect("camera.toml");
     let s = c.sigma.expect("sigma");
-    let sigma = [s.fx, s.fy, s.cx, s.cy, s.distortion[0], s.distortion[1], s.distortion[2], s.distortion[3], s.distortion[4]];
+    let sigma = sigmas(&s);
     let (got, want) = (params(&c.camera), params(&truth));
     let z: Vec<f64> = (0..8).map(|k| (got[k] - want[k]) / sigma[k]).collect();
     for k in 0..9 {
@@ -465,7 +471,7 @@ fn foreign_b_camera_redrawn(draw: u64, samples: usize) -> ([f64; 9], [f64; 9]) {
     let s = c.sigma.expect("sigma");
     let (got, want) = (params(&c.camera), params(&camera));
     let _ = std::fs::remove_dir_all(&dir);
-    (std::array::from_fn(|k| got[k] - want[k]), [s.fx, s.fy, s.cx, s.cy, s.distortion[0], s.distortion[1], s.distortion[2], s.distortion[3], s.distortion[4]])
+    (std::array::from_fn(|k| got[k] - want[k]), sigmas(&s))
 }
 
 /// foreign-b's formation redrawn from its truth (tests/common: the same

@@ -222,8 +222,9 @@ pub fn to_image(ideal: &[f32], width: u32, height: u32, params: &SyntheticParams
 /// renderer draws it: each pixel the mean of `samples` x `samples` point
 /// samples at its cells' centres (each back-projected through the lens to
 /// the pattern plane, inside a disc or not), then a Gaussian of
-/// `blur_sigma` px on the pixel grid, separable, 2⌈3σ⌉ + 1 taps (the
-/// border that wide left unblurred). Another program's image formation
+/// `blur_sigma` px on the pixel grid, separable, with the renderer's taps
+/// (`jointfree_scene::scenario::blur_taps`: 2⌈3σ⌉ + 1; the border that
+/// wide left unblurred). Another program's image formation
 /// (shared/data/foreign-b's renderer: 6 x 6 samples, σ 0.6), not this
 /// crate's exact-area one: with few samples each edge pixel carries a
 /// sampling error that no estimator can tell from the dot's position; with
@@ -270,13 +271,12 @@ pub fn point_sampled(camera: &Camera, pattern: &Pattern, camera_from_pattern: &I
             }
         }
     }
-    if blur_sigma.is_nan() || blur_sigma <= 0.0 {
+    // The renderer's taps: 3σ rounded up each side, one without blur.
+    let taps = jointfree_scene::scenario::blur_taps(blur_sigma);
+    let r = taps.len() / 2;
+    if r == 0 {
         return cov;
     }
-    let r = (3.0 * blur_sigma).ceil() as usize;
-    let taps: Vec<f64> = (0..=2 * r).map(|k| (-0.5 * ((k as f64 - r as f64) / blur_sigma).powi(2)).exp()).collect();
-    let sum: f64 = taps.iter().sum();
-    let taps: Vec<f64> = taps.iter().map(|t| t / sum).collect();
     let blur = |src: &[f64], dx: usize, dy: usize| -> Vec<f64> {
         let mut out = src.to_vec();
         for y in r..h.saturating_sub(r) {
