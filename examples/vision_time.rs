@@ -4,6 +4,8 @@
 //! e.g. under `perf record`. Prints the median per frame; asserts nothing.
 //! `VT_SHARP=1`: through an ideal lens; `VT_WIDE=1`: the bench's 30-dot
 //! pattern through a 1600x1200 camera (`Scenario::with_30_dots`).
+//! `VT_DIGEST=1`: also prints a hash of every pose's bits, to check that a
+//! change meant to be only faster leaves every result as it was.
 // A measurement script on our own renders: a failure is the answer.
 #![allow(clippy::unwrap_used)]
 
@@ -40,6 +42,7 @@ fn main() {
     let params = VisionParams::default();
     let mut times = Vec::new();
     let mut err = 0.0f64;
+    let mut digest = std::collections::hash_map::DefaultHasher::new();
     for _ in 0..passes {
         let mut tracker = Tracker::new(camera, pattern.clone(), params.clone());
         for (img, t) in images.iter().zip(&truth) {
@@ -49,6 +52,8 @@ fn main() {
             if mode == "detect" || e.mode == PoseSource::Tracking {
                 times.push(dt);
                 err = err.max(pose_distance(&e.camera_from_pattern, t).0);
+                let v = log_pose(&e.camera_from_pattern);
+                std::hash::Hash::hash(&v.iter().chain(e.covariance.iter()).copied().chain(e.dots.iter().flat_map(|d| [d.centroid.x, d.centroid.y])).map(f64::to_bits).collect::<Vec<u64>>(), &mut digest);
             }
         }
     }
@@ -65,4 +70,7 @@ fn main() {
         print!("30 dots at 1600x1200: ");
     }
     println!("{mode}{}: median {:.3} ms a frame over {} frames; worst translation error {:.2} µm", if sharp { " (ideal lens)" } else { "" }, times[times.len() / 2], times.len(), err * 1e6);
+    if std::env::var("VT_DIGEST").is_ok() {
+        println!("digest of every pose and covariance: {:016x}", std::hash::Hasher::finish(&digest));
+    }
 }

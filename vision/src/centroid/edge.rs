@@ -470,6 +470,8 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         Some(_) => cov_held[idx][0] = 1.0,
         None => cov_img[idx][0] = 1.0,
     };
+    // One row's distances inside the start's edge and unit normals.
+    let (mut geo_d, mut geo_nx, mut geo_ny) = (vec![0.0f64; nw], vec![0.0f64; nw], vec![0.0f64; nw]);
     for yy in 0..nh {
         let y = y0 + yy as i64;
         let dy = y as f64 - c0.y;
@@ -480,24 +482,40 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
         }
         let inner = if s_lo > 0.0 { span(&inv, c0.x, dy, s_lo) } else { None };
         let (ia, ib) = inner.map(|(i0, i1)| (ifloor(i0) + 1 - x0, iceil(i1) - 1 - x0)).unwrap_or((1, 0));
-        for xx in xa..=xb as usize {
+        // The row's distances and normals first, off the inner span, in
+        // loops the compiler vectorises: their square roots and division,
+        // one pixel after another, were a quarter of this set-up.
+        let xb = xb as usize;
+        let segs = if ia <= ib { [(xa as i64, (ia - 1).min(xb as i64)), ((ib + 1).max(xa as i64), xb as i64)] } else { [(xa as i64, xb as i64), (1, 0)] };
+        for (a, b) in segs {
+            if b < a {
+                continue;
+            }
+            let (lo, hi) = ((a as usize) - xa, (b as usize) - xa + 1);
+            let cols = geo_d[lo..hi].iter_mut().zip(&mut geo_nx[lo..hi]).zip(&mut geo_ny[lo..hi]);
+            for (((d, nx), ny), x) in cols.zip((x0 + a) as i32..) {
+                let dx = x as f64 - c0.x;
+                let (gx, gy) = (inv[(0, 0)] * dx + inv[(0, 1)] * dy, inv[(1, 0)] * dx + inv[(1, 1)] * dy);
+                let gn = (gx * gx + gy * gy).sqrt();
+                let inv_gn = 1.0 / gn;
+                let sm = (dx * gx + dy * gy).max(0.0).sqrt();
+                // (gn = 0 or NaN: wholly inside, as the centre is.)
+                *d = if gn > 0.0 { sm * (sm - 2.0) * inv_gn } else { -1e3 };
+                (*nx, *ny) = (gx * inv_gn, gy * inv_gn);
+            }
+        }
+        for xx in xa..=xb {
             let idx = yy * nw + xx;
             if (xx as i64) >= ia && (xx as i64) <= ib {
                 set_inside(idx);
                 continue;
             }
             let x = x0 + xx as i64;
-            let dx = x as f64 - c0.x;
-            let (gx, gy) = (inv[(0, 0)] * dx + inv[(0, 1)] * dy, inv[(1, 0)] * dx + inv[(1, 1)] * dy);
-            let gn = (gx * gx + gy * gy).sqrt();
-            let inv_gn = 1.0 / gn;
-            let sm = (dx * gx + dy * gy).max(0.0).sqrt();
-            let dist = if gn > 0.0 { sm * (sm - 2.0) * inv_gn } else { -1e3 };
+            let dist = geo_d[xx - xa];
             if dist < -band {
                 set_inside(idx);
-            } else if dist <= band && gn > 0.0 {
-                let (nx, ny) = (gx * inv_gn, gy * inv_gn);
-                band_px.push((idx, -dist, nx, ny, 0, 0.0));
+            } else if dist <= band {
+                band_px.push((idx, -dist, geo_nx[xx - xa], geo_ny[xx - xa], 0, 0.0));
             }
             if dist.abs() <= reach && yy > 0 && yy + 1 < nh && xx > 0 && xx + 1 < nw {
                 let bgv = levels.plate(x as f64, y as f64);
