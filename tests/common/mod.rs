@@ -32,13 +32,42 @@ pub mod foreign_b {
     /// [`SAMPLES`], or many for the exact area): the same image for the
     /// same (k, draw) in every test that redraws the folder.
     pub fn redrawn_image(ds: &jointfree_scene::dataset::Dataset, camera_from_pattern: &nalgebra::Isometry3<f64>, k: usize, draw: u64, samples: usize) -> jointfree_scene::GrayImage {
-        let model = jointfree_vision::synthetic::point_sampled(&ds.camera, &ds.pattern, camera_from_pattern, samples, BLUR_SIGMA);
+        let model = noise_free(ds, camera_from_pattern, samples);
         let mut g = jointfree_vision::synthetic::Gaussian::new(draw * 10_000 + k as u64 + 11);
         let mut img = jointfree_scene::GrayImage::new(ds.camera.width, ds.camera.height, 255);
-        for (p, &c) in img.data.iter_mut().zip(&model) {
+        // (Off the model's pixels its coverage is 0, as the dense model's was there.)
+        let mut covered = model.iter().peekable();
+        for (i, p) in img.data.iter_mut().enumerate() {
+            let c = covered.next_if(|&&(j, _)| j as usize == i).map_or(0.0, |&(_, c)| c);
             *p = (PLATE_LEVEL + (DOT_LEVEL - PLATE_LEVEL) * c + NOISE_SIGMA * g.sample()).round().clamp(0.0, 255.0) as u16;
         }
         img
+    }
+
+    /// The noise-free coverage of foreign-b's pattern at a pose with
+    /// `samples` x `samples` point samples a pixel: (pixel index, coverage)
+    /// where it is not 0, in pixel order. Kept for the test binary's run:
+    /// its tests redraw each pose many times (20 folders in
+    /// tests/foreign_b.rs), and the model, dozens of back-projections an
+    /// edge pixel and a blur of the whole frame, was most of their time;
+    /// the pixels a dot reaches are a few per cent of the frame.
+    fn noise_free(ds: &jointfree_scene::dataset::Dataset, camera_from_pattern: &nalgebra::Isometry3<f64>, samples: usize) -> std::sync::Arc<Vec<(u32, f64)>> {
+        type Models = std::collections::HashMap<(usize, Vec<u64>), std::sync::Arc<Vec<(u32, f64)>>>;
+        static MODELS: std::sync::OnceLock<std::sync::Mutex<Models>> = std::sync::OnceLock::new();
+        // Keyed by the bits of the pose and the camera (the pattern is
+        // foreign-b's: no other folder is redrawn).
+        let (t, q, c) = (camera_from_pattern.translation.vector, camera_from_pattern.rotation.coords, &ds.camera);
+        let values = [t.x, t.y, t.z, q.x, q.y, q.z, q.w, c.fx, c.fy, c.cx, c.cy].into_iter().chain(c.distortion);
+        let key = (samples, values.map(f64::to_bits).chain([c.width as u64, c.height as u64]).collect());
+        let models = MODELS.get_or_init(Default::default);
+        if let Some(m) = models.lock().expect("no test panicked holding it").get(&key) {
+            return m.clone();
+        }
+        let dense = jointfree_vision::synthetic::point_sampled(&ds.camera, &ds.pattern, camera_from_pattern, samples, BLUR_SIGMA);
+        let sparse: Vec<(u32, f64)> = dense.iter().enumerate().filter(|(_, &c)| c != 0.0).map(|(i, &c)| (i as u32, c)).collect();
+        let m = std::sync::Arc::new(sparse);
+        models.lock().expect("no test panicked holding it").insert(key, m.clone());
+        m
     }
 
     impl Spread {
