@@ -163,7 +163,9 @@ fn dot_information<const P: usize>(
     let orient = area2.signum();
     let foot = Footprint::new(formation.psf);
     let reach = formation.psf.reach();
-    let mut grad: std::collections::HashMap<(i64, i64), SVector<f64, P>> = std::collections::HashMap::new();
+    // Ordered by pixel: a hash map's order changes with each process, and
+    // with it the information's last bits (1e-11 apart between runs).
+    let mut grad: std::collections::BTreeMap<(i64, i64), SVector<f64, P>> = std::collections::BTreeMap::new();
     for k in 0..n {
         let ((p, jp), (q, jq)) = (&pts[k], &pts[(k + 1) % n]);
         let d = q - p;

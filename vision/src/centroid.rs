@@ -31,6 +31,7 @@ pub use edge::FittedPsf;
 pub use illumination::{Illumination, PlateFit};
 #[cfg(any(test, feature = "test-fixtures"))]
 pub(crate) use edge::pixel_coverage;
+pub(crate) use ring::prefetch_row;
 use ring::{iceil, ifloor, Levels, RingWindow, Sums};
 
 /// How a dot's centroid is computed from its pixels.

@@ -134,9 +134,12 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
     // sixth of the detection.)
     let mut coarse: Vec<u32> = Vec::with_capacity(cw * ch);
     let row_off = d / 2;
+    let coarse_src = |cy: usize| &image.data[(cy * d + row_off) * w..(cy * d + row_off) * w + cw * d];
     for cy in 0..ch {
-        let row = &image.data[(cy * d + row_off) * w..(cy * d + row_off) * w + cw * d];
-        coarse_row(row, &mut coarse, d);
+        if cy + AHEAD < ch {
+            crate::centroid::prefetch_row(coarse_src(cy + AHEAD));
+        }
+        coarse_row(coarse_src(cy), &mut coarse, d);
     }
     let half = ((params.window_fraction * w as f64 / d as f64) / 2.0).max(3.0) as usize;
     let pol: i64 = match params.polarity {
@@ -300,6 +303,9 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
     diag.noise_sigma = sig.get(sig.len() / 2).copied().unwrap_or(0.0);
     Ok(Detection { dots: kept, diagnostics: diag })
 }
+
+/// Rows of the coarse image asked for before their turn.
+const AHEAD: usize = 4;
 
 /// One row of the coarse image: sums of `d` adjacent pixels (the common
 /// decimations unrolled: the generic loop was most of the detection's

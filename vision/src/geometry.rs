@@ -149,7 +149,8 @@ pub fn centroid_crb(camera: &Camera, camera_from_pattern: &Isometry3<f64>, dot: 
         area2 += p.x * q.y - q.x * p.y;
     }
     let orient = area2.signum();
-    let mut acc: std::collections::HashMap<(i64, i64), Vector2<f64>> = std::collections::HashMap::new();
+    // Ordered by pixel, so that the sum below is the same in every run.
+    let mut acc: std::collections::BTreeMap<(i64, i64), Vector2<f64>> = std::collections::BTreeMap::new();
     for k in 0..n {
         let (p, q) = (pts[k], pts[(k + 1) % n]);
         let d = q - p;

@@ -59,6 +59,15 @@ pub(crate) fn prefetch_window(data: &[u16], width: usize, centre: (f64, f64), ha
     }
 }
 
+/// Asks for a row's cache lines ahead of its reading (the coarse pass of
+/// detection reads one row in `d`, whose starts the hardware's stream
+/// prefetcher does not foresee). A hint, as [`prefetch_window`].
+pub(crate) fn prefetch_row(row: &[u16]) {
+    for p in row.iter().step_by(32) {
+        prefetch(p);
+    }
+}
+
 /// [`prefetch_window`]'s largest half-width, px: a 257 px square of u16 is
 /// 130 kB, of the order of a core's L2 cache; a larger request evicts
 /// what it fetched (a dot's window is 20-30 px at the default scenario).
