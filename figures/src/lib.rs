@@ -267,9 +267,44 @@ mod tests {
         assert!(!figure!("test.k", 0.5).at_least(1.0, "").within_bounds());
     }
 
+    /// The tests that record point `JOINTFREE_FIGURES` at a file of their
+    /// own while they run, one at a time: a workspace run that collects
+    /// the README's figures (scripts/report) gets none of theirs. The
+    /// variable is restored when the redirect drops, a panic included.
+    struct Redirect {
+        path: std::path::PathBuf,
+        before: Option<std::ffi::OsString>,
+        _one_at_a_time: std::sync::MutexGuard<'static, ()>,
+    }
+
+    static RECORDING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+    impl Redirect {
+        fn new(name: &str) -> Self {
+            // (A should_panic test poisons it; the redirect is still sound.)
+            let lock = RECORDING.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            let path = std::env::temp_dir().join(format!("jointfree-figures-{name}-{}.jsonl", std::process::id()));
+            let _ = std::fs::remove_file(&path);
+            let before = std::env::var_os("JOINTFREE_FIGURES");
+            std::env::set_var("JOINTFREE_FIGURES", &path);
+            Self { path, before, _one_at_a_time: lock }
+        }
+    }
+
+    impl Drop for Redirect {
+        fn drop(&mut self) {
+            match self.before.take() {
+                Some(v) => std::env::set_var("JOINTFREE_FIGURES", v),
+                None => std::env::remove_var("JOINTFREE_FIGURES"),
+            }
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
+
     #[test]
     #[should_panic(expected = "outside its bound <= 1")]
     fn check_fails_outside_the_bound() {
+        let _redirect = Redirect::new("check");
         figure!("test.k", 1.5).at_most(1.0, "goal").check();
     }
 
@@ -277,22 +312,14 @@ mod tests {
     /// each one outside its bound, not only the first.
     #[test]
     fn check_all_records_every_figure_then_names_every_violation() {
-        let path = std::env::temp_dir().join(format!("jointfree-figures-{}.jsonl", std::process::id()));
-        let _ = std::fs::remove_file(&path);
-        // This process's own variable, restored after; the lines are
-        // counted by key, since another test here may record meanwhile.
-        let before = std::env::var_os("JOINTFREE_FIGURES");
-        std::env::set_var("JOINTFREE_FIGURES", &path);
+        let redirect = Redirect::new("check-all");
         let figs = vec![figure!("test.a", 1.5).at_most(1.0, "goal"), figure!("test.b", 0.5).at_most(1.0, "goal"), figure!("test.c", 3.0).at_most(2.0, "goal")];
         let r = std::panic::catch_unwind(|| super::check_all(figs));
-        match before {
-            Some(v) => std::env::set_var("JOINTFREE_FIGURES", v),
-            None => std::env::remove_var("JOINTFREE_FIGURES"),
-        }
-        let text = std::fs::read_to_string(&path).expect("figures written");
-        let _ = std::fs::remove_file(&path);
-        let ours = text.lines().filter(|l| ["\"test.a\"", "\"test.b\"", "\"test.c\""].iter().any(|k| l.contains(k))).count();
-        assert_eq!(ours, 3, "{text}");
+        let text = std::fs::read_to_string(&redirect.path).expect("figures written");
+        drop(redirect);
+        // Only this test records meanwhile: exactly its three lines.
+        assert_eq!(text.lines().count(), 3, "{text}");
+        assert!(["\"test.a\"", "\"test.b\"", "\"test.c\""].iter().all(|k| text.contains(k)), "{text}");
         let msg = r.expect_err("two are outside").downcast::<String>().expect("a formatted message");
         assert!(msg.contains("test.a") && msg.contains("test.c") && !msg.contains("test.b"), "{msg}");
     }
