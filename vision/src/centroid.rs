@@ -503,6 +503,8 @@ fn coverage(win: &RingWindow<'_>, levels: &Levels, region: &Region, method: Cent
     let mut m = Sums::zero();
     let mut band_sums = Sums::zero();
     let mut band_clipped = 0usize;
+    // One segment's (coverage estimate, 2|∇s|, distance, band half-width) a pixel.
+    let mut scratch: Vec<[f64; 4]> = Vec::new();
     for y in win.y0..=win.y1 {
         let dy = y as f64 - cy;
         let Some((xo0, xo1)) = win.span(dy, s_reg_out) else { continue };
@@ -520,6 +522,54 @@ fn coverage(win: &RingWindow<'_>, levels: &Levels, region: &Region, method: Cent
             }
         }
         let segs = if ib >= ia { [(xa, ia - 1), (ib + 1, xb)] } else { [(xa, xb), (1, 0)] };
+        if band_like {
+            // Each segment's coverage estimates and edge distances first, in
+            // a loop the compiler vectorises (a square root and three
+            // divisions a pixel, most of a pass one pixel after another),
+            // then the classification and the sums, in the order they were.
+            let yf = y as f64;
+            for (a, b) in segs {
+                if b < a {
+                    continue;
+                }
+                let n = (b - a + 1) as usize;
+                if scratch.len() < n {
+                    scratch.resize(n, [0.0; 4]);
+                }
+                let (xs, vals) = (a as i32.., &row[a as usize..=b as usize]);
+                for ((out, x), &raw) in scratch[..n].iter_mut().zip(xs).zip(vals) {
+                    let (xf, v) = (x as f64, raw as f64);
+                    let dx = xf - cx;
+                    let bgv = levels.plate(xf, yf);
+                    let cov = pol * (v - bgv) / (pol * (levels.dot(xf, yf) - bgv)).max(1e-9);
+                    // First-order signed distance to the boundary.
+                    let gx = inv[(0, 0)] * dx + inv[(0, 1)] * dy;
+                    let gy = inv[(1, 0)] * dx + inv[(1, 1)] * dy;
+                    let g = 2.0 * (gx * gx + gy * gy).sqrt();
+                    let q = dx * gx + dy * gy;
+                    *out = [cov, g, (q - 4.0) / g, 0.5 * (gx.abs() + gy.abs()) * 2.0 / g + extra];
+                }
+                for (x, &[cov, g, d, half]) in (a..=b).zip(&scratch[..n]) {
+                    let dx = x as f64 - cx;
+                    // (g = 0: the centre pixel, wholly inside.)
+                    let c = if g <= 0.0 || d < -half {
+                        1.0
+                    } else if d > half {
+                        0.0
+                    } else {
+                        band_sums.add(1.0, dx, dy);
+                        if row[x as usize] == 0 || row[x as usize] >= max_value {
+                            band_clipped += 1;
+                        }
+                        cov.clamp(-0.5, 1.5)
+                    };
+                    if c != 0.0 {
+                        m.add(c, dx, dy);
+                    }
+                }
+            }
+            continue;
+        }
         for x in segs.into_iter().flat_map(|(a, b)| a..=b) {
             let dx = x as f64 - cx;
             let v = row[x as usize] as f64;

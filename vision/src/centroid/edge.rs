@@ -248,6 +248,7 @@ fn edge_extent_bins(win: &RingWindow<'_>, b_ax: f64, pol: f64, levels: &Levels, 
     let base = 0.7072;
     let mut sum = [0.0f64; BINS];
     let mut cnt = [0usize; BINS];
+    let mut scratch: Vec<[f64; 4]> = Vec::new();
     let bins = bins.min(BINS);
     // The region is in Mahalanobis radius and the bins in first-order
     // distance, which differ away from the edge: a partial pass reaches
@@ -266,25 +267,40 @@ fn edge_extent_bins(win: &RingWindow<'_>, b_ax: f64, pol: f64, levels: &Levels, 
         let xb = ifloor(xo1).min(w - 1);
         let (ia, ib) = inner.map(|(i0, i1)| (ifloor(i0) + 1, iceil(i1) - 1)).unwrap_or((1, 0));
         let segs = if ib >= ia { [(xa, ia - 1), (ib + 1, xb)] } else { [(xa, xb), (1, 0)] };
-        for x in segs.into_iter().flat_map(|(a, b)| a..=b) {
-            let dx = x as f64 - cx;
-            let gx = inv[(0, 0)] * dx + inv[(0, 1)] * dy;
-            let gy = inv[(1, 0)] * dx + inv[(1, 1)] * dy;
-            let g = 2.0 * (gx * gx + gy * gy).sqrt();
-            if g <= 0.0 {
+        let yf = y as f64;
+        for (a, b) in segs {
+            if b < a {
                 continue;
             }
-            let d = (dx * gx + dy * gy - 4.0) / g;
-            let half = (gx.abs() + gy.abs()) / g;
-            let q = (d.abs() - half) / STEP;
-            if !(q >= 0.0 && q < bins as f64) {
-                continue;
+            // Each pixel's (2|∇s|, distance, bin coordinate, coverage)
+            // first, in a loop the compiler vectorises (as in `coverage`),
+            // then the bins, in the order they were summed.
+            let n = (b - a + 1) as usize;
+            if scratch.len() < n {
+                scratch.resize(n, [0.0; 4]);
             }
-            let k = q as usize;
-            let bgv = levels.plate(x as f64, y as f64);
-            let c = pol * (data[(y * w + x) as usize] as f64 - bgv) / (pol * (levels.dot(x as f64, y as f64) - bgv)).max(1e-9);
-            sum[k] += if d > 0.0 { c } else { 1.0 - c };
-            cnt[k] += 1;
+            let row = &data[(y * w + a) as usize..=(y * w + b) as usize];
+            for ((out, x), &raw) in scratch[..n].iter_mut().zip(a as i32..).zip(row) {
+                let xf = x as f64;
+                let dx = xf - cx;
+                let gx = inv[(0, 0)] * dx + inv[(0, 1)] * dy;
+                let gy = inv[(1, 0)] * dx + inv[(1, 1)] * dy;
+                let g = 2.0 * (gx * gx + gy * gy).sqrt();
+                let d = (dx * gx + dy * gy - 4.0) / g;
+                let half = (gx.abs() + gy.abs()) / g;
+                let q = (d.abs() - half) / STEP;
+                let bgv = levels.plate(xf, yf);
+                let c = pol * (raw as f64 - bgv) / (pol * (levels.dot(xf, yf) - bgv)).max(1e-9);
+                *out = [g, d, q, c];
+            }
+            for &[g, d, q, c] in &scratch[..n] {
+                if g <= 0.0 || !(q >= 0.0 && q < bins as f64) {
+                    continue;
+                }
+                let k = q as usize;
+                sum[k] += if d > 0.0 { c } else { 1.0 - c };
+                cnt[k] += 1;
+            }
         }
     }
     (0..bins).find(|&k| cnt[k] >= 4 && sum[k] / (cnt[k] as f64) < 0.01).map(|k| k as f64 * STEP)
