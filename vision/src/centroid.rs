@@ -532,24 +532,17 @@ fn coverage(win: &RingWindow<'_>, levels: &Levels, region: &Region, method: Cent
                 if b < a {
                     continue;
                 }
-                let n = (b - a + 1) as usize;
-                if scratch.len() < n {
-                    scratch.resize(n, [0.0; 4]);
-                }
+                let seg = ring::segment_scratch(&mut scratch, a, b);
                 let (xs, vals) = (a as i32.., &row[a as usize..=b as usize]);
-                for ((out, x), &raw) in scratch[..n].iter_mut().zip(xs).zip(vals) {
-                    let (xf, v) = (x as f64, raw as f64);
+                for ((out, x), &raw) in seg.iter_mut().zip(xs).zip(vals) {
+                    let xf = x as f64;
                     let dx = xf - cx;
-                    let bgv = levels.plate(xf, yf);
-                    let cov = pol * (v - bgv) / (pol * (levels.dot(xf, yf) - bgv)).max(1e-9);
                     // First-order signed distance to the boundary.
-                    let gx = inv[(0, 0)] * dx + inv[(0, 1)] * dy;
-                    let gy = inv[(1, 0)] * dx + inv[(1, 1)] * dy;
-                    let g = 2.0 * (gx * gx + gy * gy).sqrt();
+                    let (gx, gy, g) = ring::edge_gradient(&inv, dx, dy);
                     let q = dx * gx + dy * gy;
-                    *out = [cov, g, (q - 4.0) / g, 0.5 * (gx.abs() + gy.abs()) * 2.0 / g + extra];
+                    *out = [levels.coverage(raw as f64, xf, yf, pol), g, (q - 4.0) / g, 0.5 * (gx.abs() + gy.abs()) * 2.0 / g + extra];
                 }
-                for (x, &[cov, g, d, half]) in (a..=b).zip(&scratch[..n]) {
+                for (x, &[cov, g, d, half]) in (a..=b).zip(seg.iter()) {
                     let dx = x as f64 - cx;
                     // (g = 0: the centre pixel, wholly inside.)
                     let c = if g <= 0.0 || d < -half {
@@ -570,47 +563,19 @@ fn coverage(win: &RingWindow<'_>, levels: &Levels, region: &Region, method: Cent
             }
             continue;
         }
+        // The other methods (the edge-band ones are measured above).
         for x in segs.into_iter().flat_map(|(a, b)| a..=b) {
             let dx = x as f64 - cx;
-            let v = row[x as usize] as f64;
-            let bgv = levels.plate(x as f64, y as f64);
-            let cov = pol * (v - bgv) / (pol * (levels.dot(x as f64, y as f64) - bgv)).max(1e-9);
-            let c = match method {
-                CentroidMethod::EdgeBand | CentroidMethod::EdgeModel => {
-                    // First-order signed distance to the boundary.
-                    let gx = inv[(0, 0)] * dx + inv[(0, 1)] * dy;
-                    let gy = inv[(1, 0)] * dx + inv[(1, 1)] * dy;
-                    let g = 2.0 * (gx * gx + gy * gy).sqrt();
-                    if g <= 0.0 {
-                        1.0
-                    } else {
-                        let q = dx * gx + dy * gy;
-                        let d = (q - 4.0) / g;
-                        let half = 0.5 * (gx.abs() + gy.abs()) * 2.0 / g + extra;
-                        if d < -half {
-                            1.0
-                        } else if d > half {
-                            0.0
-                        } else {
-                            band_sums.add(1.0, dx, dy);
-                            if row[x as usize] == 0 || row[x as usize] >= max_value {
-                                band_clipped += 1;
-                            }
-                            cov.clamp(-0.5, 1.5)
-                        }
-                    }
+            let cov = levels.coverage(row[x as usize] as f64, x as f64, y as f64, pol);
+            let c = if method == CentroidMethod::Binary {
+                if cov > 0.5 {
+                    1.0
+                } else {
+                    0.0
                 }
-                CentroidMethod::GreyWeighted => {
-                    band_sums.add(1.0, dx, dy);
-                    cov
-                }
-                CentroidMethod::Binary => {
-                    if cov > 0.5 {
-                        1.0
-                    } else {
-                        0.0
-                    }
-                }
+            } else {
+                band_sums.add(1.0, dx, dy);
+                cov
             };
             if c != 0.0 {
                 m.add(c, dx, dy);

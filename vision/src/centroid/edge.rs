@@ -6,7 +6,7 @@
 use jointfree_scene::GrayImage;
 use nalgebra::{Matrix2, Matrix4, Matrix6, Point2, Vector4, Vector6};
 
-use super::ring::{iceil, ifloor, span, Levels, RingWindow};
+use super::ring::{edge_gradient, iceil, ifloor, segment_scratch, span, Levels, RingWindow};
 use super::Ellipse;
 
 
@@ -275,25 +275,18 @@ fn edge_extent_bins(win: &RingWindow<'_>, b_ax: f64, pol: f64, levels: &Levels, 
             // Each pixel's (2|∇s|, distance, bin coordinate, coverage)
             // first, in a loop the compiler vectorises (as in `coverage`),
             // then the bins, in the order they were summed.
-            let n = (b - a + 1) as usize;
-            if scratch.len() < n {
-                scratch.resize(n, [0.0; 4]);
-            }
+            let seg = segment_scratch(&mut scratch, a, b);
             let row = &data[(y * w + a) as usize..=(y * w + b) as usize];
-            for ((out, x), &raw) in scratch[..n].iter_mut().zip(a as i32..).zip(row) {
+            for ((out, x), &raw) in seg.iter_mut().zip(a as i32..).zip(row) {
                 let xf = x as f64;
                 let dx = xf - cx;
-                let gx = inv[(0, 0)] * dx + inv[(0, 1)] * dy;
-                let gy = inv[(1, 0)] * dx + inv[(1, 1)] * dy;
-                let g = 2.0 * (gx * gx + gy * gy).sqrt();
+                let (gx, gy, g) = edge_gradient(inv, dx, dy);
                 let d = (dx * gx + dy * gy - 4.0) / g;
                 let half = (gx.abs() + gy.abs()) / g;
                 let q = (d.abs() - half) / STEP;
-                let bgv = levels.plate(xf, yf);
-                let c = pol * (raw as f64 - bgv) / (pol * (levels.dot(xf, yf) - bgv)).max(1e-9);
-                *out = [g, d, q, c];
+                *out = [g, d, q, levels.coverage(raw as f64, xf, yf, pol)];
             }
-            for &[g, d, q, c] in &scratch[..n] {
+            for &[g, d, q, c] in seg.iter() {
                 if g <= 0.0 || !(q >= 0.0 && q < bins as f64) {
                     continue;
                 }

@@ -88,6 +88,25 @@ fn prefetch(p: &u16) {
     let _ = p;
 }
 
+/// The Mahalanobis form's gradient halves (gx, gy) = M⁻¹ (dx, dy) and
+/// 2 |(gx, gy)|: the first-order distance to the boundary divides by it.
+#[inline]
+pub(super) fn edge_gradient(inv: &Matrix2<f64>, dx: f64, dy: f64) -> (f64, f64, f64) {
+    let gx = inv[(0, 0)] * dx + inv[(0, 1)] * dy;
+    let gy = inv[(1, 0)] * dx + inv[(1, 1)] * dy;
+    (gx, gy, 2.0 * (gx * gx + gy * gy).sqrt())
+}
+
+/// A row segment's scratch, one entry a pixel of a..=b, grown as needed
+/// (the per-pixel loops that the compiler vectorises write it first).
+pub(super) fn segment_scratch(buf: &mut Vec<[f64; 4]>, a: i64, b: i64) -> &mut [[f64; 4]] {
+    let n = (b - a + 1).max(0) as usize;
+    if buf.len() < n {
+        buf.resize(n, [0.0; 4]);
+    }
+    &mut buf[..n]
+}
+
 /// Integer x range of a row where the Mahalanobis radius (relative to the
 /// boundary) is at most `s`.
 #[inline]
@@ -415,6 +434,14 @@ impl Levels {
     #[inline]
     pub fn dot(&self, x: f64, y: f64) -> f64 {
         self.fg + self.fg_grad.0 * (x - self.origin.x) + self.fg_grad.1 * (y - self.origin.y)
+    }
+
+    /// Grey level `v` at (x, y) as a coverage: 0 on the plate, 1 on the dot
+    /// (`pol` the dot's sign against the plate).
+    #[inline]
+    pub fn coverage(&self, v: f64, x: f64, y: f64, pol: f64) -> f64 {
+        let bgv = self.plate(x, y);
+        pol * (v - bgv) / (pol * (self.dot(x, y) - bgv)).max(1e-9)
     }
 
     /// Fits the plate plane to the ring between the radii `s_ring_in` and
