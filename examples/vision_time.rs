@@ -4,8 +4,9 @@
 //! e.g. under `perf record`. Prints the median per frame; asserts nothing.
 //! `VT_SHARP=1`: through an ideal lens; `VT_WIDE=1`: the bench's 30-dot
 //! pattern through a 1600x1200 camera (`Scenario::with_30_dots`).
-//! `VT_DIGEST=1`: also prints a hash of every pose's bits, to check that a
-//! change meant to be only faster leaves every result as it was.
+//! `VT_DIGEST=1`: also prints a hash of the bits of every pose, covariance
+//! and dot centroid, to check that a change meant to be only faster leaves
+//! every result as it was.
 // A measurement script on our own renders: a failure is the answer.
 #![allow(clippy::unwrap_used)]
 
@@ -71,6 +72,6 @@ fn main() {
     }
     println!("{mode}{}: median {:.3} ms a frame over {} frames; worst translation error {:.2} µm", if sharp { " (ideal lens)" } else { "" }, times[times.len() / 2], times.len(), err * 1e6);
     if std::env::var("VT_DIGEST").is_ok() {
-        println!("digest of every pose and covariance: {:016x}", std::hash::Hasher::finish(&digest));
+        println!("digest of every pose, covariance and centroid: {:016x}", std::hash::Hasher::finish(&digest));
     }
 }
