@@ -586,28 +586,38 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     // The held fit's pixel weights (see `held_eval`), set at its first evaluation.
     let mut weights = vec![0.0f64; if held.is_some() { obs.len() } else { 0 }];
     let mut weights_set = false;
+    // The closed form's pixels of a step (not needed with a held σ's table).
+    let mut closed = ClosedForm::with_capacity(if table.is_some() { 0 } else { band_px.len() });
     // Cost, JᵀWJ and JᵀWr at θ.
     let mut eval = |theta: &Vector6<f64>| -> (f64, Matrix6<f64>, Vector6<f64>) {
         let (ox, oy, off, sg, wt, gain) = (theta[0], theta[1], theta[2], sigma_of(theta), theta[4], theta[5]);
         if held.is_some() {
             let view = HeldView { band_px: &band_px, h_idx: &h_idx, obs: &obs, nw, tab: table.as_deref(), sigma: sg, var: (var_plate, var_dot) };
-            let out = held_eval(theta, &view, &mut cov_held, horiz_held, &mut weights, weights_set);
+            let out = held_eval(theta, &view, &mut cov_held, horiz_held, &mut weights, weights_set, &mut closed);
             weights_set = true;
             return out;
         }
-        // The free fit: σ changes every step, so the closed form (no table).
+        // The free fit: σ changes every step, so the closed form (no table),
+        // gathered and evaluated in one vectorised loop.
         let flat = 0.72 + 4.0 * sg;
-        for &(idx, t0, nx, ny, _, _) in &band_px {
+        closed.clear();
+        for (k, &(idx, t0, nx, ny, _, _)) in band_px.iter().enumerate() {
             let t = off + t0 + nx * ox + ny * oy;
-            cov_img[idx] = if t > flat {
-                [1.0, 0.0, 0.0, 0.0, 0.0]
+            if t > flat {
+                cov_img[idx] = [1.0, 0.0, 0.0, 0.0, 0.0];
             } else if t < -flat {
-                [0.0; 5]
-            } else {
+                cov_img[idx] = [0.0; 5];
+            } else if !closed.push(k, t, nx, ny) {
                 let (f, ft, fs) = blurred_coverage_fast(t, nx.abs(), ny.abs(), sg);
-                // Moving the centre by δ moves the edge by n·δ towards the pixel.
-                [f, ft * nx, ft * ny, ft, fs]
-            };
+                cov_img[idx] = [f, ft * nx, ft * ny, ft, fs];
+            }
+        }
+        closed.evaluate(sg);
+        for (i, &k) in closed.px.iter().enumerate() {
+            let (idx, _, nx, ny, _, _) = band_px[k];
+            let (f, ft, fs) = (closed.f[i], closed.ft[i], closed.fs[i]);
+            // Moving the centre by δ moves the edge by n·δ towards the pixel.
+            cov_img[idx] = [f, ft * nx, ft * ny, ft, fs];
         }
         // Along x: the taps (w, 1 - 2w, w) on every channel, and (1, -2, 1) on the coverage.
         let tap_c = 1.0 - 2.0 * wt;
@@ -796,25 +806,32 @@ struct HeldView<'a> {
 /// false: computed here): with the PSF held the centre moves by
 /// thousandths of a pixel, so each pixel's noise stays that model's (and
 /// the steps' costs stay comparable), which spares a division a pixel.
-fn held_eval(theta: &Vector6<f64>, v: &HeldView<'_>, cov: &mut [[f64; 4]], horiz: &mut [[f64; 4]], weights: &mut [f64], weights_set: bool) -> (f64, Matrix6<f64>, Vector6<f64>) {
+fn held_eval(theta: &Vector6<f64>, v: &HeldView<'_>, cov: &mut [[f64; 4]], horiz: &mut [[f64; 4]], weights: &mut [f64], weights_set: bool, closed: &mut ClosedForm) -> (f64, Matrix6<f64>, Vector6<f64>) {
     let (ox, oy, off, sg, wt, gain) = (theta[0], theta[1], theta[2], v.sigma, theta[4], theta[5]);
     let flat = 0.72 + 4.0 * sg;
-    for &(idx, t0, nx, ny, qj, qw) in v.band_px {
+    closed.clear();
+    for (k, &(idx, t0, nx, ny, qj, qw)) in v.band_px.iter().enumerate() {
         let t = off + t0 + nx * ox + ny * oy;
-        cov[idx] = if t > flat {
-            [1.0, 0.0, 0.0, 0.0]
+        if t > flat {
+            cov[idx] = [1.0, 0.0, 0.0, 0.0];
         } else if t < -flat {
-            [0.0; 4]
-        } else {
-            let (f, ft) = match v.tab {
-                Some(tb) => tb.eval_value_slope(t, qj, qw),
-                None => {
-                    let (f, ft, _) = blurred_coverage_fast(t, nx.abs(), ny.abs(), sg);
-                    (f, ft)
-                }
-            };
-            [f, ft * nx, ft * ny, ft]
-        };
+            cov[idx] = [0.0; 4];
+        } else if let Some(tb) = v.tab {
+            let (f, ft) = tb.eval_value_slope(t, qj, qw);
+            cov[idx] = [f, ft * nx, ft * ny, ft];
+        } else if !closed.push(k, t, nx, ny) {
+            let (f, ft, _) = blurred_coverage_fast(t, nx.abs(), ny.abs(), sg);
+            cov[idx] = [f, ft * nx, ft * ny, ft];
+        }
+    }
+    // Without a table: the closed form's pixels in one vectorised loop.
+    if !closed.px.is_empty() {
+        closed.evaluate(sg);
+        for (i, &k) in closed.px.iter().enumerate() {
+            let (idx, _, nx, ny, _, _) = v.band_px[k];
+            let ft = closed.ft[i];
+            cov[idx] = [closed.f[i], ft * nx, ft * ny, ft];
+        }
     }
     let tap_c = 1.0 - 2.0 * wt;
     for &idx in v.h_idx {
@@ -874,44 +891,158 @@ fn inverse_information(jtj: &Matrix6<f64>) -> Option<Matrix6<f64>> {
     Some(e.eigenvectors * Matrix6::from_diagonal(&inv) * e.eigenvectors.transpose())
 }
 
+/// e^x for x ≤ 0 (the fit's x = -z²/2 lies in [-21.2, 0]; within 2 ulp
+/// of libm's down to -708, below which e^x leaves the normal numbers),
+/// without libm's call, so that the loops over a dot's pixels that
+/// evaluate [`blurred_coverage_fast`] vectorise: x = n ln 2 + r with
+/// |r| ≤ ln 2 / 2 (Cody-Waite's two-part ln 2), e^r by its Taylor
+/// polynomial to r¹³ (truncation below 5e-18), 2^n from n's bits.
+#[inline(always)]
+fn exp_nonpositive(x: f64) -> f64 {
+    // 1.5 2^52: adding it rounds to an integer, left in the low bits.
+    const ROUND: f64 = 6_755_399_441_055_744.0;
+    const LN2_HI: f64 = 0.693_147_180_369_123_8;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    let x = x.max(-745.0);
+    let k = x * std::f64::consts::LOG2_E + ROUND;
+    let n = k - ROUND;
+    let r = (x - n * LN2_HI) - n * LN2_LO;
+    // Horner from r¹³/13! down.
+    const C: [f64; 14] = [
+        1.0,
+        1.0,
+        0.5,
+        1.0 / 6.0,
+        1.0 / 24.0,
+        1.0 / 120.0,
+        1.0 / 720.0,
+        1.0 / 5040.0,
+        1.0 / 40320.0,
+        1.0 / 362_880.0,
+        1.0 / 3_628_800.0,
+        1.0 / 39_916_800.0,
+        1.0 / 479_001_600.0,
+        1.0 / 6_227_020_800.0,
+    ];
+    let mut p = C[13];
+    for &c in C[..13].iter().rev() {
+        p = p * r + c;
+    }
+    // 2^n for n in [-1075, 0]: through two factors, each a normal number.
+    let ni = k.to_bits() as i64 - ROUND.to_bits() as i64;
+    let half = ni >> 1;
+    let (s1, s2) = (f64::from_bits(((half + 1023) << 52) as u64), f64::from_bits(((ni - half + 1023) << 52) as u64));
+    p * s1 * s2
+}
+
 /// Φ(z) and φ(z) from one exponential (Abramowitz & Stegun 7.1.26: |error
-/// of Φ| < 8e-8, far below a grey level of any contrast).
-#[inline]
+/// of Φ| < 8e-8, far below a grey level of any contrast). Without a
+/// branch, so that it vectorises in a loop over pixels.
+#[inline(always)]
 fn normal_cdf_pdf(z: f64) -> (f64, f64) {
     // Beyond 6.5σ: Φ within 4e-11 of 0 or 1, φ below 2e-10.
-    if z.abs() > 6.5 {
-        return (if z > 0.0 { 1.0 } else { 0.0 }, 0.0);
-    }
-    let x = z.abs() * std::f64::consts::FRAC_1_SQRT_2;
+    let x = z.abs().min(6.5) * std::f64::consts::FRAC_1_SQRT_2;
     let t = 1.0 / (1.0 + 0.327_591_1 * x);
     let poly = t * (0.254_829_592 + t * (-0.284_496_736 + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
-    let e = (-x * x).exp();
+    let e = exp_nonpositive(-x * x);
     let tail = 0.5 * poly * e;
-    (if z >= 0.0 { 1.0 - tail } else { tail }, e * 0.398_942_280_401_432_7)
+    let far = z.abs() > 6.5;
+    let c = if z >= 0.0 { 1.0 - tail } else { tail };
+    (if far { if z > 0.0 { 1.0 } else { 0.0 } } else { c }, if far { 0.0 } else { e * 0.398_942_280_401_432_7 })
 }
+
+/// Below this smaller normal component the pixel box's projection is one
+/// uniform (the general form divides by it).
+const ONE_UNIFORM: f64 = 1e-4;
 
 /// [`blurred_coverage`] with [`normal_cdf_pdf`]: what the fit evaluates.
 #[inline]
 pub(crate) fn blurred_coverage_fast(t: f64, a: f64, b: f64, sigma: f64) -> (f64, f64, f64) {
     let (a, b) = if a >= b { (a, b) } else { (b, a) };
     let inv_s = 1.0 / sigma;
-    if b < 1e-4 {
+    if b < ONE_UNIFORM {
         let (zp, zm) = ((t + 0.5 * a) * inv_s, (t - 0.5 * a) * inv_s);
         let ((cp, pp), (cm, pm)) = (normal_cdf_pdf(zp), normal_cdf_pdf(zm));
         let f = sigma * ((zp * cp + pp) - (zm * cm + pm)) / a;
         return (f, (cp - cm) / a, (pp - pm) / a);
     }
+    blurred_coverage_general(t, a, b, sigma, inv_s)
+}
+
+/// [`blurred_coverage_fast`]'s four-term form, a ≥ b ≥ [`ONE_UNIFORM`].
+#[inline(always)]
+fn blurred_coverage_general(t: f64, a: f64, b: f64, sigma: f64, inv_s: f64) -> (f64, f64, f64) {
     let (al, be) = (0.5 * (a + b), 0.5 * (a - b));
-    let (mut f, mut ft, mut fs) = (0.0, 0.0, 0.0);
-    for (off, sign) in [(al, 1.0), (be, -1.0), (-be, -1.0), (-al, 1.0)] {
+    // The four corners of the box's projection, summed in this order
+    // (written out: a loop over them kept the pixels' loop from vectorising).
+    let term = |off: f64, sign: f64| {
         let z = (t + off) * inv_s;
         let (c, p) = normal_cdf_pdf(z);
-        f += sign * 0.5 * ((z * z + 1.0) * c + z * p);
-        ft += sign * (z * c + p);
-        fs += sign * c;
-    }
+        (sign * 0.5 * ((z * z + 1.0) * c + z * p), sign * (z * c + p), sign * c)
+    };
+    let (t1, t2, t3, t4) = (term(al, 1.0), term(be, -1.0), term(-be, -1.0), term(-al, 1.0));
+    let f = 0.0 + t1.0 + t2.0 + t3.0 + t4.0;
+    let ft = 0.0 + t1.1 + t2.1 + t3.1 + t4.1;
+    let fs = 0.0 + t1.2 + t2.2 + t3.2 + t4.2;
     let k = 1.0 / (a * b);
     (f * sigma * sigma * k, ft * sigma * k, fs * sigma * k)
+}
+
+/// The band pixels whose profile a step evaluates in closed form, gathered
+/// so that the closed form runs in one loop the compiler vectorises (four
+/// pixels at a time with AVX2): which band pixel, its t, its normal's
+/// larger and smaller absolute component, and the results (f, ∂f/∂t,
+/// ∂f/∂σ). Each pixel's figures are [`blurred_coverage_fast`]'s to the bit.
+#[derive(Default)]
+struct ClosedForm {
+    px: Vec<usize>,
+    t: Vec<f64>,
+    a: Vec<f64>,
+    b: Vec<f64>,
+    f: Vec<f64>,
+    ft: Vec<f64>,
+    fs: Vec<f64>,
+}
+
+impl ClosedForm {
+    fn with_capacity(n: usize) -> Self {
+        let v = || Vec::with_capacity(n);
+        Self { px: Vec::with_capacity(n), t: v(), a: v(), b: v(), f: v(), ft: v(), fs: v() }
+    }
+    fn clear(&mut self) {
+        for v in [&mut self.t, &mut self.a, &mut self.b] {
+            v.clear();
+        }
+        self.px.clear();
+    }
+    /// Band pixel `k` at `t`, normal (nx, ny) (its one-uniform case, rare,
+    /// left to the caller: `false`).
+    #[inline]
+    fn push(&mut self, k: usize, t: f64, nx: f64, ny: f64) -> bool {
+        let (ax, ay) = (nx.abs(), ny.abs());
+        let (a, b) = if ax >= ay { (ax, ay) } else { (ay, ax) };
+        if b < ONE_UNIFORM {
+            return false;
+        }
+        self.px.push(k);
+        self.t.push(t);
+        self.a.push(a);
+        self.b.push(b);
+        true
+    }
+    /// Evaluates every pixel pushed at σ.
+    fn evaluate(&mut self, sigma: f64) {
+        let n = self.t.len();
+        let inv_s = 1.0 / sigma;
+        for v in [&mut self.f, &mut self.ft, &mut self.fs] {
+            v.resize(n, 0.0);
+        }
+        let (f, ft, fs) = (&mut self.f[..n], &mut self.ft[..n], &mut self.fs[..n]);
+        let (t, a, b) = (&self.t[..n], &self.a[..n], &self.b[..n]);
+        for i in 0..n {
+            (f[i], ft[i], fs[i]) = blurred_coverage_general(t[i], a[i], b[i], sigma, inv_s);
+        }
+    }
 }
 
 /// [`blurred_coverage_fast`] tabulated for one held σ: what the fit
@@ -1097,6 +1228,46 @@ fn profile_table(sigma: f64) -> std::rc::Rc<ProfileTable> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The exponential the closed form uses, against libm's over the fit's
+    /// range and beyond (to -700; below -708 e^x leaves the normal numbers).
+    /// Mutation: the Taylor polynomial stopped at r¹¹ is off by 40 ulp: fails.
+    #[test]
+    fn the_closed_form_s_exponential_is_libm_s_to_2_ulp() {
+        let mut worst = 0.0f64;
+        for k in 0..200_000 {
+            let x = -21.2 * (k as f64 * 0.618_033_988_75).fract() - if k % 10 == 0 { 680.0 * (k as f64 * 0.414_213_562_37).fract() } else { 0.0 };
+            let (got, want) = (exp_nonpositive(x), x.exp());
+            worst = worst.max(((got - want) / want).abs() / f64::EPSILON);
+        }
+        assert!(worst <= 2.0, "e^x off by {worst:.2} ulp");
+        assert_eq!(exp_nonpositive(0.0), 1.0);
+    }
+
+    /// The gathered, vectorised closed form gives each pixel exactly what
+    /// the scalar one does (the fit takes the scalar for the one-uniform
+    /// case). Mutation: `push` keeping (|nx|, |ny|) unordered: fails.
+    #[test]
+    fn the_vectorised_closed_form_is_the_scalar_one_to_the_bit() {
+        for s in [0.05, 0.16, 0.7, 1.5] {
+            let mut cf = ClosedForm::with_capacity(0);
+            let mut want = Vec::new();
+            for k in 0..1001 {
+                let t = (0.72 + 4.0 * s) * (2.0 * (k as f64 * 0.618_033_988_75).fract() - 1.0);
+                let ang = std::f64::consts::TAU * (k as f64 * 0.414_213_562_37).fract();
+                let (nx, ny) = (ang.cos(), ang.sin());
+                if cf.push(k, t, nx, ny) {
+                    want.push(blurred_coverage_fast(t, nx.abs(), ny.abs(), s));
+                }
+            }
+            assert!(want.len() > 990, "{} of 1001 in the general form", want.len());
+            cf.evaluate(s);
+            for (i, w) in want.iter().enumerate() {
+                let got = (cf.f[i], cf.ft[i], cf.fs[i]);
+                assert!(got.0.to_bits() == w.0.to_bits() && got.1.to_bits() == w.1.to_bits() && got.2.to_bits() == w.2.to_bits(), "σ {s}, pixel {i}: {got:?} vs {w:?}");
+            }
+        }
+    }
 
     /// Against a direct sum: the pixel split into 400 x 400 cells, each
     /// covered by the Gaussian-blurred half-plane (Φ of its distance).
