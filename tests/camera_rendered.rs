@@ -157,7 +157,7 @@ fn centroids(ds: &Dataset, camera: &Camera) -> (Vec<Vec<(usize, nalgebra::Point2
 fn camera_from_rendered_images_within_its_sigma_and_beside_opencv() {
     const DRAWS: u64 = 16;
     // Which 16 draws (`JOINTFREE_SEED`): run 0 renders with seeds 100-115.
-    let run: u64 = std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    let run: u64 = jointfree_figures::noise_draw();
     let mut z2 = [0.0; 9];
     // The reported σ of fx, squared, over the draws: what an honest σ
     // bounds fx's error RMS by.
@@ -491,7 +491,7 @@ fn foreign_b_camera_redrawn(draw: u64, samples: usize) -> ([f64; 9], [f64; 9]) {
 /// z 2.36, p2 1.79), tests/common's `CX_6X6`. ~100 s.
 #[test]
 fn foreign_b_camera_redrawn_from_its_truth_holds_its_sigma_with_the_exact_pixel_area() {
-    let run: u64 = std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    let run: u64 = jointfree_figures::noise_draw();
     let k = CAMERA_REDRAWS as f64;
     let mut z2 = [0.0f64; 8];
     let (mut cx_exact, mut cx_6x6) = (Vec::new(), Vec::new());

@@ -230,7 +230,7 @@ fn foreign_b_redrawn_from_its_truth_is_calibrated_as_its_formation_allows() {
     let dir = folder();
     let ds = Dataset::load(&dir).expect("foreign-b follows the contract");
     let truth = Truth::load(&dir).expect("truth.toml");
-    let run: u64 = std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    let run: u64 = jointfree_figures::noise_draw();
     let mut sums = [0.0f64; 10];
     for d in 0..REDRAWS {
         let draw = run * REDRAWS + d;

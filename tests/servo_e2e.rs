@@ -145,7 +145,7 @@ fn table_1_with_the_joint_free_calibration_from_rendered_images() {
     let calib = dir.path().join("calib.toml");
     // The noise draw: the default scenario's at K = 0, another image-noise
     // stream (data set and loop) otherwise; the robot is the same.
-    let draw: u64 = std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    let draw: u64 = jointfree_figures::noise_draw();
     let draw_file = dir.path().join("draw.toml");
     let draw_path = (draw > 0).then(|| {
         let mut s = Scenario::default_scenario();

@@ -237,6 +237,21 @@ fn string(v: &str) -> String {
     s
 }
 
+/// The noise draw a seeded test takes: `JOINTFREE_SEED` (unset or empty:
+/// 0, the draw of a plain `cargo test`); `scripts/report --draws N` runs
+/// the seeded tests (the files that call this) with 0 to N - 1, and the
+/// report gives each figure's mean and range over them. For tests: a
+/// value that is not a draw number panics, naming it (read as 0 it would
+/// quietly measure draw 0 again and report it as another).
+pub fn noise_draw() -> u64 {
+    match std::env::var("JOINTFREE_SEED") {
+        Err(std::env::VarError::NotPresent) => 0,
+        Ok(v) if v.trim().is_empty() => 0,
+        Ok(v) => v.trim().parse().unwrap_or_else(|_| panic!("JOINTFREE_SEED={v:?} is not a noise draw (0, 1, 2, ...)")),
+        Err(e) => panic!("JOINTFREE_SEED: {e}"),
+    }
+}
+
 /// Records every figure, then asserts each against its bound: one case
 /// outside its bound does not keep the others out of the report. Panics
 /// with every violation when any is outside.
@@ -322,5 +337,27 @@ mod tests {
         assert!(["\"test.a\"", "\"test.b\"", "\"test.c\""].iter().all(|k| text.contains(k)), "{text}");
         let msg = r.expect_err("two are outside").downcast::<String>().expect("a formatted message");
         assert!(msg.contains("test.a") && msg.contains("test.c") && !msg.contains("test.b"), "{msg}");
+    }
+
+    /// The draw is JOINTFREE_SEED's number, 0 when unset or empty, and a
+    /// value that is no number stops the test instead of measuring draw 0
+    /// again. (Only this test sets the variable: the others of this crate
+    /// never read it.)
+    #[test]
+    fn the_noise_draw_is_the_seed_s_number_and_a_bad_seed_is_refused() {
+        let before = std::env::var_os("JOINTFREE_SEED");
+        let draw_with = |v: Option<&str>| {
+            match v {
+                Some(v) => std::env::set_var("JOINTFREE_SEED", v),
+                None => std::env::remove_var("JOINTFREE_SEED"),
+            }
+            std::panic::catch_unwind(super::noise_draw)
+        };
+        let got: Vec<Option<u64>> = [None, Some(""), Some("3"), Some(" 7 "), Some("x1"), Some("-1")].into_iter().map(|v| draw_with(v).ok()).collect();
+        match before {
+            Some(v) => std::env::set_var("JOINTFREE_SEED", v),
+            None => std::env::remove_var("JOINTFREE_SEED"),
+        }
+        assert_eq!(got, [Some(0), Some(0), Some(3), Some(7), None, None]);
     }
 }

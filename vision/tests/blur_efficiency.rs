@@ -21,7 +21,7 @@ fn renderer(s: &Scenario) -> Renderer {
 }
 
 fn seed(frame: u64) -> u64 {
-    let k: u64 = std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    let k: u64 = jointfree_figures::noise_draw();
     k * 10_000 + frame
 }
 

@@ -32,10 +32,6 @@ const KINDS: [&str; 4] = ["bar", "cut frame", "hidden marker", "plate-coloured r
 /// Cases of each kind on each of the two patterns: 4 x 2 x 70 = 560.
 const CASES_PER_KIND: usize = 70;
 
-fn seed_base() -> u64 {
-    std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0)
-}
-
 // ---- occluders ---------------------------------------------------------------
 
 /// Paints pixels where `cover(x, y)` (0..1, the covered fraction) is
@@ -313,7 +309,7 @@ const MIN_POSED: [(&str, &str, usize); 16] = [
 /// alone, leave the table as it is: each covers the other.)
 #[test]
 fn occluded_images_give_the_true_pose_or_none() {
-    let base = seed_base();
+    let base = jointfree_figures::noise_draw();
     let mut params = VisionParams::default();
     if std::env::var("JF_NO_EVIDENCE").is_ok() {
         params.identify.missing_margin = usize::MAX / 2;

@@ -23,7 +23,7 @@ fn renderer(s: &Scenario) -> Renderer {
 /// The image-noise draw: `JOINTFREE_SEED=K` renders every frame with
 /// another noise stream (the bounds below come from the spread over K = 0..8).
 fn seed(frame: u64) -> u64 {
-    let k: u64 = std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    let k: u64 = jointfree_figures::noise_draw();
     k * 10_000 + frame
 }
 

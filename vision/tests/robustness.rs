@@ -181,13 +181,6 @@ fn heavy_blur_gives_a_pose_within_8_sigma_or_an_error() {
     exercise(&["undamaged", "heavy blur"]);
 }
 
-/// The image-noise draw: `JOINTFREE_SEED=K` renders every image with
-/// another noise stream (0, the default, is the stream the README's table
-/// comes from).
-fn noise_draw() -> u64 {
-    std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0)
-}
-
 /// Renders, damages and poses the cases of the damage kinds in `kinds`.
 fn exercise(kinds: &[&str]) {
     let want = |k: &str| kinds.contains(&k);
@@ -255,7 +248,8 @@ fn exercise(kinds: &[&str]) {
     };
 
     for (k, pose) in poses.iter().enumerate() {
-        let f = r.render_pattern(&look, pose, &s.image, noise_draw() * 10_000 + 800 + k as u64).expect("renders");
+        // The image-noise draw (`JOINTFREE_SEED`; draw 0 gives the README's table).
+        let f = r.render_pattern(&look, pose, &s.image, jointfree_figures::noise_draw() * 10_000 + 800 + k as u64).expect("renders");
         let truth = f.truth.camera_from_pattern;
         let n = f.truth.dots.len();
         assert!(f.truth.dots.iter().all(|d| d.visible), "pose {k}: the undamaged view must show every dot");

@@ -22,7 +22,7 @@ fn look(s: &Scenario) -> SyntheticParams {
 /// The image-noise draw: `JOINTFREE_SEED=K` adds K x 10 000 to every
 /// image's noise seed (the bounds below come from the spread over K).
 fn draw() -> u64 {
-    std::env::var("JOINTFREE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0) * 10_000
+    jointfree_figures::noise_draw() * 10_000
 }
 
 fn contrast(s: &Scenario) -> f64 {
