@@ -11,30 +11,12 @@
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use jointfree_scene::scenario::{blur_radius, blur_taps};
 use jointfree_scene::{GrayImage, Scenario};
 use jointfree_vision::baseline::baseline_pose;
 use jointfree_vision::bench::bench_figures;
-use jointfree_vision::synthetic::{render, render_ideal, to_image, SyntheticParams};
+use jointfree_vision::synthetic::{blur_on_grid, render, render_ideal, to_image, SyntheticParams};
 use jointfree_vision::{locate_pattern, Tracker, VisionParams};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-
-/// A Gaussian blur of σ px on the pixel grid, with the renderer's taps.
-fn blur(ideal: &[f32], w: usize, h: usize, sigma: f64) -> Vec<f32> {
-    let r = blur_radius(sigma) as i64;
-    let taps = blur_taps(sigma);
-    let pass = |src: &[f32], dx: i64, dy: i64| -> Vec<f32> {
-        let mut out = src.to_vec();
-        for y in r..h as i64 - r {
-            for x in r..w as i64 - r {
-                let v: f64 = (-r..=r).map(|k| taps[(k + r) as usize] * src[((y + k * dy) * w as i64 + x + k * dx) as usize] as f64).sum();
-                out[(y * w as i64 + x) as usize] = v as f32;
-            }
-        }
-        out
-    };
-    pass(&pass(ideal, 1, 0), 0, 1)
-}
 
 fn frames(s: &Scenario, blur_sigma: f64) -> (Vec<GrayImage>, Vec<Isometry3<f64>>) {
     let (cam, pat) = (s.camera_model(), s.pattern());
@@ -52,7 +34,8 @@ fn frames(s: &Scenario, blur_sigma: f64) -> (Vec<GrayImage>, Vec<Isometry3<f64>>
         let p = SyntheticParams { seed: k, ..look.clone() };
         let img = if blur_sigma > 0.0 {
             let (ideal, _) = render_ideal(&cam, &pat, &pose, &p);
-            to_image(&blur(&ideal, cam.width as usize, cam.height as usize, blur_sigma), cam.width, cam.height, &p, p.seed)
+            let blurred = blur_on_grid(ideal.iter().map(|&v| v as f64).collect(), cam.width as usize, cam.height as usize, blur_sigma);
+            to_image(&blurred.iter().map(|&v| v as f32).collect::<Vec<f32>>(), cam.width, cam.height, &p, p.seed)
         } else {
             render(&cam, &pat, &pose, &p).0
         };

@@ -271,11 +271,19 @@ pub fn point_sampled(camera: &Camera, pattern: &Pattern, camera_from_pattern: &I
             }
         }
     }
-    // The renderer's taps: 3σ rounded up each side, one without blur.
-    let taps = jointfree_scene::scenario::blur_taps(blur_sigma);
+    blur_on_grid(cov, w, h, blur_sigma)
+}
+
+/// A Gaussian blur of `sigma` px on the pixel grid of a w x h image
+/// (row-major), separable, with the renderer's taps
+/// (`jointfree_scene::scenario::blur_taps`: 3σ rounded up each side; the
+/// border that wide left as it was): the blur of [`point_sampled`], and of
+/// the vision benchmark's blurred frames.
+pub fn blur_on_grid(image: Vec<f64>, w: usize, h: usize, sigma: f64) -> Vec<f64> {
+    let taps = jointfree_scene::scenario::blur_taps(sigma);
     let r = taps.len() / 2;
-    if r == 0 {
-        return cov;
+    if r == 0 || image.len() != w * h {
+        return image;
     }
     let blur = |src: &[f64], dx: usize, dy: usize| -> Vec<f64> {
         let mut out = src.to_vec();
@@ -286,5 +294,5 @@ pub fn point_sampled(camera: &Camera, pattern: &Pattern, camera_from_pattern: &I
         }
         out
     };
-    blur(&blur(&cov, 1, 0), 0, 1)
+    blur(&blur(&image, 1, 0), 0, 1)
 }
