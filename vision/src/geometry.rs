@@ -187,10 +187,17 @@ pub fn fit_homography(src: &[Vector2<f64>], dst: &[Vector2<f64>]) -> Option<Matr
         let a = ts * Vector3::new(s.x, s.y, 1.0);
         let b = td * Vector3::new(d.x, d.y, 1.0);
         let (x, y, u, v) = (a.x / a.z, a.y / a.z, b.x / b.z, b.y / b.z);
-        let r1 = nalgebra::SVector::<f64, 9>::from_column_slice(&[-x, -y, -1.0, 0.0, 0.0, 0.0, u * x, u * y, u]);
-        let r2 = nalgebra::SVector::<f64, 9>::from_column_slice(&[0.0, 0.0, 0.0, -x, -y, -1.0, v * x, v * y, v]);
-        ata += r1 * r1.transpose() + r2 * r2.transpose();
+        let r1 = [-x, -y, -1.0, 0.0, 0.0, 0.0, u * x, u * y, u];
+        let r2 = [0.0, 0.0, 0.0, -x, -y, -1.0, v * x, v * y, v];
+        // r1 r1ᵀ + r2 r2ᵀ on the lower triangle (the products commute: the
+        // upper is the same to the bit), without two 9x9 temporaries.
+        for j in 0..9 {
+            for i in j..9 {
+                ata[(i, j)] += r1[i] * r1[j] + r2[i] * r2[j];
+            }
+        }
     }
+    ata.fill_upper_triangle_with_lower_triangle();
     let h = smallest_eigenvector(&ata)?;
     let hn = Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8]);
     let hm = td.try_inverse()? * hn * ts;

@@ -193,7 +193,9 @@ impl Ctx<'_> {
     /// ellipse to have the shape the homography gives the disc (a sheared
     /// grid can fit the positions of a partial grid, never its round dots).
     fn match_with(&self, h: &Matrix3<f64>, region: Option<(Vector2<f64>, f64)>, shapes: bool) -> Vec<(usize, usize)> {
-        let mut cand: Vec<(usize, usize, f64)> = Vec::new();
+        // (pattern dot, blob, distance, the homography's Jacobian there:
+        // taken once, for the tolerance, the size and the shape).
+        let mut cand: Vec<(usize, usize, f64, Matrix2<f64>)> = Vec::with_capacity(self.pat.len());
         for (j, p) in self.pat.iter().enumerate() {
             if let Some((c, r)) = region {
                 if (p - c).norm() > r {
@@ -205,47 +207,36 @@ impl Ctx<'_> {
             let scale = jac.determinant().abs().sqrt();
             let tol = self.params.position_tolerance * scale * self.pat_nn_dist[j];
             if let Some(b) = self.grid.nearest(self.u, &q, tol) {
-                cand.push((j, b, (self.u[b] - q).norm()));
+                cand.push((j, b, (self.u[b] - q).norm(), jac));
             }
         }
         // One blob per pattern dot: the nearest claim wins.
         cand.sort_by(|a, b| a.2.total_cmp(&b.2));
         let mut used = vec![false; self.u.len()];
-        let mut pairs = Vec::new();
-        for (j, b, _) in cand {
-            if !used[b] {
-                used[b] = true;
-                pairs.push((j, b));
-            }
-        }
+        cand.retain(|&(_, b, _, _)| !std::mem::replace(&mut used[b], true));
         // Sizes: measured area over predicted, relative to the median ratio.
-        let ratios: Vec<f64> = pairs
-            .iter()
-            .map(|&(j, b)| {
-                let det = homography_jacobian(h, &self.pat[j]).determinant().abs();
-                (self.area[b] / (std::f64::consts::PI * self.pat_r[j] * self.pat_r[j] * det)).max(1e-12).ln()
-            })
-            .collect();
-        let mut sorted = ratios.clone();
-        sorted.sort_by(f64::total_cmp);
-        let med = if sorted.is_empty() { 0.0 } else { sorted[sorted.len() / 2] };
+        let ratios: Vec<f64> = cand.iter().map(|&(j, b, _, jac)| (self.area[b] / (std::f64::consts::PI * self.pat_r[j] * self.pat_r[j] * jac.determinant().abs())).max(1e-12).ln()).collect();
+        let med = if ratios.is_empty() {
+            0.0
+        } else {
+            let mut sorted = ratios.clone();
+            *sorted.select_nth_unstable_by(ratios.len() / 2, f64::total_cmp).1
+        };
         if med.abs() > self.params.scale_tolerance {
             return Vec::new();
         }
-        pairs
-            .into_iter()
+        cand.into_iter()
             .zip(ratios)
             .filter(|(_, r)| (r - med).abs() < self.params.size_tolerance)
-            .filter(|((j, b), _)| {
+            .filter(|((_, b, _, jac), _)| {
                 if !shapes {
                     return true;
                 }
-                let jac = homography_jacobian(h, &self.pat[*j]);
                 let pred = jac * jac.transpose();
                 let det = pred.determinant();
                 det > 0.0 && (pred / det.sqrt() - self.shape[*b]).norm() < self.params.shape_tolerance
             })
-            .map(|(p, _)| p)
+            .map(|((j, b, _, _), _)| (j, b))
             .collect()
     }
 
