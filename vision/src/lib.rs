@@ -52,7 +52,7 @@
 //!   plate, or refused as ambiguous. Dots an occluder's edge cuts are
 //!   identified but not handed to the pose.
 //! - [`estimate_pose`]: identified dots → pose (OpenCV IPPE, both planar
-//!   solutions tried, OpenCV LM refinement, then a weighted Gauss-Newton on
+//!   solutions tried, then a weighted Gauss-Newton on
 //!   the model of each projected disc's *area centroid*: the perspective
 //!   bias correction), with covariance from the Jacobian and the measured
 //!   residual.

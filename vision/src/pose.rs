@@ -27,7 +27,10 @@ pub struct PoseParams {
     pub max_rms_px: f64,
     /// Floor on each dot's centroid standard deviation, px (noise-free images).
     pub min_sigma_px: f64,
-    /// Run OpenCV's solvePnPRefineLM before the weighted refinement.
+    /// Run OpenCV's solvePnPRefineLM before the weighted refinement. Off
+    /// by default: the weighted Gauss-Newton that follows reaches the same
+    /// minimum from IPPE's solution (the vision tests' figures within 5e-7
+    /// of each other), and the refinement was a fifth of the pose's time.
     pub opencv_refine: bool,
     /// With a prior pose (tracking), start from it alone: no IPPE, no
     /// OpenCV refinement (the prior is in the right basin).
@@ -36,7 +39,7 @@ pub struct PoseParams {
 
 impl Default for PoseParams {
     fn default() -> Self {
-        Self { bias_correction: true, bias_rounds: 2, max_iterations: 20, outlier_px: 0.75, max_rms_px: 1.0, min_sigma_px: 1e-4, opencv_refine: true, trust_prior: true }
+        Self { bias_correction: true, bias_rounds: 2, max_iterations: 20, outlier_px: 0.75, max_rms_px: 1.0, min_sigma_px: 1e-4, opencv_refine: false, trust_prior: true }
     }
 }
 
