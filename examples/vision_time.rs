@@ -6,7 +6,8 @@
 //! pattern through a 1600x1200 camera (`Scenario::with_30_dots`).
 //! `VT_DIGEST=1`: also prints a hash of the bits of every pose, covariance
 //! and dot centroid, to check that a change meant to be only faster leaves
-//! every result as it was.
+//! every result as it was. `stages`: detection's stages apart (dot
+//! detection, identification, pose), each timed alone on the same frames.
 // A measurement script on our own renders: a failure is the answer.
 #![allow(clippy::unwrap_used)]
 
@@ -41,6 +42,10 @@ fn main() {
         truth.push(cp);
     }
     let params = VisionParams::default();
+    if mode == "stages" {
+        stages(&images, &camera, &pattern, &params, passes);
+        return;
+    }
     let mut times = Vec::new();
     let mut err = 0.0f64;
     let mut digest = std::collections::hash_map::DefaultHasher::new();
@@ -74,4 +79,31 @@ fn main() {
     if std::env::var("VT_DIGEST").is_ok() {
         println!("digest of every pose, covariance and centroid: {:016x}", std::hash::Hasher::finish(&digest));
     }
+}
+
+/// The median per frame of each of detection's stages, each run alone
+/// `passes` times on the frames' own dots: where detection's time goes.
+fn stages(images: &[jointfree_scene::GrayImage], camera: &jointfree_scene::Camera, pattern: &jointfree_scene::Pattern, params: &VisionParams, passes: usize) {
+    let mut dp = params.dots.clone();
+    dp.polarity = pattern.polarity;
+    let median = |mut t: Vec<f64>| {
+        t.sort_by(f64::total_cmp);
+        t[t.len() / 2]
+    };
+    let time = |f: &mut dyn FnMut()| {
+        let t0 = std::time::Instant::now();
+        f();
+        t0.elapsed().as_secs_f64() * 1e3
+    };
+    let (mut td, mut ti, mut tp) = (Vec::new(), Vec::new(), Vec::new());
+    for img in images {
+        let det = jointfree_vision::detect_dots(img, &dp).unwrap();
+        let id = jointfree_vision::identify_in_image(img, &det.dots, camera, pattern, None, &params.identify).unwrap();
+        for _ in 0..passes {
+            td.push(time(&mut || drop(std::hint::black_box(jointfree_vision::detect_dots(img, &dp)))));
+            ti.push(time(&mut || drop(std::hint::black_box(jointfree_vision::identify_in_image(img, &det.dots, camera, pattern, None, &params.identify)))));
+            tp.push(time(&mut || drop(std::hint::black_box(jointfree_vision::estimate_pose(&id.dots, camera, pattern, None, &params.pose)))));
+        }
+    }
+    println!("stages: dots {:.4} ms, identification {:.4} ms, pose {:.4} ms (median a frame over {} frames)", median(td), median(ti), median(tp), images.len() * passes);
 }
