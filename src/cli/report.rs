@@ -3,7 +3,9 @@
 //! each; `scripts/report` runs them all and then this).
 //!
 //! Figures with the same key (several noise draws of one test) are grouped:
-//! their mean, their range and whether every draw held its bound. With
+//! their mean (a speed figure's median: a busy machine only ever slows a
+//! run, so the mean follows its slowest runs), their range and whether
+//! every draw held its bound. With
 //! `--readme`, the tables between `<!-- report:NAME -->` and
 //! `<!-- /report:NAME -->` are compared with the new ones and what moved is
 //! printed; `--write` replaces them (atomically). Every row names the test
@@ -88,9 +90,9 @@ impl Row {
     fn values(&self) -> Vec<f64> {
         self.records.iter().filter_map(|r| r.value).filter(|v| v.is_finite()).collect()
     }
-    fn mean(&self) -> Option<f64> {
-        let v = self.values();
-        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    /// The figure over its runs: the mean, a speed figure's median.
+    fn central(&self) -> Option<f64> {
+        central(&self.last().key, self.values())
     }
     /// The range over runs, or the one run's own spread.
     fn range(&self) -> Option<(f64, f64)> {
@@ -108,11 +110,25 @@ impl Row {
     fn all_within_bounds(&self) -> bool {
         self.records.iter().all(Record::within_bounds)
     }
-    fn baseline_mean(&self) -> Option<(String, f64)> {
+    fn baseline_central(&self) -> Option<(String, f64)> {
         let b: Vec<f64> = self.records.iter().filter_map(|r| r.baseline.as_ref()?.value).filter(|v| v.is_finite()).collect();
         let what = self.last().baseline.as_ref()?.what.clone();
-        (!b.is_empty()).then(|| (what, b.iter().sum::<f64>() / b.len() as f64))
+        Some((what, central(&self.last().key, b)?))
     }
+}
+
+/// The mean of `v`, or for a speed figure (`speed.*`) its median (of an
+/// even count, the mean of the middle two); `None` when `v` is empty.
+fn central(key: &str, mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    if !key.starts_with("speed.") {
+        return Some(v.iter().sum::<f64>() / v.len() as f64);
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    Some(if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) })
 }
 
 fn num(v: f64, digits: usize) -> String {
@@ -168,10 +184,10 @@ fn rows<'a>(by_key: &'a BTreeMap<String, Row>, table: &str) -> Vec<(&'a String, 
     v
 }
 
-/// The measured cell: mean, range over runs, notes.
+/// The measured cell: mean (speed: median), range over runs, notes.
 fn measured(row: &Row) -> String {
     let r = row.last();
-    let mut s = with_unit(&num(row.mean().unwrap_or(f64::NAN), r.digits), &r.unit);
+    let mut s = with_unit(&num(row.central().unwrap_or(f64::NAN), r.digits), &r.unit);
     let n = row.values().len();
     if let Some((lo, hi)) = row.range() {
         let runs = if n > 1 { format!(", {n} runs") } else { String::new() };
@@ -220,7 +236,7 @@ fn asserted(r: &Record) -> String {
 
 fn goal(row: &Row) -> String {
     let r = row.last();
-    let Some(m) = row.mean() else { return String::new() };
+    let Some(m) = row.central() else { return String::new() };
     let (text, met) = match (r.goal_at_least, r.goal_at_most) {
         (_, Some(g)) => (format!("≤ {}", short(g, r.digits)), m <= g),
         (Some(g), None) => (format!("≥ {}", short(g, r.digits)), m >= g),
@@ -234,7 +250,7 @@ fn goal(row: &Row) -> String {
 }
 
 fn key_comment(key: &str, row: &Row) -> String {
-    format!("<!-- {key} = {} -->", row.mean().map(|m| format!("{m:e}")).unwrap_or_else(|| "null".into()))
+    format!("<!-- {key} = {} -->", row.central().map(|m| format!("{m:e}")).unwrap_or_else(|| "null".into()))
 }
 
 fn accuracy_table(by_key: &BTreeMap<String, Row>) -> String {
@@ -259,7 +275,7 @@ fn speed_table(by_key: &BTreeMap<String, Row>) -> String {
     let mut t = String::from("| figure | measured | baseline in the same run | goal | command |\n|---|---|---|---|---|\n");
     for (key, row) in rows(by_key, "speed") {
         let r = row.last();
-        let base = match (row.baseline_mean(), row.mean()) {
+        let base = match (row.baseline_central(), row.central()) {
             // A slow baseline keeps two decimals where the figure has none.
             (Some((what, b)), Some(v)) => format!("{what}: {} ({})", with_unit(&num(b, if b.abs() < 10.0 { r.digits.max(2) } else { r.digits }), &r.unit), against_baseline(&r.unit, v, b)),
             _ => String::new(),
@@ -330,7 +346,7 @@ fn table(by_key: &BTreeMap<String, Row>, name: &str) -> String {
     }
 }
 
-/// The old figures of a marked block: key -> mean, from the row comments.
+/// The old figures of a marked block: key -> its figure, from the row comments.
 fn old_values(block: &str) -> BTreeMap<String, Option<f64>> {
     let mut m = BTreeMap::new();
     for part in block.split("<!-- ").skip(1) {
@@ -351,7 +367,7 @@ fn block_span(text: &str, name: &str) -> Option<(usize, usize)> {
 }
 
 fn print_moves(name: &str, old: &BTreeMap<String, Option<f64>>, by_key: &BTreeMap<String, Row>) {
-    let new: BTreeMap<&String, Option<f64>> = rows(by_key, name).into_iter().map(|(k, r)| (k, r.mean())).collect();
+    let new: BTreeMap<&String, Option<f64>> = rows(by_key, name).into_iter().map(|(k, r)| (k, r.central())).collect();
     let mut lines = Vec::new();
     for (k, v) in &new {
         match (old.get(*k), v) {
@@ -442,7 +458,11 @@ mod tests {
     #[test]
     fn runs_of_one_key_give_their_mean_and_range_and_a_missed_goal_shows() {
         let row = Row { records: vec![rec("accuracy.vision.a", 1.0), rec("accuracy.vision.a", 1.2)], first: 0 };
-        assert!((row.mean().expect("mean") - 1.1).abs() < 1e-12);
+        assert!((row.central().expect("mean") - 1.1).abs() < 1e-12);
+        // A speed figure's runs give their median: a slow run moves it less.
+        let speed = |v: &[f64]| Row { records: v.iter().map(|&x| rec("speed.vision.a", x)).collect(), first: 0 }.central();
+        assert_eq!(speed(&[1.0, 3.0, 1.2]), Some(1.2));
+        assert!((speed(&[1.0, 9.0, 1.2, 1.4]).expect("median") - 1.3).abs() < 1e-12);
         assert_eq!(row.range(), Some((1.0, 1.2)));
         assert_eq!(measured(&row), "1.10x (1.00-1.20, 2 runs)");
         let row = Row { records: vec![rec("accuracy.vision.a", 1.15)], first: 0 };
