@@ -288,7 +288,7 @@ mod tests {
     /// variable is restored when the redirect drops, a panic included.
     struct Redirect {
         path: std::path::PathBuf,
-        before: Option<std::ffi::OsString>,
+        _variable: EnvVar,
         _one_at_a_time: std::sync::MutexGuard<'static, ()>,
     }
 
@@ -300,19 +300,40 @@ mod tests {
             let lock = RECORDING.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
             let path = std::env::temp_dir().join(format!("jointfree-figures-{name}-{}.jsonl", std::process::id()));
             let _ = std::fs::remove_file(&path);
-            let before = std::env::var_os("JOINTFREE_FIGURES");
-            std::env::set_var("JOINTFREE_FIGURES", &path);
-            Self { path, before, _one_at_a_time: lock }
+            let variable = EnvVar::keep("JOINTFREE_FIGURES");
+            variable.set(Some(path.as_os_str()));
+            Self { path, _variable: variable, _one_at_a_time: lock }
         }
     }
 
     impl Drop for Redirect {
         fn drop(&mut self) {
-            match self.before.take() {
-                Some(v) => std::env::set_var("JOINTFREE_FIGURES", v),
-                None => std::env::remove_var("JOINTFREE_FIGURES"),
-            }
             let _ = std::fs::remove_file(&self.path);
+        }
+    }
+
+    /// An environment variable a test sets, restored as it was when the
+    /// guard drops (a panic included).
+    struct EnvVar {
+        name: &'static str,
+        before: Option<std::ffi::OsString>,
+    }
+
+    impl EnvVar {
+        fn keep(name: &'static str) -> Self {
+            Self { name, before: std::env::var_os(name) }
+        }
+        fn set(&self, value: Option<&std::ffi::OsStr>) {
+            match value {
+                Some(v) => std::env::set_var(self.name, v),
+                None => std::env::remove_var(self.name),
+            }
+        }
+    }
+
+    impl Drop for EnvVar {
+        fn drop(&mut self) {
+            self.set(self.before.clone().as_deref());
         }
     }
 
@@ -345,19 +366,13 @@ mod tests {
     /// never read it.)
     #[test]
     fn the_noise_draw_is_the_seed_s_number_and_a_bad_seed_is_refused() {
-        let before = std::env::var_os("JOINTFREE_SEED");
+        let seed = EnvVar::keep("JOINTFREE_SEED");
         let draw_with = |v: Option<&str>| {
-            match v {
-                Some(v) => std::env::set_var("JOINTFREE_SEED", v),
-                None => std::env::remove_var("JOINTFREE_SEED"),
-            }
-            std::panic::catch_unwind(super::noise_draw)
+            seed.set(v.map(std::ffi::OsStr::new));
+            std::panic::catch_unwind(super::noise_draw).ok()
         };
-        let got: Vec<Option<u64>> = [None, Some(""), Some("3"), Some(" 7 "), Some("x1"), Some("-1")].into_iter().map(|v| draw_with(v).ok()).collect();
-        match before {
-            Some(v) => std::env::set_var("JOINTFREE_SEED", v),
-            None => std::env::remove_var("JOINTFREE_SEED"),
-        }
+        let got: Vec<Option<u64>> = [None, Some(""), Some("3"), Some(" 7 "), Some("x1"), Some("-1")].into_iter().map(draw_with).collect();
+        drop(seed);
         assert_eq!(got, [Some(0), Some(0), Some(3), Some(7), None, None]);
     }
 }
