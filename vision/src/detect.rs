@@ -320,10 +320,11 @@ fn coarse_row(row: &[u16], out: &mut Vec<u32>, d: usize) {
 }
 
 /// Dots of a frame that fit the point-spread function before the rest hold
-/// it. (One would save a tenth of detection's time; on foreign-b's redrawn
-/// folders it changes the figures by under 0.3 %, but every figure of the
-/// default scenario would move with it: not yet measured.)
-const PSF_DOTS: usize = 2;
+/// it. One: a second dot's fit cost a tenth of detection and changed
+/// nothing measurable (foreign-b's redrawn folders: under 0.3 %, far inside
+/// 4 sd of their mean; the default scenario's figures were measured again
+/// with one).
+const PSF_DOTS: usize = 1;
 
 /// One candidate refined at full resolution and judged: its dot, or why not.
 fn refine_candidate(image: &GrayImage, init: &Ellipse, init_uncertainty_px: f64, params: &DotParams) -> Result<RefinedDot, DotRefusal> {

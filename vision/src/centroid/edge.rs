@@ -741,7 +741,15 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
             // Settled: the centre no longer moves (1e-4 px, a twentieth of
             // its σ) and the cost no longer falls (the PSF's two parts may
             // trade along a shallow valley, which does not move the centre).
-            if (moved < 1e-4 && (held.is_some() || gain < 1e-2)) || theta[0].hypot(theta[1]) > MARGIN {
+            // The free fit gives only the PSF (its centre comes from the
+            // held fit below): a step that moves the centre under 1e-3 px
+            // and gains under 1 in the cost (χ², so the PSF within about its
+            // own σ of the valley's floor) ends it, 2 of its ~6 steps sooner.
+            let settled = match held {
+                Some(_) => moved < 1e-4,
+                None => moved < 1e-3 && gain < 1.0,
+            };
+            if settled || theta[0].hypot(theta[1]) > MARGIN {
                 break;
             }
         } else {
