@@ -207,9 +207,9 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
     let min_area = (std::f64::consts::PI * (params.min_radius_px / df).powi(2) * 0.5).max(2.0);
     let max_area = std::f64::consts::PI * (params.max_radius_px / df).powi(2);
     let mut dots: Vec<RefinedDot> = Vec::new();
-    // Blurred images: the first dots fit the point-spread function, the
-    // rest hold their median (it is the camera's, and holding it makes
-    // each fit several times cheaper).
+    // Blurred images: the first dot fits the point-spread function, the
+    // rest hold it (it is the camera's, and holding it makes each fit
+    // several times cheaper).
     let mut local = params.clone();
     let mut psfs = Vec::new();
     // Once the PSF is known, a frame whose brightness field is still to be

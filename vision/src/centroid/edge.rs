@@ -808,7 +808,7 @@ struct HeldView<'a> {
 /// [`blur_fit`]'s cost, JᵀWJ and JᵀWr at θ with the PSF held: the same
 /// model on four channels (coverage and its derivatives in cx, cy and the
 /// offset) instead of six, and a 4x4 information (the fit's per-pixel
-/// work in tracking and on all but 2 dots of a detected frame). Returned
+/// work in tracking and on all but 1 dot of a detected frame). Returned
 /// as the six-parameter system with σ's and w's rows and columns zero.
 /// The weights are those of the first evaluation's model (`weights_set`
 /// false: computed here): with the PSF held the centre moves by
