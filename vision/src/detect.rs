@@ -207,11 +207,13 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
     let min_area = (std::f64::consts::PI * (params.min_radius_px / df).powi(2) * 0.5).max(2.0);
     let max_area = std::f64::consts::PI * (params.max_radius_px / df).powi(2);
     let mut dots: Vec<RefinedDot> = Vec::new();
-    // Blurred images: the first dot fits the point-spread function, the
-    // rest hold it (it is the camera's, and holding it makes each fit
-    // several times cheaper).
+    // Blurred images: the first dot to fit the point-spread function gives
+    // the frame's, which the rest hold (it is the camera's, and holding it
+    // makes each fit several times cheaper). A second dot's fit, their
+    // median, cost a tenth of detection and changed nothing measurable
+    // (foreign-b's redrawn folders: under 0.3 %, far inside 4 sd of their
+    // mean; every figure of the default scenario was measured again).
     let mut local = params.clone();
-    let mut psfs = Vec::new();
     // Once the PSF is known, a frame whose brightness field is still to be
     // fitted measures its dots again with it (below): their first pass
     // stops at the edge-band centroid, and the edge fit runs once a dot.
@@ -252,13 +254,9 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
         let defer = second_pass_possible && local.centroid.psf.is_some();
         match refine_candidate_with(image, &init, df + 1.0, &local, !defer) {
             Ok(r) => {
-                if local.centroid.psf.is_none() {
-                    local.centroid.psf_start = r.psf.or(local.centroid.psf_start);
-                    psfs.extend(r.psf);
-                    if psfs.len() == PSF_DOTS {
-                        local.centroid.psf = crate::centroid::median_psf(psfs.drain(..));
-                        local.centroid.tabulate_psf = false;
-                    }
+                if local.centroid.psf.is_none() && r.psf.is_some() {
+                    local.centroid.psf = r.psf;
+                    local.centroid.tabulate_psf = false;
                 }
                 if defer {
                     unfinished.push(r.centroid);
@@ -318,13 +316,6 @@ fn coarse_row(row: &[u16], out: &mut Vec<u32>, d: usize) {
         _ => out.extend(row.chunks_exact(d).map(|c| c.iter().map(|&v| v as u32).sum::<u32>())),
     }
 }
-
-/// Dots of a frame that fit the point-spread function before the rest hold
-/// it. One: a second dot's fit cost a tenth of detection and changed
-/// nothing measurable (foreign-b's redrawn folders: under 0.3 %, far inside
-/// 4 sd of their mean; the default scenario's figures were measured again
-/// with one).
-const PSF_DOTS: usize = 1;
 
 /// One candidate refined at full resolution and judged: its dot, or why not.
 fn refine_candidate(image: &GrayImage, init: &Ellipse, init_uncertainty_px: f64, params: &DotParams) -> Result<RefinedDot, DotRefusal> {
