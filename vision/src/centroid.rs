@@ -296,7 +296,9 @@ pub fn refine_dot(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_un
 
 /// [`refine_dot`]; without `edge_model_fit` an `EdgeModel` dot stops at its
 /// edge-band centroid (the caller measures it again, e.g. once the frame's
-/// brightness is known, and only that measurement needs the edge fit).
+/// brightness is known, and only that measurement needs the edge fit),
+/// after one pass where its edge width is given (the next measurement
+/// converges from there).
 pub(crate) fn refine_dot_with(image: &GrayImage, init: &Ellipse, polarity: Polarity, init_uncertainty_px: f64, params: &CentroidParams, edge_model_fit: bool) -> Result<RefinedDot, DotRefusal> {
     let pol = match polarity {
         Polarity::Bright => 1.0,
@@ -430,6 +432,11 @@ pub(crate) fn refine_dot_with(image: &GrayImage, init: &Ellipse, polarity: Polar
         // barely moved needs no second: the edge fit takes it from there.
         let settled = if params.edge_extra_px.is_none() { it >= 2 } else { it >= 1 || sharp_model };
         if settled && shift < tol {
+            break;
+        }
+        // A dot to be measured again (`edge_model_fit` false) needs a
+        // start and its ring's plate only: its next measurement converges.
+        if !edge_model_fit && params.edge_extra_px.is_some() {
             break;
         }
     }

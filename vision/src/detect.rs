@@ -146,61 +146,14 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
         Polarity::Bright => 1,
         Polarity::Dark => -1,
     };
-    // pol (v - mean) > thr  <=>  pol (v area - box) > thr area, in coarse sums.
-    let thr = (0.5 * params.centroid.min_contrast * image.max_value as f64 * d as f64).round() as i64;
-    // The local box sums (exact integers) from running column sums over the
-    // window's rows and, per row, their prefix sums: the memory of one row.
-    let mut col = vec![0u64; cw];
-    for r in 0..(half + 1).min(ch) {
-        for (c, &v) in col.iter_mut().zip(&coarse[r * cw..(r + 1) * cw]) {
-            *c += v as u64;
-        }
-    }
-    let mut pre = vec![0u64; cw + 1];
-    let mut mask: Vec<u8> = Vec::with_capacity(cw * ch);
-    for y in 0..ch {
-        if y > 0 {
-            if y + half < ch {
-                for (c, &v) in col.iter_mut().zip(&coarse[(y + half) * cw..(y + half + 1) * cw]) {
-                    *c += v as u64;
-                }
-            }
-            if y > half {
-                for (c, &v) in col.iter_mut().zip(&coarse[(y - half - 1) * cw..(y - half) * cw]) {
-                    *c -= v as u64;
-                }
-            }
-        }
-        let mut acc = 0u64;
-        for (p, &c) in pre[1..].iter_mut().zip(&col) {
-            acc += c;
-            *p = acc;
-        }
-        let rows = ((y + half + 1).min(ch) - y.saturating_sub(half)) as i64;
-        let crow = &coarse[y * cw..(y + 1) * cw];
-        let test = |x: usize, x0: usize, x1: usize| {
-            let area = rows * (x1 - x0) as i64;
-            (pol * (crow[x] as i64 * area - (pre[x1] - pre[x0]) as i64) > thr * area) as u8
-        };
-        // The window is clipped only near the borders; in between its area
-        // is constant and the loop runs without clamping (the hot loop).
-        let (lo, hi) = (half.min(cw), cw.saturating_sub(half + 1).max(half.min(cw)));
-        let span = 2 * half + 1;
-        let area = rows * span as i64;
-        let ta = thr * area;
-        mask.extend((0..lo).map(|x| test(x, 0, (x + half + 1).min(cw))));
-        // pol (c area - box) > ta, with the sign taken out of the loop.
-        // (Empty when the window is wider than the image.)
-        if hi > lo {
-            let unclipped = crow[lo..hi].iter().zip(&pre[lo - half + span..hi - half + span]).zip(&pre[lo - half..hi - half]);
-            if pol > 0 {
-                mask.extend(unclipped.map(|((&c, &a), &b)| (c as i64 * area - (a - b) as i64 > ta) as u8));
-            } else {
-                mask.extend(unclipped.map(|((&c, &a), &b)| ((a - b) as i64 - c as i64 * area > ta) as u8));
-            }
-        }
-        mask.extend((hi..cw).map(|x| test(x, x.saturating_sub(half), cw.min(x + half + 1))));
-    }
+    // pol (v - mean) > half the least contrast, in coarse sums (d pixels).
+    let thr = Threshold { fraction: 0.5 * params.centroid.min_contrast * d as f64, full_scale: image.max_value as i64 };
+    // Whether every product, box sum and threshold of the unclipped windows
+    // fits 31 bits (a coarse value is at most d full-scale pixels).
+    let full_area = ((2 * half + 1) as i64).pow(2);
+    let full_box = (image.max_value as i64) * d as i64 * full_area;
+    let narrow = full_box < i32::MAX as i64 && thr.at(full_area).abs() < i32::MAX as i64;
+    let mask = threshold_mask(&coarse, cw, ch, half, pol, thr, narrow);
     let comps = components(&mask, cw, ch);
     let mut diag = DetectionDiagnostics { decimation: d as u32, components: comps.len(), ..Default::default() };
     let df = d as f64;
@@ -215,8 +168,12 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
     // mean; every figure of the default scenario was measured again).
     let mut local = params.clone();
     // Once the PSF is known, a frame whose brightness field is still to be
-    // fitted measures its dots again with it (below): their first pass
-    // stops at the edge-band centroid, and the edge fit runs once a dot.
+    // fitted measures its dots again with it (below): their first pass is
+    // one pass of the edge band, for a start and the ring's plate, and the
+    // edge fit runs once a dot. The edge band's width is the first dot's
+    // (it is the PSF's, as the PSF is the camera's): measuring it on every
+    // dot, and passing again until the centroid settled, was half the
+    // first pass's cost and is what the second pass does anyway.
     let second_pass_possible = params.centroid.method == crate::CentroidMethod::EdgeModel && params.centroid.illumination.is_none();
     // The dots whose first pass stopped there.
     let mut unfinished = Vec::new();
@@ -257,6 +214,7 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
                 if local.centroid.psf.is_none() && r.psf.is_some() {
                     local.centroid.psf = r.psf;
                     local.centroid.tabulate_psf = false;
+                    local.centroid.edge_extra_px = local.centroid.edge_extra_px.or(Some(r.edge_extra_px));
                 }
                 if defer {
                     unfinished.push(r.centroid);
@@ -300,6 +258,123 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
     sig.sort_by(f64::total_cmp);
     diag.noise_sigma = sig.get(sig.len() / 2).copied().unwrap_or(0.0);
     Ok(Detection { dots: kept, diagnostics: diag })
+}
+
+/// The threshold of the coarse mask: `fraction` of the full scale (an
+/// image's largest level), in coarse levels.
+#[derive(Debug, Clone, Copy)]
+struct Threshold {
+    fraction: f64,
+    full_scale: i64,
+}
+
+impl Threshold {
+    /// The threshold times a window's area, rounded down, exactly: for an
+    /// integer sum, `sum > at(area)` if and only if sum > fraction ·
+    /// full_scale · area. Exact, so that an image's levels scaled with its
+    /// full scale (an 8-bit image as 16 bits: times 257) give the same mask
+    /// (rounded to a whole level it was 2 % off on 8-bit images, and the
+    /// two copies' dots started from different places).
+    fn at(&self, area: i64) -> i64 {
+        let bits = self.fraction.to_bits();
+        let exp = ((bits >> 52) & 0x7ff) as i32;
+        if exp == 0x7ff {
+            // (Not finite: nothing stands out.)
+            return i64::MAX;
+        }
+        // fraction = ±m 2^e exactly.
+        let frac = (bits & ((1u64 << 52) - 1)) as i128;
+        let (m, e) = if exp == 0 { (frac, -1074) } else { (frac | (1 << 52), exp - 1075) };
+        let p = if bits >> 63 == 1 { -m } else { m } * (self.full_scale as i128 * area as i128);
+        if e >= 0 {
+            // (A fraction of 2^52 or more: nothing stands out.)
+            return if p > 0 { i64::MAX } else { p as i64 };
+        }
+        // An arithmetic shift rounds towards -∞.
+        let v = if e > -127 { p >> (-e) } else if p < 0 { -1 } else { 0 };
+        v.clamp(i64::MIN as i128, i64::MAX as i128) as i64
+    }
+}
+
+/// The coarse pixels that stand out from the mean of their (2 half + 1)²
+/// window (clipped at the borders) by more than `thr`, on the side `pol`
+/// (1: brighter, -1: darker): 1, else 0, row after row. `narrow`: every
+/// product c · area, box sum and threshold of an unclipped window is below
+/// 2^31, and the hot loop runs in 32 bits (the same integers).
+fn threshold_mask(coarse: &[u32], cw: usize, ch: usize, half: usize, pol: i64, thr: Threshold, narrow: bool) -> Vec<u8> {
+    // The local box sums (exact integers) from running column sums over the
+    // window's rows and, per row, their prefix sums: the memory of one row.
+    let mut col = vec![0u64; cw];
+    for r in 0..(half + 1).min(ch) {
+        for (c, &v) in col.iter_mut().zip(&coarse[r * cw..(r + 1) * cw]) {
+            *c += v as u64;
+        }
+    }
+    let mut pre = vec![0u64; cw + 1];
+    let (mut border_rows, mut border_thr) = (-1i64, Vec::with_capacity(2 * half + 2));
+    let mut mask: Vec<u8> = Vec::with_capacity(cw * ch);
+    for y in 0..ch {
+        if y > 0 {
+            if y + half < ch {
+                for (c, &v) in col.iter_mut().zip(&coarse[(y + half) * cw..(y + half + 1) * cw]) {
+                    *c += v as u64;
+                }
+            }
+            if y > half {
+                for (c, &v) in col.iter_mut().zip(&coarse[(y - half - 1) * cw..(y - half) * cw]) {
+                    *c -= v as u64;
+                }
+            }
+        }
+        let mut acc = 0u64;
+        for (p, &c) in pre[1..].iter_mut().zip(&col) {
+            acc += c;
+            *p = acc;
+        }
+        let rows = ((y + half + 1).min(ch) - y.saturating_sub(half)) as i64;
+        let crow = &coarse[y * cw..(y + 1) * cw];
+        // The clipped windows' thresholds by width (`rows` changes only in
+        // the first and last rows).
+        if rows != border_rows {
+            border_rows = rows;
+            border_thr.clear();
+            border_thr.extend((0..=2 * half + 1).map(|width| thr.at(rows * width as i64)));
+        }
+        let test = |x: usize, x0: usize, x1: usize| {
+            let area = rows * (x1 - x0) as i64;
+            (pol * (crow[x] as i64 * area - (pre[x1] - pre[x0]) as i64) > border_thr[x1 - x0]) as u8
+        };
+        // The window is clipped only near the borders; in between its area
+        // is constant and the loop runs without clamping (the hot loop).
+        let (lo, hi) = (half.min(cw), cw.saturating_sub(half + 1).max(half.min(cw)));
+        let span = 2 * half + 1;
+        let area = rows * span as i64;
+        let ta = border_thr[span];
+        mask.extend((0..lo).map(|x| test(x, 0, (x + half + 1).min(cw))));
+        // pol (c area - box) > ta, with the sign taken out of the loop.
+        // (Empty when the window is wider than the image.)
+        if hi > lo {
+            let unclipped = crow[lo..hi].iter().zip(&pre[lo - half + span..hi - half + span]).zip(&pre[lo - half..hi - half]);
+            if narrow {
+                // The same integers in 32 bits (the box sum from the low
+                // halves of its prefix sums, exact below 2^31): the vector
+                // units multiply eight at a time, where 64-bit products go
+                // one by one.
+                let (area, ta) = (area as i32, ta as i32);
+                if pol > 0 {
+                    mask.extend(unclipped.map(|((&c, &a), &b)| (c as i32 * area - (a as u32).wrapping_sub(b as u32) as i32 > ta) as u8));
+                } else {
+                    mask.extend(unclipped.map(|((&c, &a), &b)| ((a as u32).wrapping_sub(b as u32) as i32 - c as i32 * area > ta) as u8));
+                }
+            } else if pol > 0 {
+                mask.extend(unclipped.map(|((&c, &a), &b)| (c as i64 * area - (a - b) as i64 > ta) as u8));
+            } else {
+                mask.extend(unclipped.map(|((&c, &a), &b)| ((a - b) as i64 - c as i64 * area > ta) as u8));
+            }
+        }
+        mask.extend((hi..cw).map(|x| test(x, x.saturating_sub(half), cw.min(x + half + 1))));
+    }
+    mask
 }
 
 /// Rows of the coarse image asked for before their turn.
@@ -446,6 +521,52 @@ pub(crate) fn components(mask: &[u8], w: usize, h: usize) -> Vec<Component> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The threshold mask, in 32 bits and in 64, against each window's sum
+    /// taken pixel by pixel (clipped at the borders), on both sides, with
+    /// values up to the largest the 32-bit path admits, and the threshold
+    /// exactly. Mutation: the 32-bit path's area one short, every window a
+    /// row short, or the threshold rounded to the nearest level: fails.
+    #[test]
+    fn the_threshold_mask_is_each_window_s_sum() {
+        let (cw, ch, half) = (37usize, 23usize, 4usize);
+        let area_max = ((2 * half + 1) * (2 * half + 1)) as u64;
+        // The largest coarse value whose window products stay below 2^31,
+        // and an 8-bit image's at a decimation of 4 (where rounding the
+        // threshold to a whole level moves it by a few %).
+        let c_big = (i32::MAX as u64 / area_max - 1) as u32;
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for round in 0..12 {
+            let c_max = if round < 6 { c_big } else { 4 * 255 };
+            let pol = if round % 2 == 0 { 1 } else { -1 };
+            // Uniform over [0, c_max]: many windows near the threshold.
+            let coarse: Vec<u32> = (0..cw * ch).map(|_| (next() % (c_max as u64 + 1)) as u32).collect();
+            // Fractions that are no whole level (nor a binary fraction).
+            let fraction = [0.1251, 0.2003, 0.1637][(round / 2) % 3];
+            let thr = Threshold { fraction, full_scale: c_max as i64 };
+            // The fraction exactly, in 2^-60 (it is at least 2^-8).
+            let want: Vec<u8> = (0..cw * ch)
+                .map(|k| {
+                    let (x, y) = (k % cw, k / cw);
+                    let (x0, x1, y0, y1) = (x.saturating_sub(half), (x + half).min(cw - 1), y.saturating_sub(half), (y + half).min(ch - 1));
+                    let area = ((x1 - x0 + 1) * (y1 - y0 + 1)) as i64;
+                    let sum: i64 = (y0..=y1).flat_map(|yy| (x0..=x1).map(move |xx| (xx, yy))).map(|(xx, yy)| coarse[yy * cw + xx] as i64).sum();
+                    (((pol * (coarse[k] as i64 * area - sum)) as i128) << 60 > (fraction * 2f64.powi(60)) as i128 * (c_max as i128 * area as i128)) as u8
+                })
+                .collect();
+            let set = want.iter().filter(|&&m| m == 1).count();
+            assert!(set > 10 && set < cw * ch - 10, "round {round}: {set} set: the test's values do not exercise the threshold");
+            for narrow in [true, false] {
+                assert_eq!(threshold_mask(&coarse, cw, ch, half, pol, thr, narrow), want, "round {round}, narrow {narrow}");
+            }
+        }
+    }
 
     /// A dark disc of radius `r` at (x0, y0) on a light plate, its edge
     /// blurred by a Gaussian of σ `blur` px (0: sharp), 16-bit.
