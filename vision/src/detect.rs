@@ -287,8 +287,14 @@ impl Threshold {
         let (m, e) = if exp == 0 { (frac, -1074) } else { (frac | (1 << 52), exp - 1075) };
         let p = if bits >> 63 == 1 { -m } else { m } * (self.full_scale as i128 * area as i128);
         if e >= 0 {
-            // (A fraction of 2^52 or more: nothing stands out.)
-            return if p > 0 { i64::MAX } else { p as i64 };
+            // (A fraction of 2^52 or more: nothing stands out, or all does.)
+            return if p > 0 {
+                i64::MAX
+            } else if p < 0 {
+                i64::MIN
+            } else {
+                0
+            };
         }
         // An arithmetic shift rounds towards -∞.
         let v = if e > -127 { p >> (-e) } else if p < 0 { -1 } else { 0 };
