@@ -241,6 +241,9 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
         let field = crate::Illumination::fit(&plates);
         local.centroid.illumination = field;
         let again: Vec<usize> = (0..kept.len()).filter(|&i| field.is_some() || unfinished.contains(&kept[i].centroid)).collect();
+        // A dot whose first pass was only a start and whose second pass is
+        // refused has no measurement: it is refused too, not kept at its start.
+        let mut unmeasured = Vec::new();
         for (n, &i) in again.iter().enumerate() {
             crate::centroid::prefetch_ahead(image, n, |j| again.get(j).map(|&d| Ellipse { center: kept[d].centroid, moments: kept[d].moments }), 0.0);
             let k = &mut kept[i];
@@ -249,10 +252,21 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
             let mut one = local.clone();
             one.centroid.edge_extra_px = one.centroid.edge_extra_px.or(Some(k.edge_extra_px));
             let init = Ellipse { center: k.centroid, moments: k.moments };
-            if let Ok(r) = refine_candidate(image, &init, 1.0, &one) {
-                *k = r;
+            match refine_candidate(image, &init, 1.0, &one) {
+                Ok(r) => *k = r,
+                Err(why) if unfinished.contains(&k.centroid) => {
+                    diag.refused.add(why);
+                    unmeasured.push(i);
+                }
+                // (Measured in full by its first pass: that result stands.)
+                Err(_) => {}
             }
         }
+        let mut i = 0;
+        kept.retain(|_| {
+            i += 1;
+            !unmeasured.contains(&(i - 1))
+        });
     }
     let mut sig: Vec<f64> = kept.iter().map(|k| k.noise_sigma).collect();
     sig.sort_by(f64::total_cmp);

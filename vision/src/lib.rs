@@ -36,7 +36,9 @@
 //!   itself, in the tests). Under vignetting or uneven light the plate's
 //!   brightness is one quadratic field fitted to every dot's ring at once
 //!   ([`Illumination`], used where it varies significantly), from which
-//!   each dot takes its plate slope; a dot on a plate clipped all round
+//!   each dot takes its plate slope, and its ink's slope as the plate's
+//!   times the ink's ratio (fitted over the frame's dots where their
+//!   levels show an offset: a black level, glare); a dot on a plate clipped all round
 //!   gets a censored edge fit (the plate's true level fitted, clipped
 //!   pixels out of the likelihood). Each
 //!   centroid's covariance carries the noise's correlation area measured

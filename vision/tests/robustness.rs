@@ -146,7 +146,12 @@ struct Tally {
 /// 1`, pose.rs) puts the saturated cases at up to 20.5σ (bound 5σ): fails; a
 /// rival identification counted only when it beats the best by the margin
 /// (`s − margin >= best`, identify.rs) poses three 2-6-dots-hidden cases
-/// 2.4-4.2 rad off: fails. (Dropping the reprojection-RMS gate in pose.rs, or
+/// 2.4-4.2 rad off: fails; a dot's slope taken as its level times the
+/// plate's relative slope where the frame's dot levels show an offset (the
+/// ink's ratio not fitted, `centroid/illumination.rs`) puts the low-contrast
+/// cases, squeezed towards the plate's level, at 5.24σ at seed 7 (the worst
+/// of 8 cases 4.17σ on average over seeds 0-7, against 3.30σ): fails at
+/// that seed. (Dropping the reprojection-RMS gate in pose.rs, or
 /// the whole-shape test in identify.rs, changes nothing here: later gates hold.)
 #[test]
 fn damaged_images_give_a_pose_within_5_sigma_or_an_error() {

@@ -460,7 +460,7 @@ impl Levels {
         let corr_area = ring.correlation_area(res0);
         let mut plate = fit_plane(&ring).map(|(p, inv, var)| {
             let g = &ring.geo;
-            PlateFit { origin: Point2::new(win.cx, win.cy), plane: p, covariance: inv * (var * corr_area), moments: Vector3::new(g.sxx / g.n, g.sxy / g.n, g.syy / g.n) }
+            PlateFit { origin: Point2::new(win.cx, win.cy), plane: p, covariance: inv * (var * corr_area), moments: Vector3::new(g.sxx / g.n, g.sxy / g.n, g.syy / g.n), dot: None }
         });
         let (mut plane, mut res2) = (plane0, res0);
         // One pass over the interior gives its level and spread and its plane.
@@ -485,11 +485,17 @@ impl Levels {
                 var_f = fr;
             }
         }
-        if let Some(g) = illum.and_then(|f| f.relative_gradient(win.cx, win.cy)) {
+        if let Some(p) = plate.as_mut() {
+            let n = interior.geo.n.max(1.0);
+            p.dot = Some((fg, var_f * corr_area / n));
+        }
+        if let Some((f, g)) = illum.and_then(|f| Some((f, f.relative_gradient(win.cx, win.cy)?))) {
             plane[1] = plane[0] * g.x;
             plane[2] = plane[0] * g.y;
             if fg_grad == (0.0, 0.0) {
-                fg_grad = (fg * g.x, fg * g.y);
+                if let Some(gd) = f.dot_gradient(win.cx, win.cy, fg) {
+                    fg_grad = (gd.x, gd.y);
+                }
             }
         }
         Ok(Self {
