@@ -241,16 +241,22 @@ mod tests {
         PlateFit { origin: Point2::new(x, y), plane: Vector3::new(f.level(x, y) + curv, g.x, g.y), covariance: Matrix3::from_diagonal(&Vector3::new(sigma * sigma, 1e-6, 1e-6)), moments: m, dot: None }
     }
 
-    #[test]
-    fn a_vignetted_frame_is_recovered_and_a_flat_one_is_left_alone() {
-        // 217 (1 - 0.2 r² / 671000) about (641, 510), as the renderer's vignetting.
+    /// 217 (1 - 0.2 r² / 671000) about (641, 510), as the renderer's
+    /// vignetting, as a field about (800, 600); and the truth itself.
+    fn vignetting() -> (Illumination, impl Fn(f64, f64) -> f64) {
         let truth = |x: f64, y: f64| 217.0 * (1.0 - 0.2 * ((x - 641.0).powi(2) + (y - 510.0).powi(2)) / 671000.0);
         let (center, scale) = (Point2::new(800.0, 600.0), 110.0);
         // Coefficients of the truth in (u, v) about `center`.
         let (dx, dy) = (center.x - 641.0, center.y - 510.0);
         let k = 217.0 * 0.2 / 671000.0;
         let c = SVector::<f64, 6>::from_column_slice(&[truth(center.x, center.y), -2.0 * k * dx * scale, -2.0 * k * dy * scale, -k * scale * scale, 0.0, -k * scale * scale]);
-        let f = Illumination { center, scale, c, ink: None };
+        (Illumination { center, scale, c, ink: None }, truth)
+    }
+
+    #[test]
+    fn a_vignetted_frame_is_recovered_and_a_flat_one_is_left_alone() {
+        let (f, truth) = vignetting();
+        let (center, scale) = (f.center, f.scale);
         assert!((f.level(700.0, 650.0) - truth(700.0, 650.0)).abs() < 1e-9);
         let dots: Vec<PlateFit> = (0..9).map(|i| ring(&f, 690.0 + 110.0 * (i % 3) as f64, 490.0 + 110.0 * (i / 3) as f64, 0.08)).collect();
         let fit = Illumination::fit(&dots).expect("varies");
@@ -278,12 +284,7 @@ mod tests {
     /// frame's ρ of 1.5.
     #[test]
     fn dots_levels_with_an_offset_take_their_slope_from_the_ink_s_ratio() {
-        let truth = |x: f64, y: f64| 217.0 * (1.0 - 0.2 * ((x - 641.0).powi(2) + (y - 510.0).powi(2)) / 671000.0);
-        let (center, scale) = (Point2::new(800.0, 600.0), 110.0);
-        let (dx, dy) = (center.x - 641.0, center.y - 510.0);
-        let k = 217.0 * 0.2 / 671000.0;
-        let c = SVector::<f64, 6>::from_column_slice(&[truth(center.x, center.y), -2.0 * k * dx * scale, -2.0 * k * dy * scale, -k * scale * scale, 0.0, -k * scale * scale]);
-        let f = Illumination { center, scale, c, ink: None };
+        let (f, _) = vignetting();
         // Levels squeezed to a quarter towards a plate's level of 150: a dot
         // of ink ratio 0.2 is at 0.75 · 0.8 · 150 + 0.2 F = 90 + 0.2 F, its
         // slope 0.2 ∇F. Each dot's level is 0.1 off (alternating signs).
