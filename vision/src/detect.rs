@@ -262,11 +262,10 @@ pub fn detect_dots(image: &GrayImage, params: &DotParams) -> Result<Detection, V
                 Err(_) => {}
             }
         }
-        let mut i = 0;
-        kept.retain(|_| {
-            i += 1;
-            !unmeasured.contains(&(i - 1))
-        });
+        // (In ascending order, as `again`: removed from the back.)
+        for &i in unmeasured.iter().rev() {
+            kept.remove(i);
+        }
     }
     let mut sig: Vec<f64> = kept.iter().map(|k| k.noise_sigma).collect();
     sig.sort_by(f64::total_cmp);

@@ -102,12 +102,13 @@ impl Illumination {
         (f > 0.0).then(|| self.gradient(x, y) / f)
     }
 
-    /// The slope of a dot's level `fg` at (x, y): the ink's ratio times the
-    /// plate's slope (`None` where the brightness is not positive).
-    pub fn dot_gradient(&self, x: f64, y: f64, fg: f64) -> Option<Vector2<f64>> {
+    /// The slope of a dot's level `fg` at (x, y), given the brightness's
+    /// relative slope there (`relative`, [`Self::relative_gradient`]): the
+    /// ink's ratio times the plate's slope.
+    pub fn dot_gradient(&self, x: f64, y: f64, fg: f64, relative: Vector2<f64>) -> Vector2<f64> {
         match self.ink {
-            Some(rho) => Some(self.gradient(x, y) * rho),
-            None => self.relative_gradient(x, y).map(|g| g * fg),
+            Some(rho) => self.gradient(x, y) * rho,
+            None => relative * fg,
         }
     }
 
@@ -308,7 +309,7 @@ mod tests {
         for (i, p) in squeezed.iter().enumerate() {
             let (x, y) = at(i);
             let fg = p.dot.expect("measured").0;
-            let (g, t) = (fit.dot_gradient(x, y, fg).expect("lit"), f.gradient(x, y) * rho);
+            let (g, t) = (fit.dot_gradient(x, y, fg, fit.relative_gradient(x, y).expect("lit")), f.gradient(x, y) * rho);
             assert!((g - t).norm() < 0.2 * t.norm(), "dot {i}: slope {g} against {t}");
         }
         // No offset (black is 0): each dot's own ratio, as without levels.
@@ -318,8 +319,8 @@ mod tests {
         for (i, p) in plain.iter().enumerate() {
             let (x, y) = at(i);
             let fg = p.dot.expect("measured").0;
-            let g = fit.dot_gradient(x, y, fg).expect("lit");
-            let t = fit.relative_gradient(x, y).expect("lit") * fg;
+            let r = fit.relative_gradient(x, y).expect("lit");
+            let (g, t) = (fit.dot_gradient(x, y, fg, r), r * fg);
             assert_eq!(g, t);
         }
         // A patch over one dot (its level a mid grey): dropped, not followed.

@@ -493,9 +493,8 @@ impl Levels {
             plane[1] = plane[0] * g.x;
             plane[2] = plane[0] * g.y;
             if fg_grad == (0.0, 0.0) {
-                if let Some(gd) = f.dot_gradient(win.cx, win.cy, fg) {
-                    fg_grad = (gd.x, gd.y);
-                }
+                let gd = f.dot_gradient(win.cx, win.cy, fg, g);
+                fg_grad = (gd.x, gd.y);
             }
         }
         Ok(Self {
