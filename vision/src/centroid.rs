@@ -653,6 +653,52 @@ mod tests {
         }
     }
 
+    /// Noise under half a grey level rounds a flat plate to one value, so
+    /// the plate shows almost none, while an edge pixel's level lies
+    /// anywhere between two and its rounding error is uniform (1/12
+    /// level²): the covariance must carry it. A dot 13 levels darker than
+    /// a plate of 20 (8-bit), blurred 0.7 px, with 0.1 level of noise, at
+    /// 48 sub-pixel positions: the mean of e' C⁻¹ e is 2 for an honest
+    /// covariance, ± 0.29 for 48 draws (measured 1.56-2.55 over 6 noise
+    /// seeds, 2.28 at this one); asserted within 4 of those σ. Mutation:
+    /// no floor (`QUANTISATION_VAR` 1e-6 in `Levels::fit`): 1.3e5-1.9e5
+    /// (the plate rounds to one level and shows no noise): fails.
+    #[test]
+    fn noise_under_half_a_level_is_floored_at_the_rounding_s() {
+        let (w, h) = (48usize, 48usize);
+        let (ss, r) = (8usize, 8.3);
+        let mut g = crate::synthetic::Gaussian::new(12);
+        let mut chi2 = Vec::new();
+        for k in 0..48 {
+            let (x0, y0) = (23.0 + (k % 7) as f64 * 0.137, 24.0 + (k / 7) as f64 * 0.141);
+            let mut cov = vec![0.0; w * h];
+            for y in 0..h {
+                for x in 0..w {
+                    let mut c = 0.0;
+                    for j in 0..ss {
+                        for i in 0..ss {
+                            let px = x as f64 - 0.5 + (i as f64 + 0.5) / ss as f64;
+                            let py = y as f64 - 0.5 + (j as f64 + 0.5) / ss as f64;
+                            c += ((px - x0).powi(2) + (py - y0).powi(2) <= r * r) as u8 as f64;
+                        }
+                    }
+                    cov[y * w + x] = c / (ss * ss) as f64;
+                }
+            }
+            let cov = crate::synthetic::blur_on_grid(cov, w, h, 0.7);
+            let mut img = GrayImage::new(w as u32, h as u32, 255);
+            for (o, c) in img.data.iter_mut().zip(&cov) {
+                *o = (20.0 - 13.0 * c + 0.1 * g.sample()).round() as u16;
+            }
+            let init = Ellipse { center: Point2::new(x0.round() + 0.6, y0.round() - 0.4), moments: Matrix2::identity() * (r * r / 4.0) };
+            let d = refine_dot(&img, &init, Polarity::Dark, 2.0, &CentroidParams::default()).expect("refined");
+            let e = d.centroid - Point2::new(x0, y0);
+            chi2.push((e.transpose() * d.covariance.try_inverse().expect("a covariance") * e)[0]);
+        }
+        let mean = chi2.iter().sum::<f64>() / chi2.len() as f64;
+        assert!((0.85..3.15).contains(&mean), "mean e' C⁻¹ e {mean:.2}, 2 ± 0.29 for an honest covariance");
+    }
+
     /// Mutation: the least contrast not scaled to full scale (`min_contrast`
     /// alone in `refine_dot`) measures the 0.02 dot: fails. (The flat plate
     /// alone, `is_err`, passed it.)

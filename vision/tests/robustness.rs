@@ -3,8 +3,8 @@
 //! The default scenario's pattern is rendered by the wgpu renderer
 //! (lavapipe here; no adapter fails the test loudly) at several poses, then
 //! damaged in the test: dots painted over (the marker too), spurious dark
-//! and bright blobs, a specular highlight, heavy blur, low contrast,
-//! saturation, the pattern pushed partly out of the frame. Every pose
+//! and bright blobs, a specular highlight, heavy blur, low contrast, a
+//! dim exposure (noise under half a grey level), saturation, the pattern pushed partly out of the frame. Every pose
 //! `locate_pattern` returns must lie within 5σ of the renderer's truth by
 //! its own reported covariance (Mahalanobis distance on (t, u·θ)); mild
 //! damage must still give a pose, so the test cannot pass by refusing all.
@@ -151,11 +151,16 @@ struct Tally {
 /// ink's ratio not fitted, `centroid/illumination.rs`) puts the low-contrast
 /// cases, squeezed towards the plate's level, at 5.24σ at seed 7 (the worst
 /// of 8 cases 4.17σ on average over seeds 0-7, against 3.30σ): fails at
-/// that seed. (Dropping the reprojection-RMS gate in pose.rs, or
+/// that seed; the noise model without its floor at the rounding's 1/12
+/// level² (`QUANTISATION_VAR`, `centroid/ring.rs`) puts the dim cases
+/// (levels × 0.08, 0.16 level of noise) at 6.38σ at seed 7 and 5.02σ at
+/// seed 4 (worst of 8 4.58σ on average over seeds 0-7, against 3.68σ):
+/// fails at those seeds (the unit test `noise_under_half_a_level_is_floored_at_the_rounding_s`
+/// fails at any). (Dropping the reprojection-RMS gate in pose.rs, or
 /// the whole-shape test in identify.rs, changes nothing here: later gates hold.)
 #[test]
 fn damaged_images_give_a_pose_within_5_sigma_or_an_error() {
-    exercise(&["undamaged", "one dot hidden", "marker hidden", "2-6 dots hidden", "spurious blobs", "highlight", "low contrast", "saturation", "partly out of frame"]);
+    exercise(&["undamaged", "one dot hidden", "marker hidden", "2-6 dots hidden", "spurious blobs", "highlight", "low contrast", "dim", "saturation", "partly out of frame"]);
 }
 
 /// What holds under blur applied after the noise, over 38 noise draws (22
@@ -322,6 +327,14 @@ fn exercise(kinds: &[&str]) {
         for c in if want("low contrast") { vec![0.25, 0.08] } else { vec![] } {
             let img = map_levels(&f.image, |v| plate + c * (v - plate));
             check("low contrast", c > 0.2, &img, &truth, &mut tallies);
+        }
+        // Dim: the exposure cut, levels and noise scaled towards black, then
+        // requantised; at 0.08 the noise (0.16 levels) is under half a
+        // level, and the rounding, not the sensor, is most of an edge
+        // pixel's error.
+        for g in if want("dim") { vec![0.25, 0.08] } else { vec![] } {
+            let img = map_levels(&f.image, |v| v * g);
+            check("dim", true, &img, &truth, &mut tallies);
         }
         // Saturation: gain until the plate clips at full scale.
         for g in if want("saturation") { vec![1.6, 3.0] } else { vec![] } {

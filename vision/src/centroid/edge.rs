@@ -141,8 +141,8 @@ pub(super) fn clipped_edge_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels
     let hy = 2.0 * s_out * ell.moments[(1, 1)].sqrt() + 1.0;
     let (y0, y1) = (ifloor(c0.y - hy).max(0), iceil(c0.y + hy).min(h - 1));
     let clip = levels.plate(c0.x, c0.y);
-    // (At least the quantisation's 1/12: a dot clipped too shows no noise.)
-    let sig2 = levels.var_dot.max(1.0 / 12.0) * levels.corr_area;
+    // (At least the quantisation's 1/12 (`Levels::fit`): a dot clipped too shows no noise.)
+    let sig2 = levels.var_dot * levels.corr_area;
     // (dx, dy, dot level, grey level)
     let mut px: Vec<[f64; 4]> = Vec::with_capacity(1024);
     for y in y0..=y1 {
@@ -448,7 +448,7 @@ pub(super) fn blur_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels, sigma_
     if nw < 8 || nh < 8 {
         return None;
     }
-    let (var_plate, var_dot) = (levels.var_plate.max(1e-6), levels.var_dot.max(1e-6));
+    let (var_plate, var_dot) = (levels.var_plate, levels.var_dot);
     // Window pixels: coverage (and its derivatives in cx, cy, offset, σ),
     // constant inside and outside the band, recomputed in it. With the PSF
     // held, σ's channel is not needed (`cov_held`; the other stays empty).

@@ -390,6 +390,9 @@ pub(super) fn solve_plane(s: &PlaneSums) -> Option<(Vector3<f64>, f64)> {
     Some((p, var))
 }
 
+/// The variance of rounding to whole grey levels, levels².
+pub(super) const QUANTISATION_VAR: f64 = 1.0 / 12.0;
+
 /// The grey levels about one dot: the plate's and the dot's, each a plane
 /// about `origin` (the dot may vary across it: a highlight, vignetting),
 /// and the noise measured with them.
@@ -497,15 +500,21 @@ impl Levels {
                 fg_grad = (gd.x, gd.y);
             }
         }
+        // A noise model no finer than the rounding to whole grey levels
+        // (1/12 level²): on a flat plate or dot, noise under half a level
+        // rounds to one value and shows less, but an edge pixel's level is
+        // anywhere between two, so its rounding error is uniform.
+        let var_dot = if s_fg > 0.3 { var_f } else { res2 };
+        let (var_plate, var_dot) = (res2.max(QUANTISATION_VAR), var_dot.max(QUANTISATION_VAR));
         Ok(Self {
             bg: plane,
             origin: Point2::new(cx, cy),
             fg,
             fg_grad,
             // Edge pixels sit between the two levels: average their noise.
-            sigma2: 0.5 * (res2 + if s_fg > 0.3 { var_f } else { res2 }),
-            var_plate: res2,
-            var_dot: if s_fg > 0.3 { var_f } else { res2 },
+            sigma2: 0.5 * (var_plate + var_dot),
+            var_plate,
+            var_dot,
             corr_area,
             ring_res: res2.sqrt(),
             ring_clipped,
