@@ -611,11 +611,10 @@ mod tests {
         assert_eq!(median_psf(std::iter::empty()), None);
     }
 
-    /// A dot of radius r at (x0, y0), supersampled 16x16, on a plate.
-    fn disc_image(x0: f64, y0: f64, r: f64, plate: f64, dot: f64) -> GrayImage {
-        let (w, h) = (64u32, 64u32);
-        let mut img = GrayImage::new(w, h, 65535);
-        let ss = 16;
+    /// The coverage (row-major, w x h) of a disc of radius r at (x0, y0),
+    /// each pixel sampled ss x ss.
+    fn disc_coverage(w: usize, h: usize, ss: usize, x0: f64, y0: f64, r: f64) -> Vec<f64> {
+        let mut out = vec![0.0; w * h];
         for y in 0..h {
             for x in 0..w {
                 let mut cov = 0.0;
@@ -628,10 +627,17 @@ mod tests {
                         }
                     }
                 }
-                cov /= (ss * ss) as f64;
-                let v = plate + (dot - plate) * cov;
-                img.data[(y * w + x) as usize] = (v * 65535.0).round() as u16;
+                out[y * w + x] = cov / (ss * ss) as f64;
             }
+        }
+        out
+    }
+
+    /// A dot of radius r at (x0, y0), supersampled 16x16, on a plate.
+    fn disc_image(x0: f64, y0: f64, r: f64, plate: f64, dot: f64) -> GrayImage {
+        let mut img = GrayImage::new(64, 64, 65535);
+        for (o, cov) in img.data.iter_mut().zip(disc_coverage(64, 64, 16, x0, y0, r)) {
+            *o = ((plate + (dot - plate) * cov) * 65535.0).round() as u16;
         }
         img
     }
@@ -671,21 +677,7 @@ mod tests {
         let mut chi2 = Vec::new();
         for k in 0..48 {
             let (x0, y0) = (23.0 + (k % 7) as f64 * 0.137, 24.0 + (k / 7) as f64 * 0.141);
-            let mut cov = vec![0.0; w * h];
-            for y in 0..h {
-                for x in 0..w {
-                    let mut c = 0.0;
-                    for j in 0..ss {
-                        for i in 0..ss {
-                            let px = x as f64 - 0.5 + (i as f64 + 0.5) / ss as f64;
-                            let py = y as f64 - 0.5 + (j as f64 + 0.5) / ss as f64;
-                            c += ((px - x0).powi(2) + (py - y0).powi(2) <= r * r) as u8 as f64;
-                        }
-                    }
-                    cov[y * w + x] = c / (ss * ss) as f64;
-                }
-            }
-            let cov = crate::synthetic::blur_on_grid(cov, w, h, 0.7);
+            let cov = crate::synthetic::blur_on_grid(disc_coverage(w, h, ss, x0, y0, r), w, h, 0.7);
             let mut img = GrayImage::new(w as u32, h as u32, 255);
             for (o, c) in img.data.iter_mut().zip(&cov) {
                 *o = (20.0 - 13.0 * c + 0.1 * g.sample()).round() as u16;
