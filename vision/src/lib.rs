@@ -43,8 +43,8 @@
 //!   pixels out of the likelihood). Each
 //!   centroid's covariance carries the noise's correlation area measured
 //!   on the ring, and no less noise than the rounding to whole grey levels
-//!   (1/12 level², which a flat plate under half a level of noise hides); a dot whose edge is still spread at
-//!   [`MAX_EDGE_SPREAD_PX`] is refused (an image out of focus). Every
+//!   (1/12 level², which a flat plate under half a level of noise hides);
+//!   a dot whose edge is still spread at [`MAX_EDGE_SPREAD_PX`] is refused (an image out of focus). Every
 //!   refused candidate is counted by its [`DotRefusal`] in
 //!   [`DetectionDiagnostics::refused`].
 //! - [`identify`]: dots → which pattern dot each one is (any coplanar

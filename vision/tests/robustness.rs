@@ -4,8 +4,8 @@
 //! (lavapipe here; no adapter fails the test loudly) at several poses, then
 //! damaged in the test: dots painted over (the marker too), spurious dark
 //! and bright blobs, a specular highlight, heavy blur, low contrast, a
-//! dim exposure (noise under half a grey level), saturation, the pattern pushed partly out of the frame. Every pose
-//! `locate_pattern` returns must lie within 5σ of the renderer's truth by
+//! dim exposure (noise under half a grey level), saturation, the pattern
+//! pushed partly out of the frame. Every pose `locate_pattern` returns must lie within 5σ of the renderer's truth by
 //! its own reported covariance (Mahalanobis distance on (t, u·θ)); mild
 //! damage must still give a pose, so the test cannot pass by refusing all.
 
@@ -155,8 +155,8 @@ struct Tally {
 /// level² (`QUANTISATION_VAR`, `centroid/ring.rs`) puts the dim cases
 /// (levels × 0.08, 0.16 level of noise) at 6.38σ at seed 7 and 5.02σ at
 /// seed 4 (worst of 8 4.58σ on average over seeds 0-7, against 3.68σ):
-/// fails at those seeds (the unit test `noise_under_half_a_level_is_floored_at_the_rounding_s`
-/// fails at any). (Dropping the reprojection-RMS gate in pose.rs, or
+/// fails at those seeds (the unit test
+/// `noise_under_half_a_level_is_floored_at_the_rounding_s` fails at any). (Dropping the reprojection-RMS gate in pose.rs, or
 /// the whole-shape test in identify.rs, changes nothing here: later gates hold.)
 #[test]
 fn damaged_images_give_a_pose_within_5_sigma_or_an_error() {

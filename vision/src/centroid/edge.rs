@@ -141,7 +141,8 @@ pub(super) fn clipped_edge_fit(image: &GrayImage, ell: &Ellipse, levels: &Levels
     let hy = 2.0 * s_out * ell.moments[(1, 1)].sqrt() + 1.0;
     let (y0, y1) = (ifloor(c0.y - hy).max(0), iceil(c0.y + hy).min(h - 1));
     let clip = levels.plate(c0.x, c0.y);
-    // (At least the quantisation's 1/12 (`Levels::fit`): a dot clipped too shows no noise.)
+    // (`Levels::fit` floors it at the rounding's 1/12: a dot clipped too
+    // shows no noise.)
     let sig2 = levels.var_dot * levels.corr_area;
     // (dx, dy, dot level, grey level)
     let mut px: Vec<[f64; 4]> = Vec::with_capacity(1024);
