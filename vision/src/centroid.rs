@@ -668,13 +668,21 @@ mod tests {
     /// covariance, ± 0.29 for 48 draws (measured 1.56-2.55 over 6 noise
     /// seeds, 2.28 at this one); asserted within 4 of those σ. Mutation:
     /// no floor (`QUANTISATION_VAR` 1e-6 in `Levels::fit`): 1.3e5-1.9e5
-    /// (the plate rounds to one level and shows no noise): fails.
+    /// (the plate rounds to one level and shows no noise): fails. Each
+    /// image widened to 16 bits (levels times 257, full scale 65535) and
+    /// shifted 4 bits up (times 16, full scale 4080) must give the same
+    /// centroid and covariance: their levels step by 257 and 16 (`level_step`).
+    /// Mutation: the floor at 1/12 of a level whatever the step (`step`
+    /// 1 in `Levels::fit`): the widened copy's centroid moves 3e-4 px (its
+    /// plate, rounded to one level, weighs as if it had no noise): fails.
     #[test]
     fn noise_under_half_a_level_is_floored_at_the_rounding_s() {
         let (w, h) = (48usize, 48usize);
         let (ss, r) = (8usize, 8.3);
         let mut g = crate::synthetic::Gaussian::new(12);
         let mut chi2 = Vec::new();
+        // The widened copies' e' C⁻¹ e (times 257, times 16).
+        let mut chi2_wide = [Vec::new(), Vec::new()];
         for k in 0..48 {
             let (x0, y0) = (23.0 + (k % 7) as f64 * 0.137, 24.0 + (k / 7) as f64 * 0.141);
             let cov = crate::synthetic::blur_on_grid(disc_coverage(w, h, ss, x0, y0, r), w, h, 0.7);
@@ -686,9 +694,22 @@ mod tests {
             let d = refine_dot(&img, &init, Polarity::Dark, 2.0, &CentroidParams::default()).expect("refined");
             let e = d.centroid - Point2::new(x0, y0);
             chi2.push((e.transpose() * d.covariance.try_inverse().expect("a covariance") * e)[0]);
+            for (k, (factor, max)) in [(257u16, 65535u16), (16, 255 * 16)].into_iter().enumerate() {
+                let mut wide = img.clone();
+                wide.max_value = max;
+                wide.data.iter_mut().for_each(|v| *v *= factor);
+                let dw = refine_dot(&wide, &init, Polarity::Dark, 2.0, &CentroidParams::default()).expect("refined");
+                let ew = dw.centroid - Point2::new(x0, y0);
+                chi2_wide[k].push((ew.transpose() * dw.covariance.try_inverse().expect("a covariance") * ew)[0]);
+                assert!((dw.centroid - d.centroid).norm() < 1e-6, "times {factor}: centroid {} against the 8-bit image's {}", dw.centroid, d.centroid);
+            }
         }
         let mean = chi2.iter().sum::<f64>() / chi2.len() as f64;
         assert!((0.85..3.15).contains(&mean), "mean e' C⁻¹ e {mean:.2}, 2 ± 0.29 for an honest covariance");
+        for (wide, factor) in chi2_wide.iter().zip([257, 16]) {
+            let m = wide.iter().sum::<f64>() / wide.len() as f64;
+            assert!((m - mean).abs() < 1e-3 * mean, "times {factor}: mean e' C⁻¹ e {m:.4} against the 8-bit images' {mean:.4}");
+        }
     }
 
     /// Mutation: the least contrast not scaled to full scale (`min_contrast`

@@ -118,6 +118,15 @@ fn map_levels(img: &GrayImage, f: impl Fn(f64) -> f64) -> GrayImage {
     out
 }
 
+/// An 8-bit image as 16 bits, exactly: each level times 257 (255 to 65535).
+fn widened(img: &GrayImage) -> GrayImage {
+    assert_eq!(img.max_value, 255, "widens 8-bit images");
+    let mut out = img.clone();
+    out.max_value = u16::MAX;
+    out.data.iter_mut().for_each(|v| *v *= 257);
+    out
+}
+
 /// A broad specular highlight: + `peak` grey levels at the centre, Gaussian of σ `sigma` px.
 fn highlight(img: &GrayImage, cx: f64, cy: f64, sigma: f64, peak: f64) -> GrayImage {
     let mut out = img.clone();
@@ -156,11 +165,15 @@ struct Tally {
 /// (levels × 0.08, 0.16 level of noise) at 6.38σ at seed 7 and 5.02σ at
 /// seed 4 (worst of 8 4.58σ on average over seeds 0-7, against 3.68σ):
 /// fails at those seeds (the unit test
-/// `noise_under_half_a_level_is_floored_at_the_rounding_s` fails at any). (Dropping the reprojection-RMS gate in pose.rs, or
+/// `noise_under_half_a_level_is_floored_at_the_rounding_s` fails at any);
+/// that floor at 1/12 of a level whatever the levels' step (`step` 1 in
+/// `Levels::fit`) puts the dim images widened to 16 bits (times 257) at
+/// 20.8σ at seed 0 and 18.3σ at seed 1, against the 8-bit images' 3.15σ
+/// and 3.58σ, which they give exactly with it: fails. (Dropping the reprojection-RMS gate in pose.rs, or
 /// the whole-shape test in identify.rs, changes nothing here: later gates hold.)
 #[test]
 fn damaged_images_give_a_pose_within_5_sigma_or_an_error() {
-    exercise(&["undamaged", "one dot hidden", "marker hidden", "2-6 dots hidden", "spurious blobs", "highlight", "low contrast", "dim", "saturation", "partly out of frame"]);
+    exercise(&["undamaged", "one dot hidden", "marker hidden", "2-6 dots hidden", "spurious blobs", "highlight", "low contrast", "dim", "dim as 16 bits", "saturation", "partly out of frame"]);
 }
 
 /// What holds under blur applied after the noise, over 38 noise draws (22
@@ -335,6 +348,12 @@ fn exercise(kinds: &[&str]) {
         for g in if want("dim") { vec![0.25, 0.08] } else { vec![] } {
             let img = map_levels(&f.image, |v| v * g);
             check("dim", true, &img, &truth, &mut tallies);
+            // The same dim image as 16 bits (each level times 257, as
+            // converters widen 8-bit files): its levels step by 257, and
+            // the rounding's floor is 257² / 12 of them.
+            if want("dim as 16 bits") {
+                check("dim as 16 bits", true, &widened(&img), &truth, &mut tallies);
+            }
         }
         // Saturation: gain until the plate clips at full scale.
         for g in if want("saturation") { vec![1.6, 3.0] } else { vec![] } {

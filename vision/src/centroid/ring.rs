@@ -239,6 +239,30 @@ impl RingWindow<'_> {
         s
     }
 
+    /// The step between the grey levels of the pixels within the radius
+    /// `s_out`: the greatest common divisor of their differences (1 for
+    /// almost any camera image, where it is found within a few pixels; 257
+    /// for an 8-bit image widened to 16 bits, 16 for 12-bit levels in a
+    /// 16-bit word's high bits). 1 when they are all one level.
+    pub fn level_step(&self, s_out: f64) -> u32 {
+        let (w, mut first, mut g) = (self.width, None, 0u32);
+        for y in self.y0..=self.y1 {
+            let Some((xo0, xo1)) = self.span(y as f64 - self.cy, s_out) else { continue };
+            let (xa, xb) = (iceil(xo0).max(0), ifloor(xo1).min(w - 1));
+            if xb < xa {
+                continue;
+            }
+            for &v in &self.row(y)[xa as usize..=xb as usize] {
+                let base = *first.get_or_insert(v);
+                g = gcd(g, (v as i32 - base as i32).unsigned_abs());
+                if g == 1 {
+                    return 1;
+                }
+            }
+        }
+        g.max(1)
+    }
+
     /// The plane fit over the pixels between the radii, optionally clipped.
     pub fn plane_fit(&self, s_in: f64, s_out: f64, clip: Option<(Vector3<f64>, f64)>) -> Option<(Vector3<f64>, f64)> {
         solve_plane(&self.plane_sums(s_in, s_out, clip, u16::MAX, false))
@@ -358,6 +382,14 @@ fn segment_sums<const LAG: bool>(row: &[u16], max: u16) -> (u64, u64, u64, u64, 
     (s0, s1, s2, lag, clipped)
 }
 
+/// The greatest common divisor (gcd(a, 0) = a).
+fn gcd(mut a: u32, mut b: u32) -> u32 {
+    while b != 0 {
+        (a, b) = (b, a % b);
+    }
+    a
+}
+
 /// Least-squares plane `v = p0 + p1 dx + p2 dy` from its sums, with no
 /// test of its slope: the plane, the inverse of its normal matrix and the
 /// residual variance.
@@ -390,7 +422,9 @@ pub(super) fn solve_plane(s: &PlaneSums) -> Option<(Vector3<f64>, f64)> {
     Some((p, var))
 }
 
-/// The variance of rounding to whole grey levels, levels².
+/// The variance of rounding to whole grey levels, levels², for an image
+/// whose levels step by one (times the step's square otherwise: see
+/// [`RingWindow::level_step`]).
 pub(super) const QUANTISATION_VAR: f64 = 1.0 / 12.0;
 
 /// The grey levels about one dot: the plate's and the dot's, each a plane
@@ -469,8 +503,12 @@ impl Levels {
         // One pass over the interior gives its level and spread and its plane.
         let interior = win.plane_sums(0.0, if s_fg > 0.3 { s_fg } else { 0.3 }, None, max_value, false);
         let (vf, mf) = interior.level();
-        if res0 > 2.5 * vf.max(0.25) {
-            let clip = 3.5 * vf.max(0.25).sqrt();
+        // The levels' step (1 but for widened images: see the floor below),
+        // which scales every level the fit compares.
+        let step = win.level_step(s_ring_out) as f64;
+        let vf_min = 0.25 * step * step;
+        if res0 > 2.5 * vf.max(vf_min) {
+            let clip = 3.5 * vf.max(vf_min).sqrt();
             if let Some((p1, r1)) = win.plane_fit(s_ring_in, s_ring_out, Some((plane0, clip))) {
                 plane = p1;
                 res2 = r1;
@@ -503,9 +541,12 @@ impl Levels {
         // A noise model no finer than the rounding to whole grey levels
         // (1/12 level²): on a flat plate or dot, noise under half a level
         // rounds to one value and shows less, but an edge pixel's level is
-        // anywhere between two, so its rounding error is uniform.
+        // anywhere between two, so its rounding error is uniform. The
+        // levels' own step: an 8-bit image widened to 16 bits rounds at 257
+        // of its levels, and a floor of 1/12 would not hold its dim dots.
+        let floor = QUANTISATION_VAR * step * step;
         let var_dot = if s_fg > 0.3 { var_f } else { res2 };
-        let (var_plate, var_dot) = (res2.max(QUANTISATION_VAR), var_dot.max(QUANTISATION_VAR));
+        let (var_plate, var_dot) = (res2.max(floor), var_dot.max(floor));
         Ok(Self {
             bg: plane,
             origin: Point2::new(cx, cy),
