@@ -694,13 +694,13 @@ mod tests {
             let d = refine_dot(&img, &init, Polarity::Dark, 2.0, &CentroidParams::default()).expect("refined");
             let e = d.centroid - Point2::new(x0, y0);
             chi2.push((e.transpose() * d.covariance.try_inverse().expect("a covariance") * e)[0]);
-            for (k, (factor, max)) in [(257u16, 65535u16), (16, 255 * 16)].into_iter().enumerate() {
+            for (j, (factor, max)) in [(257u16, 65535u16), (16, 255 * 16)].into_iter().enumerate() {
                 let mut wide = img.clone();
                 wide.max_value = max;
                 wide.data.iter_mut().for_each(|v| *v *= factor);
                 let dw = refine_dot(&wide, &init, Polarity::Dark, 2.0, &CentroidParams::default()).expect("refined");
                 let ew = dw.centroid - Point2::new(x0, y0);
-                chi2_wide[k].push((ew.transpose() * dw.covariance.try_inverse().expect("a covariance") * ew)[0]);
+                chi2_wide[j].push((ew.transpose() * dw.covariance.try_inverse().expect("a covariance") * ew)[0]);
                 assert!((dw.centroid - d.centroid).norm() < 1e-6, "times {factor}: centroid {} against the 8-bit image's {}", dw.centroid, d.centroid);
             }
         }
